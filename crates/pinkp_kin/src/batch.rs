@@ -1,0 +1,363 @@
+//! Batched evaluation over N states, parallel with rayon. Inputs are flat row-major arrays
+//! (`base_pose` N x 16, `s` N x n, twists N x 6, ...); outputs likewise, state-major.
+//!
+//! One driver, [`run`], validates the inputs, runs the recursions each query needs and hands
+//! each state's output slot to the query; every function below is a query on top of it.
+
+use rayon::prelude::*;
+
+use crate::data::Data;
+use crate::derivatives::{
+    frame_pose_derivatives, frame_pose_vjp, frame_twist_derivatives, frame_twist_vjp,
+};
+use crate::error::{KinError, Result};
+use crate::jacobian::frame_jacobian;
+use crate::kinematics::{
+    forward_acceleration, forward_kinematics, forward_velocity, frame_classical_acceleration,
+    frame_pose, frame_twist,
+};
+use crate::model::Model;
+use crate::pose::{check_homogeneous, Pose};
+
+/// The state arrays of a batch. Queries read only the fields of their order; others may be empty.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Inputs<'a> {
+    pub base_pose: &'a [f64],
+    pub s: &'a [f64],
+    pub base_twist: &'a [f64],
+    pub sdot: &'a [f64],
+    pub base_acceleration: &'a [f64],
+    pub sddot: &'a [f64],
+}
+
+/// How far the recursions must go for a query.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Order {
+    Position,
+    Velocity,
+    Acceleration,
+}
+
+/// States per rayon task: enough to amortise the per-task workspace, few enough to balance.
+const MIN_STATES_PER_TASK: usize = 16;
+
+fn expect_len(name: &'static str, got: usize, expected: usize, detail: String) -> Result<()> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(KinError::Shape {
+            name,
+            expected,
+            got,
+            detail,
+        })
+    }
+}
+
+fn check_finite(name: &'static str, values: &[f64], state: usize) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(KinError::NonFinite { name, state })
+    }
+}
+
+fn check_frames(model: &Model, frames: &[usize]) -> Result<()> {
+    match frames.iter().find(|&&f| f >= model.frames.len()) {
+        Some(f) => Err(KinError::UnknownFrame {
+            name: format!("#{f}"),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// The number of states of a batch, after checking every array the order needs.
+fn batch_size(model: &Model, inputs: &Inputs<'_>, order: Order) -> Result<usize> {
+    let bp = inputs.base_pose.len();
+    if !bp.is_multiple_of(16) {
+        return Err(KinError::Shape {
+            name: "base_pose",
+            expected: bp.div_ceil(16) * 16,
+            got: bp,
+            detail: "a multiple of 16: N row-major 4x4 matrices".into(),
+        });
+    }
+    let (count, n) = (bp / 16, model.dofs());
+    let per_state = |what: &str, width: usize| format!("{count} states x {width} {what}");
+    expect_len("s", inputs.s.len(), count * n, per_state("joints", n))?;
+    if order >= Order::Velocity {
+        let (bt, sd) = (inputs.base_twist.len(), inputs.sdot.len());
+        expect_len(
+            "base_twist",
+            bt,
+            count * 6,
+            per_state("twist components", 6),
+        )?;
+        expect_len("sdot", sd, count * n, per_state("joints", n))?;
+    }
+    if order >= Order::Acceleration {
+        let (ba, sdd) = (inputs.base_acceleration.len(), inputs.sddot.len());
+        expect_len(
+            "base_acceleration",
+            ba,
+            count * 6,
+            per_state("components", 6),
+        )?;
+        expect_len("sddot", sdd, count * n, per_state("joints", n))?;
+    }
+    Ok(count)
+}
+
+/// Validates state `i` and runs the recursions of `order` for it.
+fn evaluate(
+    model: &Model,
+    data: &mut Data,
+    inputs: &Inputs<'_>,
+    order: Order,
+    i: usize,
+) -> Result<()> {
+    let n = model.dofs();
+    let bp = &inputs.base_pose[16 * i..16 * (i + 1)];
+    check_finite("base_pose", bp, i)?;
+    check_homogeneous(bp).map_err(|reason| KinError::InvalidBasePose { state: i, reason })?;
+    let s = &inputs.s[i * n..(i + 1) * n];
+    check_finite("s", s, i)?;
+    forward_kinematics(model, data, &Pose::from_homogeneous(bp), s);
+    if order >= Order::Velocity {
+        let bt = &inputs.base_twist[6 * i..6 * (i + 1)];
+        let sdot = &inputs.sdot[i * n..(i + 1) * n];
+        check_finite("base_twist", bt, i)?;
+        check_finite("sdot", sdot, i)?;
+        forward_velocity(model, data, bt, sdot);
+        if order >= Order::Acceleration {
+            let ba = &inputs.base_acceleration[6 * i..6 * (i + 1)];
+            let sddot = &inputs.sddot[i * n..(i + 1) * n];
+            check_finite("base_acceleration", ba, i)?;
+            check_finite("sddot", sddot, i)?;
+            forward_acceleration(model, data, ba, sdot, sddot);
+        }
+    }
+    Ok(())
+}
+
+/// Evaluates every state of the batch and lets `query` write `width` numbers per state.
+fn run<F>(
+    model: &Model,
+    inputs: &Inputs<'_>,
+    order: Order,
+    width: usize,
+    query: F,
+) -> Result<Vec<f64>>
+where
+    F: Fn(&Data, usize, &mut [f64]) + Sync,
+{
+    let count = batch_size(model, inputs, order)?;
+    let mut out = vec![0.0; count * width];
+    if width == 0 {
+        return Ok(out);
+    }
+    out.par_chunks_mut(width)
+        .enumerate()
+        .with_min_len(MIN_STATES_PER_TASK)
+        .try_for_each_init(
+            || Data::new(model),
+            |data, (i, slot)| {
+                evaluate(model, data, inputs, order, i)?;
+                query(data, i, slot);
+                Ok(())
+            },
+        )?;
+    Ok(out)
+}
+
+/// Splits state-major `[a | b]` records into two state-major arrays.
+fn split(records: Vec<f64>, a: usize, b: usize) -> (Vec<f64>, Vec<f64>) {
+    if a + b == 0 {
+        return (Vec::new(), Vec::new());
+    }
+    let count = records.len() / (a + b);
+    let (mut first, mut second) = (Vec::with_capacity(count * a), Vec::with_capacity(count * b));
+    for r in records.chunks_exact(a + b) {
+        first.extend_from_slice(&r[..a]);
+        second.extend_from_slice(&r[a..]);
+    }
+    (first, second)
+}
+
+/// Frame poses as row-major 4x4 matrices: N x L x 16.
+pub fn forward_kinematics_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+) -> Result<Vec<f64>> {
+    check_frames(model, frames)?;
+    run(
+        model,
+        inputs,
+        Order::Position,
+        frames.len() * 16,
+        |data, _, out| {
+            for (slot, &f) in out.chunks_exact_mut(16).zip(frames) {
+                frame_pose(model, data, f).write_homogeneous(slot);
+            }
+        },
+    )
+}
+
+/// MIXED frame Jacobians: N x L x 6 x (6 + n).
+pub fn jacobians_batch(model: &Model, frames: &[usize], inputs: &Inputs<'_>) -> Result<Vec<f64>> {
+    check_frames(model, frames)?;
+    let size = 6 * (6 + model.dofs());
+    run(
+        model,
+        inputs,
+        Order::Position,
+        frames.len() * size,
+        |data, _, out| {
+            for (slot, &f) in out.chunks_exact_mut(size).zip(frames) {
+                frame_jacobian(model, data, f, slot);
+            }
+        },
+    )
+}
+
+/// MIXED frame twists `(ṗ, ω)`: N x L x 6.
+pub fn twists_batch(model: &Model, frames: &[usize], inputs: &Inputs<'_>) -> Result<Vec<f64>> {
+    check_frames(model, frames)?;
+    run(
+        model,
+        inputs,
+        Order::Velocity,
+        frames.len() * 6,
+        |data, _, out| {
+            for (slot, &f) in out.chunks_exact_mut(6).zip(frames) {
+                frame_twist(model, data, f).write(slot);
+            }
+        },
+    )
+}
+
+/// Classical accelerations `(p̈, ω̇)` of the frames: N x L x 6.
+pub fn classical_accelerations_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+) -> Result<Vec<f64>> {
+    check_frames(model, frames)?;
+    run(
+        model,
+        inputs,
+        Order::Acceleration,
+        frames.len() * 6,
+        |data, _, out| {
+            for (slot, &f) in out.chunks_exact_mut(6).zip(frames) {
+                frame_classical_acceleration(model, data, f).write(slot);
+            }
+        },
+    )
+}
+
+/// `(∂p/∂s, ∂R/∂s)`: N x L x 3 x n and N x L x 9 x n.
+pub fn pose_derivatives_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    check_frames(model, frames)?;
+    let n = model.dofs();
+    let (a, b) = (frames.len() * 3 * n, frames.len() * 9 * n);
+    let records = run(model, inputs, Order::Position, a + b, |data, _, out| {
+        let (dp, drot) = out.split_at_mut(a);
+        for (j, &f) in frames.iter().enumerate() {
+            let (dp, drot) = (&mut dp[j * 3 * n..], &mut drot[j * 9 * n..]);
+            frame_pose_derivatives(model, data, f, dp, drot);
+        }
+    })?;
+    Ok(split(records, a, b))
+}
+
+/// `(∂v/∂s, ∂v/∂ṡ)` of the frame twists: each N x L x 6 x n.
+pub fn twist_derivatives_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    check_frames(model, frames)?;
+    let size = frames.len() * 6 * model.dofs();
+    let records = run(model, inputs, Order::Velocity, 2 * size, |data, _, out| {
+        let (by_s, by_sdot) = out.split_at_mut(size);
+        let block = 6 * model.dofs();
+        for (j, &f) in frames.iter().enumerate() {
+            let (ds, dsdot) = (&mut by_s[j * block..], &mut by_sdot[j * block..]);
+            frame_twist_derivatives(model, data, f, ds, dsdot);
+        }
+    })?;
+    Ok(split(records, size, size))
+}
+
+/// Gradient on `s` (N x n) of a scalar whose gradients on the frame positions (N x L x 3) and
+/// rotations (N x L x 9, row-major) are given.
+pub fn poses_vjp_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+    grad_pos: &[f64],
+    grad_rot: &[f64],
+) -> Result<Vec<f64>> {
+    check_frames(model, frames)?;
+    let (count, l) = (batch_size(model, inputs, Order::Position)?, frames.len());
+    expect_len(
+        "grad_pos",
+        grad_pos.len(),
+        count * l * 3,
+        format!("{count} states x {l} frames x 3"),
+    )?;
+    expect_len(
+        "grad_rot",
+        grad_rot.len(),
+        count * l * 9,
+        format!("{count} states x {l} frames x 9"),
+    )?;
+    run(
+        model,
+        inputs,
+        Order::Position,
+        model.dofs(),
+        |data, i, grad_s| {
+            for (j, &f) in frames.iter().enumerate() {
+                let (gp, gr) = (&grad_pos[(i * l + j) * 3..], &grad_rot[(i * l + j) * 9..]);
+                frame_pose_vjp(model, data, f, gp, gr, grad_s);
+            }
+        },
+    )
+}
+
+/// Gradients on `s` and `sdot` (each N x n) of a scalar whose gradients on the frame twists
+/// (N x L x 6) are given.
+pub fn twists_vjp_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+    grad_twist: &[f64],
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    check_frames(model, frames)?;
+    let (count, l, n) = (
+        batch_size(model, inputs, Order::Velocity)?,
+        frames.len(),
+        model.dofs(),
+    );
+    expect_len(
+        "grad_twist",
+        grad_twist.len(),
+        count * l * 6,
+        format!("{count} states x {l} frames x 6"),
+    )?;
+    let records = run(model, inputs, Order::Velocity, 2 * n, |data, i, out| {
+        let (grad_s, grad_sdot) = out.split_at_mut(n);
+        for (j, &f) in frames.iter().enumerate() {
+            let g = &grad_twist[(i * l + j) * 6..];
+            frame_twist_vjp(model, data, f, g, grad_s, grad_sdot);
+        }
+    })?;
+    Ok(split(records, n, n))
+}

@@ -1,0 +1,76 @@
+//! A rigid transform kept as a rotation matrix and a translation: the representation the
+//! recursions multiply most cheaply, and the one DESIGN.md stores (row-major 3x3 + xyz).
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub rot: Matrix3<f64>,
+    pub pos: Vector3<f64>,
+}
+
+impl Pose {
+    pub const IDENTITY: Pose = Pose {
+        rot: Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+        pos: Vector3::new(0.0, 0.0, 0.0),
+    };
+
+    /// URDF `<origin xyz rpy>`: R = Rz(yaw) Ry(pitch) Rx(roll), fixed-axis roll-pitch-yaw.
+    pub fn from_xyz_rpy(xyz: [f64; 3], rpy: [f64; 3]) -> Pose {
+        Pose {
+            rot: *Rotation3::from_euler_angles(rpy[0], rpy[1], rpy[2]).matrix(),
+            pos: Vector3::from(xyz),
+        }
+    }
+
+    /// `self * other`: express `other` (given in this frame) in this frame's parent.
+    #[inline]
+    pub fn compose(&self, other: &Pose) -> Pose {
+        Pose {
+            rot: self.rot * other.rot,
+            pos: self.pos + self.rot * other.pos,
+        }
+    }
+
+    /// Reads a row-major 4x4 homogeneous matrix (16 numbers).
+    pub fn from_homogeneous(m: &[f64]) -> Pose {
+        Pose {
+            rot: Matrix3::new(m[0], m[1], m[2], m[4], m[5], m[6], m[8], m[9], m[10]),
+            pos: Vector3::new(m[3], m[7], m[11]),
+        }
+    }
+
+    /// Writes a row-major 4x4 homogeneous matrix into `out[..16]`.
+    pub fn write_homogeneous(&self, out: &mut [f64]) {
+        for r in 0..3 {
+            for c in 0..3 {
+                out[4 * r + c] = self.rot[(r, c)];
+            }
+            out[4 * r + 3] = self.pos[r];
+        }
+        out[12..16].copy_from_slice(&[0.0, 0.0, 0.0, 1.0]);
+    }
+}
+
+/// Checks that a row-major 4x4 matrix is a rigid transform, to a tolerance loose enough for
+/// float32 inputs: anything else would make every downstream number silently wrong.
+pub fn check_homogeneous(m: &[f64]) -> Result<(), String> {
+    const TOL: f64 = 1e-5;
+    if m[12..15].iter().any(|x| x.abs() > TOL) || (m[15] - 1.0).abs() > TOL {
+        return Err(format!(
+            "last row is {:?}, expected [0, 0, 0, 1]",
+            &m[12..16]
+        ));
+    }
+    let rot = Pose::from_homogeneous(m).rot;
+    let err = (rot.transpose() * rot - Matrix3::identity()).abs().max();
+    if err > TOL {
+        return Err(format!(
+            "rotation block is not orthonormal (max |R^T R - I| = {err:.2e})"
+        ));
+    }
+    if rot.determinant() < 0.0 {
+        return Err("rotation block is a reflection (determinant -1)".into());
+    }
+    Ok(())
+}

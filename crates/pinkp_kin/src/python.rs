@@ -1,0 +1,323 @@
+//! Python bindings (feature `python`): a thin layer over [`crate::batch`]. Arrays arrive as
+//! C-contiguous float64 (the Python wrapper `pinkp.kinematics` converts and reshapes), the GIL is
+//! released while Rust works, and every [`KinError`] becomes a `pinkp.errors` exception here,
+//! in [`to_py_err`] alone.
+
+use std::path::PathBuf;
+
+use numpy::{PyArray1, PyReadonlyArrayDyn};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::batch::{self, Inputs};
+use crate::error::KinError;
+use crate::model::Model;
+
+/// Maps each error to its `pinkp.errors` class (defined in Python, where multiple inheritance
+/// from ValueError / KeyError / FileNotFoundError is natural).
+fn to_py_err(err: KinError) -> PyErr {
+    let class = match &err {
+        KinError::FileNotFound { .. } => "UrdfFileNotFoundError",
+        KinError::Io { .. } => "UrdfReadError",
+        KinError::UnknownJoint { .. } | KinError::UnknownFrame { .. } => "UnknownNameError",
+        KinError::Shape { .. } | KinError::NonFinite { .. } | KinError::InvalidBasePose { .. } => {
+            "InputError"
+        }
+        _ => "UrdfError",
+    };
+    let message = err.to_string();
+    Python::attach(|py| {
+        match py
+            .import("pinkp.errors")
+            .and_then(|m| m.getattr(class))
+            .and_then(|cls| cls.call1((message.clone(),)))
+        {
+            Ok(instance) => PyErr::from_value(instance),
+            Err(_) => PyValueError::new_err(message),
+        }
+    })
+}
+
+trait IntoPy<T> {
+    fn py_err(self) -> PyResult<T>;
+}
+
+impl<T> IntoPy<T> for Result<T, KinError> {
+    fn py_err(self) -> PyResult<T> {
+        self.map_err(to_py_err)
+    }
+}
+
+fn slice<'a>(name: &str, a: &'a PyReadonlyArrayDyn<'_, f64>) -> PyResult<&'a [f64]> {
+    a.as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous float64 array")))
+}
+
+/// The Rust kinematic model; use it through `pinkp.kinematics.KinematicModel`.
+#[pyclass(name = "Model", module = "pinkp._pinkp_kin", frozen)]
+struct PyModel {
+    inner: Model,
+}
+
+type Array<'py> = PyReadonlyArrayDyn<'py, f64>;
+type Out<'py> = PyResult<Bound<'py, PyArray1<f64>>>;
+type Out2<'py> = PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)>;
+
+fn out<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
+    PyArray1::from_vec(py, v)
+}
+
+#[pymethods]
+impl PyModel {
+    #[staticmethod]
+    #[pyo3(signature = (text, joints=None))]
+    fn from_urdf_string(py: Python<'_>, text: &str, joints: Option<Vec<String>>) -> PyResult<Self> {
+        let inner = py
+            .detach(|| Model::from_urdf_str(text, joints.as_deref()))
+            .py_err()?;
+        Ok(PyModel { inner })
+    }
+
+    #[staticmethod]
+    #[pyo3(signature = (path, joints=None))]
+    fn from_urdf_file(
+        py: Python<'_>,
+        path: PathBuf,
+        joints: Option<Vec<String>>,
+    ) -> PyResult<Self> {
+        let inner = py
+            .detach(|| Model::from_urdf_file(&path, joints.as_deref()))
+            .py_err()?;
+        Ok(PyModel { inner })
+    }
+
+    #[getter]
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+
+    #[getter]
+    fn root_link(&self) -> &str {
+        self.inner.root_link()
+    }
+
+    #[getter]
+    fn joint_names(&self) -> Vec<String> {
+        self.inner.joint_names().to_vec()
+    }
+
+    #[getter]
+    fn link_names(&self) -> Vec<String> {
+        self.inner.link_names().to_vec()
+    }
+
+    #[getter]
+    fn dofs(&self) -> usize {
+        self.inner.dofs()
+    }
+
+    #[getter]
+    fn warnings(&self) -> Vec<String> {
+        self.inner.warnings().to_vec()
+    }
+
+    /// `(name, type, parent link, 16 numbers of the row-major 4x4 pose in the link)` per sensor.
+    #[getter]
+    fn sensors(&self) -> Vec<(String, String, String, Vec<f64>)> {
+        self.inner
+            .sensors()
+            .iter()
+            .map(|s| {
+                let mut pose = vec![0.0; 16];
+                s.origin.write_homogeneous(&mut pose);
+                (s.name.clone(), s.kind.clone(), s.link.clone(), pose)
+            })
+            .collect()
+    }
+
+    fn frame_indices(&self, names: Vec<String>) -> PyResult<Vec<usize>> {
+        self.inner.frame_indices(&names).py_err()
+    }
+
+    fn forward_kinematics<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        s: Array<'py>,
+    ) -> Out<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            ..Default::default()
+        };
+        Ok(out(
+            py,
+            py.detach(|| batch::forward_kinematics_batch(&self.inner, &frames, &inputs))
+                .py_err()?,
+        ))
+    }
+
+    fn jacobians<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        s: Array<'py>,
+    ) -> Out<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            ..Default::default()
+        };
+        Ok(out(
+            py,
+            py.detach(|| batch::jacobians_batch(&self.inner, &frames, &inputs))
+                .py_err()?,
+        ))
+    }
+
+    fn twists<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        base_twist: Array<'py>,
+        s: Array<'py>,
+        sdot: Array<'py>,
+    ) -> Out<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            base_twist: slice("base_twist", &base_twist)?,
+            sdot: slice("sdot", &sdot)?,
+            ..Default::default()
+        };
+        Ok(out(
+            py,
+            py.detach(|| batch::twists_batch(&self.inner, &frames, &inputs))
+                .py_err()?,
+        ))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn classical_accelerations<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        base_twist: Array<'py>,
+        base_acceleration: Array<'py>,
+        s: Array<'py>,
+        sdot: Array<'py>,
+        sddot: Array<'py>,
+    ) -> Out<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            base_twist: slice("base_twist", &base_twist)?,
+            sdot: slice("sdot", &sdot)?,
+            base_acceleration: slice("base_acceleration", &base_acceleration)?,
+            sddot: slice("sddot", &sddot)?,
+        };
+        Ok(out(
+            py,
+            py.detach(|| batch::classical_accelerations_batch(&self.inner, &frames, &inputs))
+                .py_err()?,
+        ))
+    }
+
+    fn pose_derivatives<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        s: Array<'py>,
+    ) -> Out2<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            ..Default::default()
+        };
+        let (a, b) = py
+            .detach(|| batch::pose_derivatives_batch(&self.inner, &frames, &inputs))
+            .py_err()?;
+        Ok((out(py, a), out(py, b)))
+    }
+
+    fn twist_derivatives<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        base_twist: Array<'py>,
+        s: Array<'py>,
+        sdot: Array<'py>,
+    ) -> Out2<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            base_twist: slice("base_twist", &base_twist)?,
+            sdot: slice("sdot", &sdot)?,
+            ..Default::default()
+        };
+        let (a, b) = py
+            .detach(|| batch::twist_derivatives_batch(&self.inner, &frames, &inputs))
+            .py_err()?;
+        Ok((out(py, a), out(py, b)))
+    }
+
+    fn poses_vjp<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        s: Array<'py>,
+        grad_pos: Array<'py>,
+        grad_rot: Array<'py>,
+    ) -> Out<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            ..Default::default()
+        };
+        let (gp, gr) = (slice("grad_pos", &grad_pos)?, slice("grad_rot", &grad_rot)?);
+        Ok(out(
+            py,
+            py.detach(|| batch::poses_vjp_batch(&self.inner, &frames, &inputs, gp, gr))
+                .py_err()?,
+        ))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn twists_vjp<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        base_twist: Array<'py>,
+        s: Array<'py>,
+        sdot: Array<'py>,
+        grad_twist: Array<'py>,
+    ) -> Out2<'py> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            base_twist: slice("base_twist", &base_twist)?,
+            sdot: slice("sdot", &sdot)?,
+            ..Default::default()
+        };
+        let g = slice("grad_twist", &grad_twist)?;
+        let (a, b) = py
+            .detach(|| batch::twists_vjp_batch(&self.inner, &frames, &inputs, g))
+            .py_err()?;
+        Ok((out(py, a), out(py, b)))
+    }
+}
+
+#[pymodule]
+#[pyo3(name = "_pinkp_kin")]
+fn pinkp_kin_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyModel>()?;
+    Ok(())
+}
