@@ -1,0 +1,61 @@
+"""Type stubs of the Rust extension (crates/pinkp_kin/src/python.rs). Arrays are flat,
+C-contiguous float64; `pinkp.kinematics.KinematicModel` does the shaping."""
+
+import numpy as np
+import numpy.typing as npt
+
+_F64 = npt.NDArray[np.float64]
+
+class Model:
+    @staticmethod
+    def from_urdf_string(text: str, joints: list[str] | None = None) -> Model: ...
+    @staticmethod
+    def from_urdf_file(path: str, joints: list[str] | None = None) -> Model: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def root_link(self) -> str: ...
+    @property
+    def joint_names(self) -> list[str]: ...
+    @property
+    def link_names(self) -> list[str]: ...
+    @property
+    def dofs(self) -> int: ...
+    @property
+    def warnings(self) -> list[str]: ...
+    @property
+    def sensors(self) -> list[tuple[str, str, str, list[float]]]: ...
+    def frame_indices(self, names: list[str]) -> list[int]: ...
+    def forward_kinematics(self, frames: list[int], base_pose: _F64, s: _F64) -> _F64: ...
+    def jacobians(self, frames: list[int], base_pose: _F64, s: _F64) -> _F64: ...
+    def twists(
+        self, frames: list[int], base_pose: _F64, base_twist: _F64, s: _F64, sdot: _F64
+    ) -> _F64: ...
+    def classical_accelerations(
+        self,
+        frames: list[int],
+        base_pose: _F64,
+        base_twist: _F64,
+        base_acceleration: _F64,
+        s: _F64,
+        sdot: _F64,
+        sddot: _F64,
+    ) -> _F64: ...
+    def pose_derivatives(
+        self, frames: list[int], base_pose: _F64, s: _F64
+    ) -> tuple[_F64, _F64]: ...
+    def twist_derivatives(
+        self, frames: list[int], base_pose: _F64, base_twist: _F64, s: _F64, sdot: _F64
+    ) -> tuple[_F64, _F64]: ...
+    def poses_vjp(
+        self, frames: list[int], base_pose: _F64, s: _F64, grad_pos: _F64, grad_rot: _F64
+    ) -> _F64: ...
+    def twists_vjp(
+        self,
+        frames: list[int],
+        base_pose: _F64,
+        base_twist: _F64,
+        s: _F64,
+        sdot: _F64,
+        grad_twist: _F64,
+    ) -> tuple[_F64, _F64]: ...

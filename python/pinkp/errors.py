@@ -1,0 +1,48 @@
+"""Exceptions raised by pinkp. Every one derives from :class:`PinkpError`, and also from the
+built-in exception a Python user would expect (``ValueError``, ``KeyError``, ...), so both
+``except pinkp.PinkpError`` and ``except ValueError`` work.
+
+The Rust extension raises these classes directly (the mapping lives in one place,
+``crates/pinkp_kin/src/python.rs``).
+"""
+
+from __future__ import annotations
+
+
+class PinkpError(Exception):
+    """Base class of every error raised by pinkp."""
+
+
+class UrdfError(PinkpError, ValueError):
+    """The URDF is malformed XML or not a valid kinematic tree (the message names the line,
+    link or joint)."""
+
+
+class UrdfFileNotFoundError(PinkpError, FileNotFoundError):
+    """The URDF file does not exist."""
+
+
+class UrdfReadError(PinkpError, OSError):
+    """The URDF file exists but cannot be read."""
+
+
+class UnknownNameError(PinkpError, KeyError):
+    """A joint, link or sensor frame name is not in the model."""
+
+    def __str__(self) -> str:  # KeyError would print the repr of the message
+        return str(self.args[0]) if self.args else ""
+
+
+class InputError(PinkpError, ValueError):
+    """Arrays of the wrong shape, non-finite values, or a base pose that is not a rigid
+    transform."""
+
+
+__all__ = [
+    "InputError",
+    "PinkpError",
+    "UnknownNameError",
+    "UrdfError",
+    "UrdfFileNotFoundError",
+    "UrdfReadError",
+]

@@ -1,0 +1,367 @@
+"""Kinematics of URDF human models: the Rust core wrapped for numpy and torch.
+
+Conventions (DESIGN.md §2): metres and radians; world z up; the floating base is the URDF root
+link with pose ``base_pose`` (4x4); MIXED velocities, i.e. a twist is ``(ṗ, ω)``, linear velocity
+of the frame origin and angular velocity, both in the world frame; Jacobians are 6 x (6 + n) with
+rows ``[linear; angular]`` and columns ``[base linear, base angular, joints]``.
+
+Every array argument may carry any leading batch dimensions (they broadcast against each other),
+or none. Inputs may be float32 or float64; numpy results are float64. "Links" may name links or
+sensor frames (:attr:`KinematicModel.sensors`).
+
+>>> m = KinematicModel.from_urdf("urdf/human_66dof.urdf")            # doctest: +SKIP
+>>> T = m.forward_kinematics(["LeftLowerLeg"], np.eye(4), np.zeros(m.dofs))  # (1, 4, 4)
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pinkp import _pinkp_kin
+from pinkp.errors import InputError
+
+__all__ = ["KinematicModel", "Sensor", "link_poses", "link_twists"]
+
+Links = str | Sequence[str]
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """A sensor frame from an iDynTree ``<sensor>`` tag."""
+
+    name: str
+    type: str
+    link: str
+    pose: np.ndarray
+    """4x4 pose of the sensor frame in its link's frame."""
+
+
+def _batched(**arrays) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """Checks trailing shapes, broadcasts leading batch dims and flattens to contiguous float64.
+
+    ``arrays`` maps a name to ``(value, trailing_shape)``; returns the common batch shape and the
+    flat arrays in the given order.
+    """
+    values, batch_shapes = [], []
+    for name, (value, trailing) in arrays.items():
+        a = np.asarray(value)
+        if a.dtype.kind not in "fiu":
+            raise InputError(f"{name} must be a real numeric array, got dtype {a.dtype}")
+        k = len(trailing)
+        if a.ndim < k or a.shape[a.ndim - k :] != trailing:
+            want = "(..., " + ", ".join(map(str, trailing)) + ")"
+            raise InputError(f"{name} must have shape {want}, got {a.shape}")
+        values.append(a)
+        batch_shapes.append(a.shape[: a.ndim - k])
+    try:
+        batch = np.broadcast_shapes(*batch_shapes)
+    except ValueError:
+        shapes = ", ".join(f"{n}{v.shape}" for n, v in zip(arrays, values, strict=True))
+        raise InputError(f"batch dimensions do not broadcast: {shapes}") from None
+    flat = [
+        np.ascontiguousarray(np.broadcast_to(a, batch + trailing), dtype=np.float64).reshape(-1)
+        for a, (_, trailing) in zip(values, arrays.values(), strict=True)
+    ]
+    return batch, flat
+
+
+class KinematicModel:
+    """A URDF kinematic tree with a floating base and a chosen, ordered set of joints.
+
+    Build it with :meth:`from_urdf` or :meth:`from_urdf_string`. Joints not in ``joints`` are held
+    at zero. The model is immutable and thread-safe; batched calls release the GIL and run in
+    parallel.
+    """
+
+    def __init__(self, rust_model: _pinkp_kin.Model):
+        self._rust = rust_model
+        self._joint_names = tuple(rust_model.joint_names)
+        self._link_names = tuple(rust_model.link_names)
+        self._sensors = tuple(
+            Sensor(name, kind, link, np.asarray(pose).reshape(4, 4))
+            for name, kind, link, pose in rust_model.sensors
+        )
+
+    @classmethod
+    def from_urdf(
+        cls, path: str | os.PathLike[str], joints: Sequence[str] | None = None
+    ) -> KinematicModel:
+        """Loads a URDF file. ``joints`` orders the degrees of freedom (default: every movable
+        joint in file order).
+
+        Raises :class:`~pinkp.errors.UrdfFileNotFoundError`, :class:`~pinkp.errors.UrdfError`,
+        :class:`~pinkp.errors.UnknownNameError` (a joint of ``joints`` is not in the file).
+        """
+        return cls(_pinkp_kin.Model.from_urdf_file(os.fspath(path), _names(joints)))
+
+    @classmethod
+    def from_urdf_string(cls, text: str, joints: Sequence[str] | None = None) -> KinematicModel:
+        """Like :meth:`from_urdf`, from URDF text."""
+        return cls(_pinkp_kin.Model.from_urdf_string(text, _names(joints)))
+
+    @property
+    def name(self) -> str:
+        return self._rust.name
+
+    @property
+    def root_link(self) -> str:
+        """The floating base link."""
+        return self._rust.root_link
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        """The degrees of freedom, in the order of ``s`` and ``sdot``."""
+        return self._joint_names
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        return self._link_names
+
+    @property
+    def dofs(self) -> int:
+        return len(self._joint_names)
+
+    @property
+    def sensors(self) -> tuple[Sensor, ...]:
+        return self._sensors
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """Non-fatal remarks about the URDF, e.g. ignored ``<mimic>`` tags."""
+        return tuple(self._rust.warnings)
+
+    def __repr__(self) -> str:
+        return (
+            f"KinematicModel(name={self.name!r}, root={self.root_link!r}, dofs={self.dofs}, "
+            f"links={len(self._link_names)}, sensors={len(self._sensors)})"
+        )
+
+    def frame_indices(self, links: Links) -> list[int]:
+        """Indices of links or sensor frames; raises :class:`~pinkp.errors.UnknownNameError`."""
+        return self._rust.frame_indices(_names(links))
+
+    def _states(self, **arrays) -> tuple[tuple[int, ...], list[np.ndarray]]:
+        n = self.dofs
+        trailing = {"base_pose": (4, 4), "base_twist": (6,), "base_acceleration": (6,)}
+        spec = {k: (v, trailing.get(k, (n,))) for k, v in arrays.items()}
+        return _batched(**spec)
+
+    def forward_kinematics(self, links: Links, base_pose, s) -> np.ndarray:
+        """World poses of ``links``: ``(..., 4, 4), (..., n) -> (..., L, 4, 4)``."""
+        frames = self.frame_indices(links)
+        batch, (bp, q) = self._states(base_pose=base_pose, s=s)
+        out = self._rust.forward_kinematics(frames, bp, q)
+        return out.reshape(*batch, len(frames), 4, 4)
+
+    def jacobian(self, links: Links, base_pose, s) -> np.ndarray:
+        """MIXED Jacobians: ``-> (..., L, 6, 6 + n)``, so that ``v_i = J_i ν`` with
+        ``ν = (ṗ_B, ω_B, ṡ)``."""
+        frames = self.frame_indices(links)
+        batch, (bp, q) = self._states(base_pose=base_pose, s=s)
+        out = self._rust.jacobians(frames, bp, q)
+        return out.reshape(*batch, len(frames), 6, 6 + self.dofs)
+
+    def link_twist(self, links: Links, base_pose, base_twist, s, sdot) -> np.ndarray:
+        """MIXED twists ``(ṗ, ω)`` of ``links``: ``-> (..., L, 6)``. ``base_twist`` is
+        ``(ṗ_B, ω_B)`` in the world frame."""
+        frames = self.frame_indices(links)
+        batch, (bp, bt, q, qd) = self._states(
+            base_pose=base_pose, base_twist=base_twist, s=s, sdot=sdot
+        )
+        out = self._rust.twists(frames, bp, bt, q, qd)
+        return out.reshape(*batch, len(frames), 6)
+
+    def classical_acceleration(
+        self, links: Links, base_pose, base_twist, base_acceleration, s, sdot, sddot
+    ) -> np.ndarray:
+        """Classical accelerations ``(p̈, ω̇) = J ν̇ + J̇ ν`` of ``links``: ``-> (..., L, 6)``.
+        ``base_acceleration`` is ``(p̈_B, ω̇_B)`` in the world frame."""
+        frames = self.frame_indices(links)
+        batch, (bp, bt, ba, q, qd, qdd) = self._states(
+            base_pose=base_pose,
+            base_twist=base_twist,
+            base_acceleration=base_acceleration,
+            s=s,
+            sdot=sdot,
+            sddot=sddot,
+        )
+        out = self._rust.classical_accelerations(frames, bp, bt, ba, q, qd, qdd)
+        return out.reshape(*batch, len(frames), 6)
+
+    def pose_derivatives(self, links: Links, base_pose, s) -> tuple[np.ndarray, np.ndarray]:
+        """``∂p/∂s`` ``(..., L, 3, n)`` and ``∂R/∂s`` ``(..., L, 3, 3, n)``."""
+        frames = self.frame_indices(links)
+        batch, (bp, q) = self._states(base_pose=base_pose, s=s)
+        dp, dr = self._rust.pose_derivatives(frames, bp, q)
+        shape = (*batch, len(frames))
+        return dp.reshape(*shape, 3, self.dofs), dr.reshape(*shape, 3, 3, self.dofs)
+
+    def twist_derivatives(
+        self, links: Links, base_pose, base_twist, s, sdot
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``∂v/∂s`` and ``∂v/∂ṡ`` of the MIXED twists, each ``(..., L, 6, n)``."""
+        frames = self.frame_indices(links)
+        batch, (bp, bt, q, qd) = self._states(
+            base_pose=base_pose, base_twist=base_twist, s=s, sdot=sdot
+        )
+        dvs, dvsd = self._rust.twist_derivatives(frames, bp, bt, q, qd)
+        shape = (*batch, len(frames), 6, self.dofs)
+        return dvs.reshape(shape), dvsd.reshape(shape)
+
+    def poses_vjp(self, links: Links, base_pose, s, grad_pos, grad_rot) -> np.ndarray:
+        """Gradient on ``s`` ``(..., n)`` given gradients on link positions ``(..., L, 3)`` and
+        rotations ``(..., L, 3, 3)``: ``Σ_i (∂p_i/∂s)ᵀ g_p + (∂R_i/∂s)ᵀ g_R``."""
+        frames = self.frame_indices(links)
+        n_links, n = len(frames), self.dofs
+        batch, (bp, q, gp, gr) = _batched(
+            base_pose=(base_pose, (4, 4)),
+            s=(s, (n,)),
+            grad_pos=(grad_pos, (n_links, 3)),
+            grad_rot=(grad_rot, (n_links, 3, 3)),
+        )
+        return self._rust.poses_vjp(frames, bp, q, gp, gr).reshape(*batch, n)
+
+    def twists_vjp(
+        self, links: Links, base_pose, base_twist, s, sdot, grad_twist
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Gradients on ``s`` and ``sdot`` (each ``(..., n)``) given gradients on the twists
+        ``(..., L, 6)``."""
+        frames = self.frame_indices(links)
+        n_links, n = len(frames), self.dofs
+        batch, (bp, bt, q, qd, g) = _batched(
+            base_pose=(base_pose, (4, 4)),
+            base_twist=(base_twist, (6,)),
+            s=(s, (n,)),
+            sdot=(sdot, (n,)),
+            grad_twist=(grad_twist, (n_links, 6)),
+        )
+        gs, gsd = self._rust.twists_vjp(frames, bp, bt, q, qd, g)
+        return gs.reshape(*batch, n), gsd.reshape(*batch, n)
+
+
+def _names(links: Links | None) -> list[str] | None:
+    if links is None:
+        return None
+    if isinstance(links, str):
+        return [links]
+    names = list(links)
+    if not all(isinstance(x, str) for x in names):
+        raise InputError(f"names must be strings, got {names!r}")
+    return names
+
+
+# --------------------------------------------------------------------------------------------
+# torch autograd ops. Forward and backward run in Rust on host memory (float64); tensors on
+# other devices or in float32 are converted there and back. Gradients flow to ``s`` and ``sdot``
+# only: the base pose and twist are measured quantities (DESIGN §5), treated as constants.
+
+
+def _to_numpy(t: torch.Tensor) -> np.ndarray:
+    return t.detach().to(device="cpu", dtype=torch.float64).contiguous().numpy()
+
+
+def _like(a: np.ndarray, ref: torch.Tensor) -> torch.Tensor:
+    return torch.from_numpy(a).to(device=ref.device, dtype=ref.dtype)
+
+
+def _floating_dtype(*tensors: torch.Tensor) -> torch.dtype:
+    """The promoted dtype of the inputs, or the default float dtype if none is floating."""
+    dtype = functools.reduce(torch.promote_types, (t.dtype for t in tensors))
+    return dtype if dtype.is_floating_point else torch.get_default_dtype()
+
+
+class _LinkPoses(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, model: KinematicModel, links: list[str], base_pose, s):
+        T = model.forward_kinematics(links, _to_numpy(base_pose), _to_numpy(s))
+        ctx.model, ctx.links = model, links
+        ctx.save_for_backward(base_pose, s)
+        return _like(np.ascontiguousarray(T[..., :3, 3]), s), _like(
+            np.ascontiguousarray(T[..., :3, :3]), s
+        )
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_p, grad_r):
+        base_pose, s = ctx.saved_tensors
+        batch, n_links = s.shape[:-1], len(ctx.links)
+        gp = np.zeros((*batch, n_links, 3)) if grad_p is None else _to_numpy(grad_p)
+        gr = np.zeros((*batch, n_links, 3, 3)) if grad_r is None else _to_numpy(grad_r)
+        grad_s = ctx.model.poses_vjp(ctx.links, _to_numpy(base_pose), _to_numpy(s), gp, gr)
+        return None, None, None, _like(grad_s, s)
+
+
+class _LinkTwists(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, model: KinematicModel, links: list[str], base_pose, base_twist, s, sdot):
+        arrays = [_to_numpy(t) for t in (base_pose, base_twist, s, sdot)]
+        v = model.link_twist(links, *arrays)
+        ctx.model, ctx.links = model, links
+        ctx.save_for_backward(base_pose, base_twist, s, sdot)
+        return _like(v, sdot)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_v):
+        base_pose, base_twist, s, sdot = ctx.saved_tensors
+        arrays = [_to_numpy(t) for t in (base_pose, base_twist, s, sdot)]
+        gs, gsd = ctx.model.twists_vjp(ctx.links, *arrays, _to_numpy(grad_v))
+        return None, None, None, None, _like(gs, s), _like(gsd, sdot)
+
+
+def _expand(model: KinematicModel, **tensors: torch.Tensor) -> list[torch.Tensor]:
+    """Broadcasts leading batch dims (expand keeps autograd's sum over broadcast dims right)."""
+    trailing = {"base_pose": 2, "base_twist": 1, "s": 1, "sdot": 1}
+    for name, t in tensors.items():
+        if not isinstance(t, torch.Tensor):
+            raise InputError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+    for name in ("s", "sdot"):
+        if name in tensors and tensors[name].shape[-1:] != (model.dofs,):
+            shape = tuple(tensors[name].shape)
+            raise InputError(f"{name} must have shape (..., {model.dofs}), got {shape}")
+    try:
+        batch = torch.broadcast_shapes(
+            *(t.shape[: t.ndim - trailing[k]] for k, t in tensors.items())
+        )
+    except RuntimeError:
+        shapes = ", ".join(f"{k}{tuple(t.shape)}" for k, t in tensors.items())
+        raise InputError(f"batch dimensions do not broadcast: {shapes}") from None
+    dtype = _floating_dtype(*tensors.values())
+    return [
+        t.to(dtype).expand(*batch, *t.shape[t.ndim - trailing[k] :]) for k, t in tensors.items()
+    ]
+
+
+def link_poses(
+    model: KinematicModel, links: Links, base_pose: torch.Tensor, s: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Differentiable (in ``s``) link positions ``(..., L, 3)`` and rotations ``(..., L, 3, 3)``.
+
+    ``base_pose`` is ``(..., 4, 4)`` and ``s`` is ``(..., n)``; leading dims broadcast.
+    The backward pass is the Rust vector-Jacobian product (no Jacobian is materialised).
+    """
+    names = _names(links)
+    model.frame_indices(names)  # fail early, with the offending name
+    base_pose, s = _expand(model, base_pose=base_pose, s=s)
+    return _LinkPoses.apply(model, names, base_pose, s)
+
+
+def link_twists(
+    model: KinematicModel,
+    links: Links,
+    base_pose: torch.Tensor,
+    base_twist: torch.Tensor,
+    s: torch.Tensor,
+    sdot: torch.Tensor,
+) -> torch.Tensor:
+    """Differentiable (in ``s`` and ``sdot``) MIXED link twists ``(ṗ, ω)``: ``(..., L, 6)``."""
+    names = _names(links)
+    model.frame_indices(names)
+    tensors = _expand(model, base_pose=base_pose, base_twist=base_twist, s=s, sdot=sdot)
+    return _LinkTwists.apply(model, names, *tensors)

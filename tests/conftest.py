@@ -1,0 +1,116 @@
+"""Shared test helpers: fixture paths, random rigid transforms, random URDF trees, and the
+mapping between pinkp's and pinocchio's configuration and velocity conventions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pinkp import body
+
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = ROOT.parent / "shared" / "fixtures" / "urdf"
+URDF_66 = FIXTURES / "humanSubject01_66dof.urdf"
+URDF_48 = [FIXTURES / "humanSubject03_48dof.urdf", FIXTURES / "humanSubject08_48dof.urdf"]
+
+PAPER_JOINTS = list(body.PAPER_JOINTS)
+IMU_LINKS = list(body.IMU_LINKS)
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def random_base_pose(rng: np.random.Generator, batch: tuple[int, ...] = ()) -> np.ndarray:
+    out = np.zeros((*batch, 4, 4))
+    for idx in np.ndindex(*batch):
+        out[idx][:3, :3] = random_rotation(rng)
+        out[idx][:3, 3] = rng.normal(size=3)
+        out[idx][3, 3] = 1.0
+    return out
+
+
+def _axis(rng: np.random.Generator) -> np.ndarray:
+    if rng.random() < 0.4:
+        return np.eye(3)[rng.integers(3)] * rng.choice([-1.0, 1.0])
+    return rng.normal(size=3)
+
+
+def random_urdf(rng: np.random.Generator, n_links: int = 14) -> str:
+    """A random tree of revolute, continuous, prismatic and fixed joints with arbitrary axes
+    and origins."""
+    links = [f"L{i}" for i in range(n_links)]
+    parts = ['<robot name="random">']
+    parts += [
+        f'<link name="{name}"><inertial><mass value="1"/>'
+        '<inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial></link>'
+        for name in links
+    ]
+    for i in range(1, n_links):
+        kind = rng.choice(["revolute", "continuous", "prismatic", "fixed"], p=[0.4, 0.2, 0.2, 0.2])
+        parent = links[rng.integers(i)]
+        xyz = " ".join(f"{v:.6f}" for v in rng.normal(scale=0.3, size=3))
+        rpy = " ".join(f"{v:.6f}" for v in rng.uniform(-np.pi, np.pi, size=3))
+        axis = " ".join(f"{v:.6f}" for v in _axis(rng))
+        limit = '<limit lower="-3" upper="3" effort="1" velocity="1"/>'
+        parts.append(
+            f'<joint name="j{i}" type="{kind}"><parent link="{parent}"/>'
+            f'<child link="{links[i]}"/><origin xyz="{xyz}" rpy="{rpy}"/>'
+            f'<axis xyz="{axis}"/>{limit if kind != "continuous" else ""}</joint>'
+        )
+    parts.append("</robot>")
+    return "\n".join(parts)
+
+
+class PinocchioMirror:
+    """A pinocchio model of the same URDF, with pinkp's joint selection (others locked at 0),
+    and the conversions from pinkp's state (H_B, s, world base twist) to pinocchio's (q, v)."""
+
+    def __init__(self, urdf_text: str, joint_names: list[str]):
+        import pinocchio as pin
+
+        self.pin = pin
+        full = pin.buildModelFromXML(urdf_text, pin.JointModelFreeFlyer())
+        keep = set(joint_names)
+        lock = [
+            full.getJointId(name)
+            for name in full.names[2:]  # 0 = universe, 1 = the free flyer
+            if name not in keep
+        ]
+        self.model = pin.buildReducedModel(full, lock, pin.neutral(full)) if lock else full
+        self.data = self.model.createData()
+        self.joints = [self.model.joints[self.model.getJointId(n)] for n in joint_names]
+
+    def configuration(self, base_pose, s, base_twist=None, sdot=None):
+        pin, m = self.pin, self.model
+        R, p = base_pose[:3, :3], base_pose[:3, 3]
+        q = pin.neutral(m)
+        q[:3], q[3:7] = p, pin.Quaternion(R).coeffs()
+        v = np.zeros(m.nv)
+        if base_twist is not None:
+            v[:3], v[3:6] = R.T @ base_twist[:3], R.T @ base_twist[3:]
+        for j, joint in enumerate(self.joints):
+            if joint.nq == 2:  # continuous joints are (cos, sin) in pinocchio
+                q[joint.idx_q : joint.idx_q + 2] = np.cos(s[j]), np.sin(s[j])
+            else:
+                q[joint.idx_q] = s[j]
+            if sdot is not None:
+                v[joint.idx_v] = sdot[j]
+        return q, v
+
+    def to_pinkp_columns(self, J_pin: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Pinocchio's LOCAL_WORLD_ALIGNED frame Jacobian (in its local base velocity) as a
+        pinkp MIXED Jacobian (world base twist, pinkp joint order)."""
+        out = np.zeros((6, 6 + len(self.joints)))
+        out[:, :3], out[:, 3:6] = J_pin[:, :3] @ R.T, J_pin[:, 3:6] @ R.T
+        for j, joint in enumerate(self.joints):
+            out[:, 6 + j] = J_pin[:, joint.idx_v]
+        return out
+
+
+@pytest.fixture(scope="session")
+def urdf_66_text() -> str:
+    return URDF_66.read_text()
