@@ -154,6 +154,14 @@ where
     let count = batch_size(model, inputs, order)?;
     let mut out = vec![0.0; count * width];
     if width == 0 {
+        // Nothing to write, but bad states must still be reported.
+        (0..count)
+            .into_par_iter()
+            .with_min_len(MIN_STATES_PER_TASK)
+            .try_for_each_init(
+                || Data::new(model),
+                |data, i| evaluate(model, data, inputs, order, i),
+            )?;
         return Ok(out);
     }
     out.par_chunks_mut(width)

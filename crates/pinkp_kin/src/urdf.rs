@@ -63,6 +63,26 @@ fn text_pos(doc: &roxmltree::Document<'_>, node: roxmltree::Node<'_, '_>) -> Tex
     }
 }
 
+/// Deeper documents are refused: urdf-rs recurses per level and would overflow the stack
+/// (an abort no `catch_unwind` can stop). Real URDFs nest a handful of levels.
+const MAX_DEPTH: usize = 256;
+
+fn check_depth(doc: &roxmltree::Document<'_>) -> Result<()> {
+    // Document order visits parents first, so each depth is its parent's plus one.
+    let mut depth = vec![0usize; doc.descendants().count() + 1];
+    for node in doc.descendants().filter(|n| n.is_element()) {
+        let d = node.parent().map_or(0, |p| depth[p.id().get_usize()]) + 1;
+        if d > MAX_DEPTH {
+            return Err(KinError::Xml {
+                pos: text_pos(doc, node),
+                message: format!("elements nested deeper than {MAX_DEPTH} levels"),
+            });
+        }
+        depth[node.id().get_usize()] = d;
+    }
+    Ok(())
+}
+
 fn parse_xml(text: &str) -> Result<roxmltree::Document<'_>> {
     let options = roxmltree::ParsingOptions {
         allow_dtd: false,
@@ -202,6 +222,7 @@ pub(crate) fn describe(text: &str) -> Result<Description> {
             ),
         });
     }
+    check_depth(&doc)?;
     let pos = positions(&doc);
     let sensors = parse_sensors(&doc)?;
     let robot = read_with_urdf_rs(text)?;
@@ -218,6 +239,7 @@ pub(crate) fn describe(text: &str) -> Result<Description> {
     }
     let mut joint_names = HashMap::new();
     let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
+    let mut parent_link: Vec<Option<usize>> = vec![None; robot.links.len()];
     let mut child_joints = vec![Vec::new(); robot.links.len()];
     let mut joints = Vec::with_capacity(robot.joints.len());
     let mut warnings = Vec::new();
@@ -252,6 +274,7 @@ pub(crate) fn describe(text: &str) -> Result<Description> {
             });
         }
         parent_joint[child] = Some(j);
+        parent_link[child] = Some(parent);
         child_joints[parent].push(j);
         let (xyz, rpy) = (*joint.origin.xyz, *joint.origin.rpy);
         if xyz.iter().chain(&rpy).any(|v| !v.is_finite()) {
@@ -292,14 +315,21 @@ pub(crate) fn describe(text: &str) -> Result<Description> {
             })
         }
     };
-    // One root and at most one parent per link: any link not reached from the root lies on a cycle.
+    // One root and at most one parent per link: a link not reached from the root lies on a
+    // cycle or hangs below one; walking up its parents from there reaches the cycle.
     let mut reached = vec![false; robot.links.len()];
     let mut stack = vec![root];
     while let Some(l) = stack.pop() {
         reached[l] = true;
         stack.extend(child_joints[l].iter().map(|&j| joints[j].child));
     }
-    if let Some(l) = reached.iter().position(|r| !r) {
+    if let Some(start) = reached.iter().position(|r| !r) {
+        let mut seen = vec![false; robot.links.len()];
+        let mut l = start;
+        while !seen[l] {
+            seen[l] = true;
+            l = parent_link[l].expect("an unreached link is not the root, so it has a parent");
+        }
         let name = robot.links[l].name.clone();
         return Err(KinError::Cycle {
             pos: pos.of("link", &name),
