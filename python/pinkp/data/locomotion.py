@@ -1,0 +1,96 @@
+"""Places the floating base so that the stance foot does not slide.
+
+Given joint trajectories, the pelvis orientation and smooth stance weights ``w_f`` of the feet
+(all with exact time derivatives), the base velocity is chosen so that the stance-weighted
+contact point of the feet is at rest: ``ṗ_B = -Σ_f w_f ṙ_f`` with ``r_f`` the contact point
+relative to the base. Vertically the same weighting holds the contact point on the ground
+(``z = 0``) in closed form; horizontally the velocity is integrated with a fourth-order
+Hermite rule that also uses the (analytic) acceleration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pinkp.kinematics import KinematicModel
+
+FEET = ("LeftFoot", "RightFoot")
+
+
+@dataclass
+class BaseMotion:
+    pose: np.ndarray  # (T, 4, 4)
+    twist: np.ndarray  # (T, 6) MIXED (ṗ_B, ω_B)
+    acceleration: np.ndarray  # (T, 6) (p̈_B, ω̇_B)
+
+
+def vee(m: np.ndarray) -> np.ndarray:
+    """The axial vector of the skew part of ``(..., 3, 3)`` matrices."""
+    return 0.5 * np.stack(
+        [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
+    )
+
+
+def angular_motion(R: np.ndarray, Rd: np.ndarray, Rdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World angular velocity and acceleration from ``R, Ṙ, R̈``: ``[ω]x = Ṙ Rᵀ`` and
+    ``[ω̇]x = skew(R̈ Rᵀ)`` (``Ṙ Ṙᵀ`` is symmetric)."""
+    Rt = np.swapaxes(R, -1, -2)
+    return vee(Rd @ Rt), vee(Rdd @ Rt)
+
+
+def contact_offset(model: KinematicModel) -> np.ndarray:
+    """A point under the mid-foot in the Foot frame: halfway to the ball of the foot, at the
+    height of the ball joint (the sole of the Xsens foot)."""
+    T = model.forward_kinematics(["LeftFoot", "LeftToe"], np.eye(4), np.zeros(model.dofs))
+    toe = np.linalg.solve(T[0], T[1])[:3, 3]
+    return np.array([0.5 * toe[0], 0.0, toe[2]])
+
+
+def point_motion(model, link_names, offset, pose, twist, acc, s, sdot, sddot):
+    """Position, velocity and classical acceleration of a point fixed in each link."""
+    T = model.forward_kinematics(link_names, pose, s)
+    v = model.link_twist(link_names, pose, twist, s, sdot)
+    a = model.classical_acceleration(link_names, pose, twist, acc, s, sdot, sddot)
+    r = T[..., :3, :3] @ offset
+    w, wd = v[..., 3:], a[..., 3:]
+    p = T[..., :3, 3] + r
+    pd = v[..., :3] + np.cross(w, r)
+    pdd = a[..., :3] + np.cross(wd, r) + np.cross(w, np.cross(w, r))
+    return p, pd, pdd
+
+
+def hermite_integral(v: np.ndarray, a: np.ndarray, dt: float) -> np.ndarray:
+    """``∫ v`` from 0 sampled like ``v``, exact for quartic ``p`` (uses ``a = v̇``)."""
+    steps = dt / 2 * (v[1:] + v[:-1]) + dt**2 / 12 * (a[:-1] - a[1:])
+    return np.concatenate([np.zeros((1, *v.shape[1:])), np.cumsum(steps, axis=0)])
+
+
+def place_base(model: KinematicModel, dt: float, s, sdot, sddot, R, Rd, Rdd, weights) -> BaseMotion:
+    """The base trajectory that keeps the stance-weighted foot contact point at rest.
+
+    ``weights`` is ``(w, ẇ, ẅ)``, each ``(T, 2)`` for the left and right foot.
+    """
+    count = len(s)
+    w, wd, wdd = weights
+    omega, omega_dot = angular_motion(R, Rd, Rdd)
+    pose = np.tile(np.eye(4), (count, 1, 1))
+    pose[:, :3, :3] = R
+    twist = np.concatenate([np.zeros((count, 3)), omega], -1)
+    acc = np.concatenate([np.zeros((count, 3)), omega_dot], -1)
+    r, rd, rdd = point_motion(
+        model, list(FEET), contact_offset(model), pose, twist, acc, s, sdot, sddot
+    )
+    w, wd, wdd = w[..., None], wd[..., None], wdd[..., None]
+    p = -(w * r).sum(1)
+    pd = -(wd * r + w * rd).sum(1)
+    pdd = -(wdd * r + 2 * wd * rd + w * rdd).sum(1)
+    # Horizontally, pin the velocity only (the position is its integral); vertically the
+    # closed form above holds the contact point at z = 0.
+    v_xy = -(w * rd).sum(1)[:, :2]
+    a_xy = -(wd * rd + w * rdd).sum(1)[:, :2]
+    p[:, :2] = hermite_integral(v_xy, a_xy, dt)
+    pd[:, :2], pdd[:, :2] = v_xy, a_xy
+    pose[:, :3, 3] = p
+    return BaseMotion(pose, np.concatenate([pd, omega], -1), np.concatenate([pdd, omega_dot], -1))

@@ -1,0 +1,331 @@
+"""The synthetic dataset: ``python -m pinkp.data.synth [--out DIR] [--subjects N]
+[--minutes-per-task X] [--seed S] [--clean]``.
+
+Subjects of varied height, mass and gait perform the seven tasks of the paper; each sequence is
+one parquet file (DESIGN.md §4) with joint states, base motion, the 17 simulated IMUs and the
+poses and twists of the links the losses and checks use. Every subject's URDF is written into
+the dataset folder and named in ``manifest.json``. The same seed gives byte-identical files.
+
+With no flags it writes the default dataset (4 training subjects x 7 tasks x 2 min = 56 min,
+plus 1 validation and 2 test subjects x 7 tasks x 1 min) into :func:`default_dataset_dir`,
+where the trainer looks for it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pinkp.data import schema
+from pinkp.data.imu import ImuNoise, imu_links, simulate
+from pinkp.data.locomotion import place_base
+from pinkp.data.motion import DEG, PROFILES, TASKS, GaitStyle, MotionModel, Schedule
+from pinkp.data.smooth import time_derivatives
+from pinkp.errors import InputError
+from pinkp.humanmodel import human_urdf
+from pinkp.kinematics import KinematicModel
+
+FPS = 60
+#: The default noise model of generated datasets.
+DEFAULT_NOISE = ImuNoise()
+GENERATOR = "pinkp.data.synth"
+#: Links whose poses and twists are stored: the 5 IMU links, plus feet and hands for checks.
+STORED_LINKS = (
+    "Pelvis",
+    "LeftForeArm",
+    "RightForeArm",
+    "LeftLowerLeg",
+    "RightLowerLeg",
+    "LeftFoot",
+    "RightFoot",
+    "LeftHand",
+    "RightHand",
+)
+
+
+def default_dataset_dir() -> Path:
+    """``$PINKP_DATA`` if set, else ``~/.cache/pinkp/datasets/default``."""
+    root = os.environ.get("PINKP_DATA")
+    return Path(root) if root else Path.home() / ".cache" / "pinkp" / "datasets" / "default"
+
+
+@dataclass(frozen=True)
+class Subject:
+    name: str
+    split: str  # train | val | test
+    height: float
+    mass: float
+    style: GaitStyle
+    minutes_per_task: float
+
+
+def make_subjects(
+    rng: np.random.Generator, counts: dict[str, int], minutes: dict[str, float]
+) -> list[Subject]:
+    """Adults of varied build (height N(1.74, 0.08) m, BMI N(23.5, 2.5)) and gait style."""
+    subjects = []
+    for split in ("train", "val", "test"):
+        for _ in range(counts[split]):
+            height = float(np.clip(rng.normal(1.74, 0.08), 1.55, 1.98))
+            bmi = float(np.clip(rng.normal(23.5, 2.5), 18.5, 32))
+            subjects.append(
+                Subject(
+                    name=f"S{len(subjects) + 1:02d}",
+                    split=split,
+                    height=round(height, 3),
+                    mass=round(bmi * height**2, 2),
+                    style=GaitStyle.random(rng),
+                    minutes_per_task=minutes[split],
+                )
+            )
+    return subjects
+
+
+def clap_azimuth(
+    model: KinematicModel, elevation: float = 80 * DEG, elbow: float = 25 * DEG
+) -> float:
+    """The shoulder azimuth at which the palms meet (hand centres 3 cm apart across the
+    midline), by bisection on the signed lateral gap."""
+    index = {n: i for i, n in enumerate(model.joint_names)}
+    hands = (
+        ["RightHandCOM", "LeftHandCOM"]
+        if "RightHandCOM" in model.link_names
+        else ["RightHand", "LeftHand"]
+    )
+
+    def gap(azimuth: float) -> float:
+        s = np.zeros(model.dofs)
+        for side, mirror in (("Right", 1.0), ("Left", -1.0)):
+            s[index[f"j{side}Shoulder_rotx"]] = mirror * 90 * DEG
+            s[index[f"j{side}Shoulder_roty"]] = azimuth
+            s[index[f"j{side}Shoulder_rotz"]] = mirror * elevation
+            s[index[f"j{side}Elbow_rotz"]] = mirror * elbow
+        T = model.forward_kinematics(hands, np.eye(4), s)
+        return float(T[1, 1, 3] - T[0, 1, 3]) - 0.03  # left minus right hand, along y
+
+    lo, hi = 0.0, 1.4
+    if gap(lo) < 0 or gap(hi) > 0:
+        raise InputError(f"the hands of {model.name} cannot meet in the clapping posture")
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if gap(mid) > 0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def synthesize(
+    model: KinematicModel,
+    task: str,
+    style: GaitStyle,
+    minutes: float,
+    rng: np.random.Generator,
+    noise: ImuNoise | None,
+    clap: float,
+) -> dict[str, np.ndarray]:
+    """The columns of one sequence (DESIGN §4)."""
+    count = round(minutes * 60 * FPS)
+    dt = 1.0 / FPS
+    t = torch.arange(count, dtype=torch.float64) * dt
+    schedule = Schedule.random(rng, count * dt, PROFILES[task].speed)
+    motion = MotionModel(model.joint_names, task, style, schedule, clap_azimuth=clap)
+    (s, R, wl, wr), (sd, Rd, wld, wrd), (sdd, Rdd, wldd, wrdd) = time_derivatives(
+        motion.trajectories, t
+    )
+    s, sd, sdd = (x.numpy() for x in (s, sd, sdd))
+    weights = tuple(torch.stack(pair, -1).numpy() for pair in ((wl, wr), (wld, wrd), (wldd, wrdd)))
+    base = place_base(model, dt, s, sd, sdd, R.numpy(), Rd.numpy(), Rdd.numpy(), weights)
+
+    columns: dict[str, np.ndarray] = {"t": t.numpy()}
+    columns |= schema.block(schema.joint_columns(model.joint_names, "s"), s)
+    columns |= schema.block(schema.joint_columns(model.joint_names, "sdot"), sd)
+    names = schema.base_columns()
+    columns |= schema.block(names["p"], base.pose[:, :3, 3])
+    columns |= schema.block(names["R"], base.pose[:, :3, :3])
+    columns |= schema.block(names["v"], base.twist[:, :3])
+    columns |= schema.block(names["w"], base.twist[:, 3:])
+    for link, clean in simulate(model, imu_links(model), base, s, sd, sdd).items():
+        signals = noise.apply(rng, clean, dt) if noise else clean
+        names = schema.imu_columns(link)
+        for key in ("acc", "R", "gyro", "p"):
+            columns |= schema.block(names[key], getattr(signals, key))
+    links = list(STORED_LINKS)
+    T = model.forward_kinematics(links, base.pose, s)
+    v = model.link_twist(links, base.pose, base.twist, s, sd)
+    for i, link in enumerate(links):
+        names = schema.link_columns(link)
+        columns |= schema.block(names["p"], T[:, i, :3, 3])
+        columns |= schema.block(names["R"], T[:, i, :3, :3])
+        columns |= schema.block(names["v"], v[:, i, :3])
+        columns |= schema.block(names["w"], v[:, i, 3:])
+    return columns
+
+
+def generate(
+    out: Path,
+    train_subjects: int = 4,
+    minutes_per_task: float = 2.0,
+    seed: int = 0,
+    noise: ImuNoise | None = DEFAULT_NOISE,
+    val_subjects: int = 1,
+    test_subjects: int = 2,
+    eval_minutes_per_task: float = 1.0,
+    tasks: tuple[str, ...] = TASKS,
+    progress: bool = True,
+) -> Path:
+    """Writes a dataset folder and returns it. The folder is rebuilt from scratch."""
+    if train_subjects < 1 or minutes_per_task <= 0 or eval_minutes_per_task <= 0:
+        raise InputError("need at least one training subject and a positive duration")
+    unknown = [t for t in tasks if t not in PROFILES]
+    if unknown:
+        raise InputError(f"unknown tasks {unknown}; tasks: {', '.join(TASKS)}")
+    out = Path(out)
+    staging = out.with_name(out.name + ".partial")
+    shutil.rmtree(staging, ignore_errors=True)
+    (staging / "urdf").mkdir(parents=True)
+    rng = np.random.default_rng(seed)
+    counts = {"train": train_subjects, "val": val_subjects, "test": test_subjects}
+    minutes = {
+        "train": minutes_per_task,
+        "val": eval_minutes_per_task,
+        "test": eval_minutes_per_task,
+    }
+    subjects = make_subjects(rng, counts, minutes)
+    manifest = {
+        "pinkp.schema_version": schema.SCHEMA_VERSION,
+        "generator": GENERATOR,
+        "seed": seed,
+        "fps": FPS,
+        "noise": noise.as_dict() if noise else None,
+        "tasks": list(tasks),
+        "links": list(STORED_LINKS),
+        "subjects": [],
+        "sequences": [],
+    }
+    jobs = [
+        (i, subject, j, task) for i, subject in enumerate(subjects) for j, task in enumerate(tasks)
+    ]
+    bar = tqdm(total=len(jobs), desc="synthesising", unit="seq", disable=not progress)
+    models = {}
+    for i, subject, j, task in jobs:
+        if subject.name not in models:
+            text = human_urdf(subject.height, subject.mass, dofs=66, name=f"pinkp_{subject.name}")
+            urdf_path = staging / "urdf" / f"{subject.name}.urdf"
+            urdf_path.write_text(text)
+            model = KinematicModel.from_urdf_string(text)
+            models[subject.name] = (
+                model,
+                hashlib.sha256(text.encode()).hexdigest(),
+                clap_azimuth(model),
+            )
+            record = asdict(subject) | {
+                "urdf": f"urdf/{subject.name}.urdf",
+                "urdf_sha256": models[subject.name][1],
+            }
+            manifest["subjects"].append(record)
+        model, sha, clap = models[subject.name]
+        # One stream per (seed, subject, task): a sequence does not depend on the others.
+        seq_rng = np.random.default_rng([seed, i, j])
+        columns = synthesize(
+            model, task, subject.style, subject.minutes_per_task, seq_rng, noise, clap
+        )
+        name = f"{subject.name}_{task}.parquet"
+        metadata = {
+            "pinkp.schema_version": schema.SCHEMA_VERSION,
+            "task": task,
+            "subject": subject.name,
+            "fps": str(FPS),
+            "urdf_sha256": sha,
+            "generator": GENERATOR,
+            "seed": str(seed),
+            "noise": "clean" if noise is None else "imu-noise-v1",
+        }
+        schema.write_sequence(staging / name, columns, metadata)
+        frames = len(columns["t"])
+        manifest["sequences"].append(
+            {
+                "file": name,
+                "subject": subject.name,
+                "task": task,
+                "split": subject.split,
+                "frames": frames,
+            }
+        )
+        bar.set_postfix(subject=subject.name, task=task[:18])
+        bar.update()
+    bar.close()
+    schema.write_manifest(staging, manifest)
+    shutil.rmtree(out, ignore_errors=True)
+    staging.replace(out)
+    return out
+
+
+def ensure_default_dataset(progress: bool = True) -> Path:
+    """The default dataset folder, generated first if it is missing."""
+    folder = default_dataset_dir()
+    if not (folder / schema.MANIFEST).is_file():
+        print(f"generating the default dataset into {folder} ...", file=sys.stderr)
+        generate(folder, progress=progress)
+    return folder
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m pinkp.data.synth",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="dataset folder (default: the cache folder)"
+    )
+    parser.add_argument("--subjects", type=int, default=4, help="training subjects (default 4)")
+    parser.add_argument(
+        "--minutes-per-task", type=float, default=2.0, help="per training subject and task"
+    )
+    parser.add_argument(
+        "--eval-subjects", type=int, nargs=2, default=(1, 2), metavar=("VAL", "TEST")
+    )
+    parser.add_argument("--eval-minutes-per-task", type=float, default=1.0)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--clean", action="store_true", help="noise-free IMU signals")
+    parser.add_argument(
+        "--misalignment-deg", type=float, default=0.0, help="random IMU mounting error"
+    )
+    args = parser.parse_args(argv)
+    noise = None if args.clean else ImuNoise(misalignment=math.radians(args.misalignment_deg))
+    out = args.out or default_dataset_dir()
+    t0 = time.perf_counter()
+    try:
+        generate(
+            out,
+            train_subjects=args.subjects,
+            minutes_per_task=args.minutes_per_task,
+            seed=args.seed,
+            noise=noise,
+            val_subjects=args.eval_subjects[0],
+            test_subjects=args.eval_subjects[1],
+            eval_minutes_per_task=args.eval_minutes_per_task,
+        )
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    manifest = schema.read_manifest(out)
+    frames = sum(r["frames"] for r in manifest["sequences"])
+    seconds = time.perf_counter() - t0
+    print(
+        f"wrote {len(manifest['sequences'])} sequences, {frames} frames to {out} in {seconds:.1f} s"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
