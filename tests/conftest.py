@@ -114,3 +114,22 @@ class PinocchioMirror:
 @pytest.fixture(scope="session")
 def urdf_66_text() -> str:
     return URDF_66.read_text()
+
+
+@pytest.fixture(scope="session")
+def clean_dataset(tmp_path_factory):
+    """A small noise-free synthetic dataset: 1 training subject x 7 tasks x 45 s, plus one
+    validation and one test subject x 12 s per task."""
+    from pinkp.data.synth import generate
+
+    return generate(
+        tmp_path_factory.mktemp("clean") / "ds",
+        train_subjects=1,
+        minutes_per_task=0.75,
+        seed=3,
+        noise=None,
+        val_subjects=1,
+        test_subjects=1,
+        eval_minutes_per_task=0.2,
+        progress=False,
+    )

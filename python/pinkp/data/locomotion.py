@@ -41,19 +41,26 @@ def angular_motion(R: np.ndarray, Rd: np.ndarray, Rdd: np.ndarray) -> tuple[np.n
 
 
 def contact_offset(model: KinematicModel) -> np.ndarray:
-    """A point under the mid-foot in the Foot frame: halfway to the ball of the foot, at the
-    height of the ball joint (the sole of the Xsens foot)."""
+    """The point of the foot held on the ground in stance, in the Foot frame: under the
+    mid-foot, halfway from the ankle to the ball joint, at the height of the ball joint (the
+    Xsens ball joint, the Toe origin, lies on the sole)."""
     T = model.forward_kinematics(["LeftFoot", "LeftToe"], np.eye(4), np.zeros(model.dofs))
-    toe = np.linalg.solve(T[0], T[1])[:3, 3]
-    return np.array([0.5 * toe[0], 0.0, toe[2]])
+    ball = np.linalg.solve(T[0], T[1])[:3, 3]
+    return np.array([0.5 * ball[0], 0.0, ball[2]])
 
 
-def point_motion(model, link_names, offset, pose, twist, acc, s, sdot, sddot):
-    """Position, velocity and classical acceleration of a point fixed in each link."""
-    T = model.forward_kinematics(link_names, pose, s)
-    v = model.link_twist(link_names, pose, twist, s, sdot)
-    a = model.classical_acceleration(link_names, pose, twist, acc, s, sdot, sddot)
-    r = T[..., :3, :3] @ offset
+def link_motion(model, links, pose, twist, acc, s, sdot, sddot):
+    """Pose ``(T, L, 4, 4)``, twist and classical acceleration ``(T, L, 6)`` of links."""
+    T = model.forward_kinematics(links, pose, s)
+    v = model.link_twist(links, pose, twist, s, sdot)
+    a = model.classical_acceleration(links, pose, twist, acc, s, sdot, sddot)
+    return T, v, a
+
+
+def point_motion(T, v, a, offset):
+    """Position, velocity and classical acceleration of the point at ``offset`` (link
+    coordinates) of links with poses ``T``, twists ``v`` and accelerations ``a``."""
+    r = np.einsum("...ij,j->...i", T[..., :3, :3], offset)
     w, wd = v[..., 3:], a[..., 3:]
     p = T[..., :3, 3] + r
     pd = v[..., :3] + np.cross(w, r)
@@ -73,21 +80,20 @@ def place_base(model: KinematicModel, dt: float, s, sdot, sddot, R, Rd, Rdd, wei
     ``weights`` is ``(w, ẇ, ẅ)``, each ``(T, 2)`` for the left and right foot.
     """
     count = len(s)
-    w, wd, wdd = weights
+    w, wd, wdd = (x[..., None] for x in weights)
     omega, omega_dot = angular_motion(R, Rd, Rdd)
     pose = np.tile(np.eye(4), (count, 1, 1))
     pose[:, :3, :3] = R
     twist = np.concatenate([np.zeros((count, 3)), omega], -1)
     acc = np.concatenate([np.zeros((count, 3)), omega_dot], -1)
-    r, rd, rdd = point_motion(
-        model, list(FEET), contact_offset(model), pose, twist, acc, s, sdot, sddot
-    )
-    w, wd, wdd = w[..., None], wd[..., None], wdd[..., None]
+    feet = link_motion(model, list(FEET), pose, twist, acc, s, sdot, sddot)
+    # The contact points relative to the base origin (the base is at the origin here).
+    r, rd, rdd = point_motion(*feet, contact_offset(model))
     p = -(w * r).sum(1)
     pd = -(wd * r + w * rd).sum(1)
     pdd = -(wdd * r + 2 * wd * rd + w * rdd).sum(1)
     # Horizontally, pin the velocity only (the position is its integral); vertically the
-    # closed form above holds the contact point at z = 0.
+    # closed form above holds the contact point on the ground, z = 0.
     v_xy = -(w * rd).sum(1)[:, :2]
     a_xy = -(wd * rd + w * rdd).sum(1)[:, :2]
     p[:, :2] = hermite_integral(v_xy, a_xy, dt)

@@ -30,6 +30,14 @@ import torch
 from pinkp.data.smooth import TAU, bump, ramps, rot_x, rot_y, rot_z, smoothstep
 
 DEG = math.pi / 180
+#: Gait-cycle phase of peak hip flexion (terminal swing).
+HIP_PEAK, HIP_AMPLITUDE = 0.95, 21.0
+KNEE_SWING = (0.75, 5.0)
+#: Stance-weight hand-over between the feet, (centre, sharpness, power) of
+#: :func:`_stance_weights`, for walking and for side stepping. Chosen (by measuring foot skate
+#: and 60 Hz signal consistency on generated data) so the weight passes to the leading foot
+#: when the two feet move alike, and gradually enough for the base acceleration.
+STANCE_WALKING, STANCE_SIDE = (0.4, 2.0, 2), (0.3, 2.0, 2)
 
 LOCOMOTION_TASKS = (
     "forward_walking_normal",
@@ -77,7 +85,7 @@ class TaskProfile:
 
 PROFILES = {
     "forward_walking_normal": TaskProfile(1.0, 1.0, "forward"),
-    "forward_walking_fast": TaskProfile(1.15, 1.2, "forward"),
+    "forward_walking_fast": TaskProfile(1.1, 1.15, "forward"),
     "backward_walking": TaskProfile(0.8, 0.85, "backward"),
     "side_stepping": TaskProfile(1.0, 0.75, "side"),
     "forward_walking_lifting_arms": TaskProfile(1.0, 1.0, "forward", "lifting"),
@@ -155,9 +163,9 @@ def _side_envelope(t: torch.Tensor, schedule: Schedule) -> torch.Tensor:
 class MotionModel:
     """Joint angles and pelvis orientation of one subject performing one task.
 
-    Call :meth:`trajectories` with times ``(T,)``; it returns ``(s, R_B, w_left, w_right)``:
-    joint positions in ``joint_names`` order, the pelvis rotation, and the stance weights of
-    the two feet (which sum to one). All are smooth torch functions of time.
+    Call :meth:`trajectories` with times ``(T,)``; it returns ``(s, R_B, weights)``: joint
+    positions in ``joint_names`` order, the pelvis rotation, and the stance weights of the
+    left and right foot ``(T, 2)``, which sum to one. All are smooth torch functions of time.
     """
 
     def __init__(
@@ -199,8 +207,8 @@ class MotionModel:
             if name in self.index:
                 columns[self.index[name]] = value
         s = torch.stack(columns, -1)
-        w_left, w_right = _stance_weights(phase, self.profile.direction == "side")
-        return s, self._pelvis(t, phase, amp, e_integral), w_left, w_right
+        weights = _stance_weights(phase, self.profile.direction == "side")
+        return s, self._pelvis(t, phase, amp, e_integral), weights
 
     # -- legs -------------------------------------------------------------------------------
 
@@ -212,8 +220,8 @@ class MotionModel:
         ):
             p = phase + offset
             a = amp * gain * style.step_scale
-            hip_flexion = 10 + 21 * torch.cos(TAU * (p - 0.95))
-            knee_flexion = 4 + 13 * bump(p, 0.13, 10) + 56 * bump(p, 0.72, 4)
+            hip_flexion = 10 + HIP_AMPLITUDE * torch.cos(TAU * (p - HIP_PEAK))
+            knee_flexion = 4 + 13 * bump(p, 0.13, 10) + 56 * bump(p, KNEE_SWING[0], KNEE_SWING[1])
             dorsiflexion = -5 * bump(p, 0.05, 10) + 10 * bump(p, 0.42, 6) - 20 * bump(p, 0.63, 12)
             abduction = -4 * torch.cos(TAU * (p - 0.2))
             rotation = 4 * torch.cos(TAU * (p - 0.1))
@@ -223,7 +231,7 @@ class MotionModel:
             joints[f"j{side}Ankle_roty"] = -amp * dorsiflexion * DEG
             joints[f"j{side}Hip_rotx"] = mirror * amp * abduction * DEG
             joints[f"j{side}Hip_rotz"] = mirror * amp * rotation * DEG
-            joints[f"j{side}BallFoot_roty"] = -amp * 15 * bump(p, 0.6, 10) * DEG
+            joints[f"j{side}BallFoot_roty"] = -amp * 8 * bump(p, 0.6, 6) * DEG
             joints[f"j{side}Knee_rotz"] = mirror * amp * 3 * bump(p, 0.72, 4) * DEG
             joints[f"j{side}Ankle_rotx"] = mirror * amp * 3 * torch.cos(TAU * (p - 0.3)) * DEG
 
@@ -235,7 +243,7 @@ class MotionModel:
             # Lateral foot displacement relative to the pelvis, the same world direction for
             # both legs: out in swing (0.6 -> 1.0), back in during stance.
             lateral = 0.5 - 0.5 * torch.cos(TAU * (p - 0.8) / 2) ** 2
-            leading = torch.where(direction * mirror > 0, 1.0, 0.0).to(p.dtype)
+            leading = 0.5 + 0.5 * direction * mirror  # 1 for the leg stepping out
             width = 9 + 3 * leading
             joints[f"j{side}Hip_rotx"] = direction * amp * (width * lateral - 6) * DEG
             lift = bump(p, 0.8, 6)
@@ -312,11 +320,10 @@ class MotionModel:
         return rot_z(yaw) @ rot_y(tilt) @ rot_x(obliquity)
 
 
-def _stance_weights(phase: torch.Tensor, side_stepping: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """Smooth stance weights of the left and right foot (left heel strike at phase 0, stance
-    until 0.6; the right foot half a cycle later). They sum to one."""
-    centre = 0.35 if side_stepping else 0.3
-    left = bump(phase, centre, 3.0) ** 4
-    right = bump(phase + 0.5, centre, 3.0) ** 4
-    total = left + right
-    return left / total, right / total
+def _stance_weights(phase: torch.Tensor, side_stepping: bool) -> torch.Tensor:
+    """Smooth stance weights ``(T, 2)`` of the left and right foot (left heel strike at phase
+    0, the right foot half a cycle later); they sum to one."""
+    centre, sharpness, power = STANCE_SIDE if side_stepping else STANCE_WALKING
+    left = bump(phase, centre, sharpness) ** power
+    right = bump(phase + 0.5, centre, sharpness) ** power
+    return torch.stack([left, right], -1) / (left + right)[..., None]

@@ -138,12 +138,11 @@ def synthesize(
     t = torch.arange(count, dtype=torch.float64) * dt
     schedule = Schedule.random(rng, count * dt, PROFILES[task].speed)
     motion = MotionModel(model.joint_names, task, style, schedule, clap_azimuth=clap)
-    (s, R, wl, wr), (sd, Rd, wld, wrd), (sdd, Rdd, wldd, wrdd) = time_derivatives(
-        motion.trajectories, t
+    values, rates, accels = time_derivatives(motion.trajectories, t)
+    (s, R, w), (sd, Rd, wd), (sdd, Rdd, wdd) = (
+        tuple(x.numpy() for x in triple) for triple in (values, rates, accels)
     )
-    s, sd, sdd = (x.numpy() for x in (s, sd, sdd))
-    weights = tuple(torch.stack(pair, -1).numpy() for pair in ((wl, wr), (wld, wrd), (wldd, wrdd)))
-    base = place_base(model, dt, s, sd, sdd, R.numpy(), Rd.numpy(), Rdd.numpy(), weights)
+    base = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd))
 
     columns: dict[str, np.ndarray] = {"t": t.numpy()}
     columns |= schema.block(schema.joint_columns(model.joint_names, "s"), s)

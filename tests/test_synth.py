@@ -1,0 +1,272 @@
+"""The synthetic dataset: signal consistency against finite differences, plausibility of the
+motion (joint limits, gait shape, foot skate, arm tasks), schema, determinism."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import polars as pl
+from pinkp.data import schema
+from pinkp.data.imu import ImuNoise
+from pinkp.data.locomotion import contact_offset
+from pinkp.data.motion import ARM_TASKS, LOCOMOTION_TASKS, TASKS
+from pinkp.data.synth import FPS, STORED_LINKS, generate
+from pinkp.kinematics import KinematicModel
+
+DT = 1.0 / FPS
+
+
+def _sequences(folder, split="train"):
+    manifest = schema.read_manifest(folder)
+    for record in schema.sequences(manifest, split):
+        yield record, pl.read_parquet(folder / record["file"])
+
+
+def _model(folder, subject) -> KinematicModel:
+    manifest = schema.read_manifest(folder)
+    record = next(s for s in manifest["subjects"] if s["name"] == subject)
+    return KinematicModel.from_urdf(folder / record["urdf"])
+
+
+def _relative_rms(estimate, truth):
+    return np.sqrt(np.mean((estimate - truth) ** 2)) / np.sqrt(np.mean(truth**2))
+
+
+class _Pooled:
+    """Relative RMS pooled over many signals: sqrt(Σ error² / Σ truth²)."""
+
+    def __init__(self):
+        self.error = self.truth = 0.0
+
+    def add(self, estimate, truth):
+        self.error += float(np.sum((estimate - truth) ** 2))
+        self.truth += float(np.sum(truth**2))
+
+    @property
+    def value(self) -> float:
+        return np.sqrt(self.error / self.truth)
+
+
+def test_velocities_are_derivatives_of_positions(clean_dataset):
+    pooled = _Pooled()
+    for _, frame in _sequences(clean_dataset):
+        s = frame.select(pl.selectors.starts_with("s/")).to_numpy()
+        sdot = frame.select(pl.selectors.starts_with("sdot/")).to_numpy()
+        pooled.add((s[2:] - s[:-2]) / (2 * DT), sdot[1:-1])
+    assert pooled.value < 0.03, pooled.value
+
+
+def test_imu_signals_are_consistent_with_the_sensor_trajectory(clean_dataset):
+    manifest = schema.read_manifest(clean_dataset)
+    gyro_err, acc_err, worst = _Pooled(), _Pooled(), {}
+    for record, frame in _sequences(clean_dataset):
+        imus = [
+            s.link
+            for s in _model(clean_dataset, record["subject"]).sensors
+            if s.type == "gyroscope"
+        ]
+        assert len(imus) == 17
+        for link in imus:
+            names = schema.imu_columns(link)
+            R = schema.read_block(frame, names["R"], (3, 3))
+            gyro = schema.read_block(frame, names["gyro"])
+            p = schema.read_block(frame, names["p"])
+            acc = schema.read_block(frame, names["acc"])
+            # R^T Ṙ = [ω]x in the sensor frame.
+            Rdot = (R[2:] - R[:-2]) / (2 * DT)
+            W = np.swapaxes(R[1:-1], 1, 2) @ Rdot
+            omega = 0.5 * np.stack(
+                [W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0], W[:, 1, 0] - W[:, 0, 1]], 1
+            )
+            gyro_err.add(omega, gyro[1:-1])
+            second = (p[2:] - 2 * p[1:-1] + p[:-2]) / DT**2
+            acc_err.add(second, acc[1:-1])
+            worst[(record["task"], link)] = _relative_rms(second, acc[1:-1])
+    assert manifest["noise"] is None
+    assert gyro_err.value < 0.03, gyro_err.value
+    # Pooled over the dataset as the bar says; no single signal is far off either.
+    assert acc_err.value < 0.05, acc_err.value
+    assert max(worst.values()) < 0.08, max(worst.items(), key=lambda kv: kv[1])
+
+
+def test_schema_metadata_and_tasks(clean_dataset):
+    manifest = schema.read_manifest(clean_dataset)
+    assert sorted({r["task"] for r in manifest["sequences"]}) == sorted(TASKS)
+    assert len(TASKS) == 7 and set(LOCOMOTION_TASKS) | set(ARM_TASKS) == set(TASKS)
+    splits = {
+        split: {r["subject"] for r in schema.sequences(manifest, split)}
+        for split in ("train", "val", "test")
+    }
+    assert all(splits.values())
+    assert not (
+        splits["train"] & splits["val"]
+        or splits["train"] & splits["test"]
+        or splits["val"] & splits["test"]
+    )
+    record = manifest["sequences"][0]
+    path = clean_dataset / record["file"]
+    meta = schema.read_metadata(path)
+    for key in (*schema.METADATA_KEYS, "seed"):
+        assert key in meta
+    subject = next(s for s in manifest["subjects"] if s["name"] == record["subject"])
+    assert meta["urdf_sha256"] == subject["urdf_sha256"]
+    assert meta["fps"] == "60" and meta["task"] == record["task"]
+    frame = pl.read_parquet(path)
+    model = _model(clean_dataset, record["subject"])
+    expected = ["t"]
+    expected += schema.joint_columns(model.joint_names, "s") + schema.joint_columns(
+        model.joint_names, "sdot"
+    )
+    expected += [c for group in schema.base_columns().values() for c in group]
+    for sensor in model.sensors:
+        if sensor.type == "accelerometer":
+            expected += [c for group in schema.imu_columns(sensor.link).values() for c in group]
+    for link in STORED_LINKS:
+        expected += [c for group in schema.link_columns(link).values() for c in group]
+    assert frame.columns == expected
+    assert all(dtype == pl.Float64 for dtype in frame.dtypes)
+    assert len(frame) == record["frames"]
+    np.testing.assert_allclose(np.diff(frame["t"].to_numpy()), DT)
+
+
+def _limits(urdf_path):
+    limits = {}
+    for joint in ET.parse(urdf_path).getroot().iter("joint"):
+        limit = joint.find("limit")
+        if joint.get("type") == "revolute" and limit is not None:
+            limits[joint.get("name")] = (float(limit.get("lower")), float(limit.get("upper")))
+    return limits
+
+
+def test_joint_angles_stay_within_the_models_anatomical_limits(clean_dataset):
+    manifest = schema.read_manifest(clean_dataset)
+    for record, frame in _sequences(clean_dataset):
+        subject = next(s for s in manifest["subjects"] if s["name"] == record["subject"])
+        for joint, (lo, hi) in _limits(clean_dataset / subject["urdf"]).items():
+            s = frame[f"s/{joint}"].to_numpy()
+            assert lo - 1e-9 <= s.min() and s.max() <= hi + 1e-9, (
+                record["task"],
+                joint,
+                s.min(),
+                s.max(),
+            )
+
+
+def _walking(frame, fraction=0.5):
+    speed = np.linalg.norm(schema.read_block(frame, schema.vector_columns("base/v"))[:, :2], axis=1)
+    return speed > fraction * np.percentile(speed, 95), speed
+
+
+def test_gait_shape_and_speed(clean_dataset):
+    for record, frame in _sequences(clean_dataset):
+        walking, speed = _walking(frame)
+        if record["task"] == "forward_walking_normal":
+            knee = np.degrees(frame["s/jLeftKnee_roty"].to_numpy())[walking]
+            assert 50 < np.percentile(knee, 99.5) < 75
+            assert 0.9 < np.median(speed[walking]) < 1.7
+        # Stops and starts: standing for at least a second, and walking, in every sequence.
+        standing = speed < 0.05
+        runs = np.diff(np.flatnonzero(np.diff(np.r_[0, standing.astype(int), 0])))[::2]
+        assert runs.max() >= FPS and walking.mean() > 0.2, record["task"]
+
+
+def test_heading_keeps_changing(clean_dataset):
+    for _, frame in _sequences(clean_dataset):
+        R = schema.read_block(frame, schema.rotation_columns("base/R"), (3, 3))
+        yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+        assert np.ptp(yaw) > np.radians(45)
+
+
+def test_stance_foot_does_not_slide(clean_dataset):
+    """Mean horizontal speed of the stance foot's sole point over all walking frames of the
+    locomotion tasks (the bar: < 5 cm/s); the stance foot is the lower one, where the other is
+    clearly (1 cm) off the ground. The swing foot does not go through the floor."""
+    slides, per_task = [], {}
+    for record, frame in _sequences(clean_dataset):
+        if record["task"] not in LOCOMOTION_TASKS:
+            continue
+        offset = contact_offset(_model(clean_dataset, record["subject"]))
+        walking, _ = _walking(frame)
+        heights, speeds = [], []
+        for foot in ("LeftFoot", "RightFoot"):
+            names = schema.link_columns(foot)
+            p = schema.read_block(frame, names["p"])
+            R = schema.read_block(frame, names["R"], (3, 3))
+            v = schema.read_block(frame, names["v"])
+            w = schema.read_block(frame, names["w"])
+            r = R @ offset
+            heights.append(p[:, 2] + r[:, 2])
+            speeds.append(np.linalg.norm((v + np.cross(w, r))[:, :2], axis=1))
+        heights = np.stack(heights)
+        stance = np.argmin(heights, axis=0)
+        single = np.abs(heights[0] - heights[1]) > 0.01
+        slide = np.stack(speeds)[stance, np.arange(len(stance))][walking & single]
+        slides.append(slide)
+        per_task[record["task"]] = slide.mean()
+        assert heights.min() > -0.02, record["task"]
+    assert np.concatenate(slides).mean() < 0.05, per_task
+    assert max(per_task.values()) < 0.08, per_task
+
+
+def test_arm_tasks_look_like_the_activity(clean_dataset):
+    for record, frame in _sequences(clean_dataset):
+        if record["task"] not in ARM_TASKS:
+            continue
+        model = _model(clean_dataset, record["subject"])
+        s = frame.select(schema.joint_columns(model.joint_names, "s")).to_numpy()
+        H = np.tile(np.eye(4), (len(frame), 1, 1))
+        H[:, :3, 3] = schema.read_block(frame, schema.vector_columns("base/p"))
+        H[:, :3, :3] = schema.read_block(frame, schema.rotation_columns("base/R"), (3, 3))
+        T = model.forward_kinematics(["RightHandCOM", "LeftHandCOM", "Head"], H, s)
+        right, left, head = T[:, 0, 2, 3], T[:, 1, 2, 3], T[:, 2, 2, 3]
+        if record["task"] == "forward_walking_clapping_hands":
+            gap = np.linalg.norm(T[:, 0, :3, 3] - T[:, 1, :3, 3], axis=1)
+            assert gap.min() < 0.05 and np.ptp(gap) > 0.2
+        elif record["task"] == "forward_walking_lifting_arms":
+            assert (right - head).max() > 0.1 and (left - head).max() > 0.1
+        else:  # waving: the right hand up, the left one down
+            assert (right - head).max() > 0.1 and (left - head).max() < -0.2
+
+
+def test_motion_is_c2_smooth(clean_dataset):
+    """No jumps in acceleration, through starts, stops and task transitions. A jump J in s̈
+    makes the second difference of ṡ over step h read J / h: twice what it reads over 2h,
+    while for a C2 signal both estimate the same (bounded) jerk."""
+    for record, frame in _sequences(clean_dataset):
+        sdot = frame.select(pl.selectors.starts_with("sdot/")).to_numpy()
+        fine = np.abs(sdot[2:] - 2 * sdot[1:-1] + sdot[:-2]).max(0) / DT**2
+        coarse = np.abs(sdot[4:] - 2 * sdot[2:-2] + sdot[:-4]).max(0) / (2 * DT) ** 2
+        assert np.all(fine <= 1.25 * coarse + 1e-6), (
+            record["task"],
+            (fine / (coarse + 1e-9)).max(),
+        )
+
+
+def test_same_seed_same_bytes_and_noise_model(tmp_path):
+    kwargs = dict(
+        train_subjects=1,
+        minutes_per_task=0.1,
+        val_subjects=0,
+        test_subjects=0,
+        tasks=("forward_walking_normal", "side_stepping"),
+        progress=False,
+    )
+    a = generate(tmp_path / "a", seed=7, **kwargs)
+    b = generate(tmp_path / "b", seed=7, **kwargs)
+    c = generate(tmp_path / "c", seed=7, noise=None, **kwargs)
+    for record in schema.read_manifest(a)["sequences"]:
+        name = record["file"]
+        assert (a / name).read_bytes() == (b / name).read_bytes()
+        noisy, clean = pl.read_parquet(a / name), pl.read_parquet(c / name)
+        joints = [col for col in clean.columns if col.startswith(("s/", "base/", "link/"))]
+        assert noisy.select(joints).equals(clean.select(joints))  # noise touches the IMUs only
+        names = schema.imu_columns("LeftLowerLeg")
+        d_acc = schema.read_block(noisy, names["acc"]) - schema.read_block(clean, names["acc"])
+        d_gyro = schema.read_block(noisy, names["gyro"]) - schema.read_block(clean, names["gyro"])
+        noise = ImuNoise()
+        assert noise.acc_white < d_acc.std() < 4 * (noise.acc_white + noise.acc_bias)
+        assert noise.gyro_white < d_gyro.std() < 4 * (noise.gyro_white + noise.gyro_bias)
+    assert (a / "urdf").is_dir() and schema.read_manifest(a)["subjects"][0]["urdf"].startswith(
+        "urdf/"
+    )
