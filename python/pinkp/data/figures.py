@@ -57,6 +57,7 @@ def main(argv: list[str] | None = None) -> None:
     knee = deg(frame["s/jLeftKnee_roty"].to_numpy())
     ankle = -deg(frame["s/jLeftAnkle_roty"].to_numpy())
     speed = np.linalg.norm(schema.read_block(frame, schema.vector_columns("base/v"))[:, :2], axis=1)
+    speed = np.convolve(speed, np.ones(60) / 60, mode="same")  # over one second: per stride
     moving = speed > 0.8 * np.percentile(speed, 90)
     cycles = gait_cycles(hip, moving)
     grid = np.linspace(0, 1, 101)

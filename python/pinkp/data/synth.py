@@ -32,6 +32,7 @@ from pinkp.data.imu import ImuNoise, imu_links, simulate
 from pinkp.data.locomotion import place_base
 from pinkp.data.motion import DEG, PROFILES, TASKS, GaitStyle, MotionModel, Schedule
 from pinkp.data.smooth import time_derivatives
+from pinkp.data.windows import compute_statistics
 from pinkp.errors import InputError
 from pinkp.humanmodel import human_urdf
 from pinkp.kinematics import KinematicModel
@@ -263,6 +264,7 @@ def generate(
         bar.update()
     bar.close()
     schema.write_manifest(staging, manifest)
+    compute_statistics(staging)
     shutil.rmtree(out, ignore_errors=True)
     staging.replace(out)
     return out
