@@ -29,3 +29,11 @@ LOWER_BODY_JOINTS: tuple[str, ...] = (
 
 #: The default predicted set (31 joints).
 PAPER_JOINTS: tuple[str, ...] = UPPER_BODY_JOINTS + LOWER_BODY_JOINTS
+
+#: Segments whose joints count as lower body (the paper puts the lumbosacral joint there).
+_LOWER_BODY_MARKERS = ("Hip", "Knee", "Ankle", "BallFoot", "L5S1", "L4L3")
+
+
+def body_part(joint: str) -> str:
+    """``"lower"`` or ``"upper"``: the network block that predicts ``joint``."""
+    return "lower" if any(marker in joint for marker in _LOWER_BODY_MARKERS) else "upper"

@@ -26,7 +26,7 @@ import torch
 from pinkp import _pinkp_kin
 from pinkp.errors import InputError
 
-__all__ = ["KinematicModel", "Sensor", "link_poses", "link_twists"]
+__all__ = ["KinematicModel", "Sensor", "link_poses", "link_twists", "physics_loss"]
 
 Links = str | Sequence[str]
 
@@ -365,3 +365,69 @@ def link_twists(
     model.frame_indices(names)
     tensors = _expand(model, base_pose=base_pose, base_twist=base_twist, s=s, sdot=sdot)
     return _LinkTwists.apply(model, names, *tensors)
+
+
+class _PhysicsLoss(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, model, links, with_twists, base_pose, base_twist, s, sdot, *targets):
+        arrays = [_to_numpy(t) for t in (base_pose, base_twist, s, sdot, *targets)]
+        frames = model.frame_indices(links)
+        fk, dk, gs_fk, gs_dk, gsd_dk = model._rust.physics_loss(
+            frames, *(a.reshape(-1) for a in arrays), with_twists
+        )
+        shape = s.shape
+        ctx.grads = [_like(g.reshape(shape), s) for g in (gs_fk, gs_dk, gsd_dk)]
+        return _like(np.array(fk.sum()), s), _like(np.array(dk.sum()), s)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_fk, grad_dk):
+        gs_fk, gs_dk, gsd_dk = ctx.grads
+        return (None,) * 5 + (grad_fk * gs_fk + grad_dk * gs_dk, grad_dk * gsd_dk) + (None,) * 5
+
+
+def physics_loss(
+    model: KinematicModel,
+    links: Links,
+    base_pose: torch.Tensor,
+    base_twist: torch.Tensor,
+    s: torch.Tensor,
+    sdot: torch.Tensor,
+    target_pos: torch.Tensor,
+    target_rot: torch.Tensor,
+    target_twist: torch.Tensor | None,
+    pose_weight: torch.Tensor,
+    twist_weight: torch.Tensor | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The weighted squared errors of link poses and twists, summed over states and links:
+    ``(Σ w (|p - p*|² + |R - R*|²_F), Σ u |v - v*|²)``, differentiable in ``s`` and ``sdot``.
+
+    The same numbers as :func:`link_poses` and :func:`link_twists` followed by the squared
+    errors, in one Rust pass per state for the value and the gradient together (the
+    physics-informed losses of training). Shapes: ``(..., 4, 4)``, ``(..., 6)``, ``(..., n)``,
+    ``(..., n)``, targets ``(..., L, 3)``, ``(..., L, 3, 3)``, ``(..., L, 6)``, weights
+    ``(..., L)``; ``target_twist = twist_weight = None`` skips the twist term.
+    """
+    names = _names(links)
+    model.frame_indices(names)
+    with_twists = target_twist is not None
+    n_links = len(names)
+    if not with_twists:
+        target_twist = s.new_zeros(*s.shape[:-1], n_links, 6)
+        twist_weight = s.new_zeros(*s.shape[:-1], n_links)
+    tensors = dict(base_pose=base_pose, base_twist=base_twist, s=s, sdot=sdot)
+    expanded = _expand(model, **tensors)
+    batch = expanded[2].shape[:-1]
+    shapes = {
+        "target_pos": (target_pos, (n_links, 3)),
+        "target_rot": (target_rot, (n_links, 3, 3)),
+        "target_twist": (target_twist, (n_links, 6)),
+        "pose_weight": (pose_weight, (n_links,)),
+        "twist_weight": (twist_weight, (n_links,)),
+    }
+    targets = []
+    for name, (t, trailing) in shapes.items():
+        if not isinstance(t, torch.Tensor) or tuple(t.shape[t.ndim - len(trailing) :]) != trailing:
+            raise InputError(f"{name} must be a tensor of shape (..., {', '.join(map(str, trailing))})")
+        targets.append(t.detach().expand(*batch, *trailing))
+    return _PhysicsLoss.apply(model, names, with_twists, *expanded, *targets)

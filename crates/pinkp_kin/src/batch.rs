@@ -39,7 +39,7 @@ enum Order {
 }
 
 /// States per rayon task: enough to amortise the per-task workspace, few enough to balance.
-const MIN_STATES_PER_TASK: usize = 16;
+const MIN_STATES_PER_TASK: usize = 64;
 
 fn expect_len(name: &'static str, got: usize, expected: usize, detail: String) -> Result<()> {
     if got == expected {
@@ -368,4 +368,107 @@ pub fn twists_vjp_batch(
         }
     })?;
     Ok(split(records, n, n))
+}
+
+/// Targets and per-(state, frame) weights of the physics loss.
+#[derive(Debug, Clone, Copy)]
+pub struct LossTargets<'a> {
+    /// N x L x 3 positions, N x L x 9 rotations (row-major), N x L x 6 twists.
+    pub pos: &'a [f64],
+    pub rot: &'a [f64],
+    pub twist: &'a [f64],
+    /// N x L weights of the pose term and of the twist term (0 switches a frame off).
+    pub pose_weight: &'a [f64],
+    pub twist_weight: &'a [f64],
+}
+
+/// The physics loss and its gradients in one pass per state (DESIGN §5):
+/// `fk = Σ_l w_l (|p_l - p*_l|² + |R_l - R*_l|²_F)` and `dk = Σ_l u_l |v_l - v*_l|²` per state,
+/// with `∂fk/∂s`, `∂dk/∂s`, `∂dk/∂ṡ`. One forward recursion serves the values and the
+/// vector-Jacobian products, instead of the four passes of separate pose and twist ops.
+/// Returns state-major `(fk (N), dk (N), grad_s_fk (N x n), grad_s_dk (N x n), grad_sdot_dk (N x n))`;
+/// `with_twists = false` skips the twist term (and its velocity recursion).
+pub fn physics_loss_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+    targets: &LossTargets<'_>,
+    with_twists: bool,
+) -> Result<[Vec<f64>; 5]> {
+    check_frames(model, frames)?;
+    let order = if with_twists {
+        Order::Velocity
+    } else {
+        Order::Position
+    };
+    let (count, l, n) = (
+        batch_size(model, inputs, order)?,
+        frames.len(),
+        model.dofs(),
+    );
+    let per = |w: usize| format!("{count} states x {l} frames x {w}");
+    expect_len("target_pos", targets.pos.len(), count * l * 3, per(3))?;
+    expect_len("target_rot", targets.rot.len(), count * l * 9, per(9))?;
+    expect_len("pose_weight", targets.pose_weight.len(), count * l, per(1))?;
+    if with_twists {
+        expect_len("target_twist", targets.twist.len(), count * l * 6, per(6))?;
+        expect_len(
+            "twist_weight",
+            targets.twist_weight.len(),
+            count * l,
+            per(1),
+        )?;
+    }
+    let width = 2 + 3 * n;
+    let records = run(model, inputs, order, width, |data, i, out| {
+        let (losses, grads) = out.split_at_mut(2);
+        let (grad_s_fk, rest) = grads.split_at_mut(n);
+        let (grad_s_dk, grad_sdot_dk) = rest.split_at_mut(n);
+        for (j, &f) in frames.iter().enumerate() {
+            let k = i * l + j;
+            let w = targets.pose_weight[k];
+            if w != 0.0 {
+                let pose = frame_pose(model, data, f);
+                let mut g_pos = [0.0; 3];
+                let mut g_rot = [0.0; 9];
+                for a in 0..3 {
+                    let e = pose.pos[a] - targets.pos[3 * k + a];
+                    losses[0] += w * e * e;
+                    g_pos[a] = 2.0 * w * e;
+                    for b in 0..3 {
+                        let e = pose.rot[(a, b)] - targets.rot[9 * k + 3 * a + b];
+                        losses[0] += w * e * e;
+                        g_rot[3 * a + b] = 2.0 * w * e;
+                    }
+                }
+                frame_pose_vjp(model, data, f, &g_pos, &g_rot, grad_s_fk);
+            }
+            let u = if with_twists {
+                targets.twist_weight[k]
+            } else {
+                0.0
+            };
+            if u != 0.0 {
+                let mut v = [0.0; 6];
+                frame_twist(model, data, f).write(&mut v);
+                let mut g = [0.0; 6];
+                for a in 0..6 {
+                    let e = v[a] - targets.twist[6 * k + a];
+                    losses[1] += u * e * e;
+                    g[a] = 2.0 * u * e;
+                }
+                frame_twist_vjp(model, data, f, &g, grad_s_dk, grad_sdot_dk);
+            }
+        }
+    })?;
+    let mut out: [Vec<f64>; 5] =
+        std::array::from_fn(|c| Vec::with_capacity(count * if c < 2 { 1 } else { n }));
+    for r in records.chunks_exact(width) {
+        out[0].push(r[0]);
+        out[1].push(r[1]);
+        out[2].extend_from_slice(&r[2..2 + n]);
+        out[3].extend_from_slice(&r[2 + n..2 + 2 * n]);
+        out[4].extend_from_slice(&r[2 + 2 * n..]);
+    }
+    Ok(out)
 }

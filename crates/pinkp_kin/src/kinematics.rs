@@ -10,7 +10,7 @@ pub fn forward_kinematics(model: &Model, data: &mut Data, base: &Pose, s: &[f64]
     data.base = *base;
     for (k, node) in model.nodes.iter().enumerate() {
         let parent = node.parent.map_or(&data.base, |p| &data.pose[p]);
-        let joint_frame = parent.compose(&node.placement);
+        let joint_frame = node.placement.applied_to(parent);
         data.axis[k] = node.kind.axis().in_world(&joint_frame.rot);
         data.pose[k] = node.kind.move_frame(&joint_frame, s[node.dof]);
     }

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use crate::error::{KinError, Result};
 use crate::joint::JointKind;
-use crate::pose::Pose;
+use crate::pose::{Placement, Pose};
 use crate::urdf::{describe, Sensor};
 
 /// One degree of freedom: a moving joint and the frame it moves.
@@ -18,7 +18,7 @@ pub(crate) struct Node {
     /// The node this one is carried by; `None` for the floating base.
     pub parent: Option<usize>,
     /// Pose of the joint frame (at `q = 0`) in the parent node's frame.
-    pub placement: Pose,
+    pub placement: Placement,
     pub kind: JointKind,
     /// Index of this joint in the caller's joint order (`s`, `sdot`, Jacobian columns after 6).
     pub dof: usize,
@@ -101,7 +101,7 @@ impl Model {
                     (Some(kind), Some(dof)) => {
                         nodes.push(Node {
                             parent: parent.node,
-                            placement: joint_frame,
+                            placement: Placement::new(joint_frame),
                             kind,
                             dof,
                         });

@@ -52,6 +52,39 @@ impl Pose {
     }
 }
 
+/// A constant transform classified once, so the recursions skip the arithmetic of the common
+/// cases: the Xsens chains `rotx -> roty -> rotz` are joined by identities, and every segment
+/// origin is a pure translation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Placement {
+    Identity,
+    Translation(Vector3<f64>),
+    General(Pose),
+}
+
+impl Placement {
+    pub fn new(pose: Pose) -> Placement {
+        match (pose.rot == Matrix3::identity(), pose.pos == Vector3::zeros()) {
+            (true, true) => Placement::Identity,
+            (true, false) => Placement::Translation(pose.pos),
+            _ => Placement::General(pose),
+        }
+    }
+
+    /// `frame * self`.
+    #[inline]
+    pub fn applied_to(&self, frame: &Pose) -> Pose {
+        match self {
+            Placement::Identity => *frame,
+            Placement::Translation(t) => Pose {
+                rot: frame.rot,
+                pos: frame.pos + frame.rot * t,
+            },
+            Placement::General(p) => frame.compose(p),
+        }
+    }
+}
+
 /// Checks that a row-major 4x4 matrix is a rigid transform, to a tolerance loose enough for
 /// float32 inputs: anything else would make every downstream number silently wrong.
 pub fn check_homogeneous(m: &[f64]) -> Result<(), String> {

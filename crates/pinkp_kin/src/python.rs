@@ -313,6 +313,46 @@ impl PyModel {
             .py_err()?;
         Ok((out(py, a), out(py, b)))
     }
+
+    /// See `batch::physics_loss_batch`; returns `(fk, dk, grad_s_fk, grad_s_dk, grad_sdot_dk)`.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (frames, base_pose, base_twist, s, sdot, target_pos, target_rot, target_twist, pose_weight, twist_weight, with_twists))]
+    fn physics_loss<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        base_pose: Array<'py>,
+        base_twist: Array<'py>,
+        s: Array<'py>,
+        sdot: Array<'py>,
+        target_pos: Array<'py>,
+        target_rot: Array<'py>,
+        target_twist: Array<'py>,
+        pose_weight: Array<'py>,
+        twist_weight: Array<'py>,
+        with_twists: bool,
+    ) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
+        let inputs = Inputs {
+            base_pose: slice("base_pose", &base_pose)?,
+            s: slice("s", &s)?,
+            base_twist: slice("base_twist", &base_twist)?,
+            sdot: slice("sdot", &sdot)?,
+            ..Default::default()
+        };
+        let targets = batch::LossTargets {
+            pos: slice("target_pos", &target_pos)?,
+            rot: slice("target_rot", &target_rot)?,
+            twist: slice("target_twist", &target_twist)?,
+            pose_weight: slice("pose_weight", &pose_weight)?,
+            twist_weight: slice("twist_weight", &twist_weight)?,
+        };
+        let arrays = py
+            .detach(|| {
+                batch::physics_loss_batch(&self.inner, &frames, &inputs, &targets, with_twists)
+            })
+            .py_err()?;
+        Ok(arrays.into_iter().map(|a| out(py, a)).collect())
+    }
 }
 
 #[pymodule]

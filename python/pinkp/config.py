@@ -1,0 +1,99 @@
+"""Run configuration: TOML files in ``configs/`` (``quick.toml`` is the default), one table per
+section. Unknown keys are errors, so a typo never silently trains with a default."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+from pinkp.errors import InputError
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+@dataclass
+class DataConfig:
+    folder: str = ""  # empty: the default synthetic dataset
+    window: int = 10
+    horizon: int = 60
+    stride: int = 4
+    eval_stride: int = 15
+
+
+@dataclass
+class ModelConfig:
+    hidden: int = 256
+    trunk: int = 512
+    use_buffer: bool = True
+
+
+@dataclass
+class LossConfig:
+    pos: float = 1.0
+    vel: float = 0.1
+    fk: float = 1.0
+    dk: float = 0.1
+
+
+@dataclass
+class OptimConfig:
+    epochs: int = 6
+    batch_size: int = 256
+    lr: float = 1e-3
+    step_size: int = 2
+    gamma: float = 0.5
+    max_steps_per_epoch: int = 0  # 0: the whole training split each epoch
+
+
+@dataclass
+class RunConfig:
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda
+
+
+@dataclass
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    @staticmethod
+    def from_dict(d: dict) -> Config:
+        sections = {f.name: f.type for f in fields(Config)}
+        out = Config()
+        for name, values in d.items():
+            if name not in sections:
+                raise InputError(
+                    f"unknown config section [{name}] (sections: {', '.join(sections)})"
+                )
+            section = getattr(out, name)
+            known = {f.name: f for f in fields(section)}
+            for key, value in values.items():
+                if key not in known:
+                    raise InputError(f"unknown key {key!r} in [{name}] (keys: {', '.join(known)})")
+                expected = type(getattr(section, key))
+                if expected is float and isinstance(value, int) and not isinstance(value, bool):
+                    value = float(value)
+                if not isinstance(value, expected):
+                    raise InputError(f"[{name}] {key} must be {expected.__name__}, got {value!r}")
+                setattr(section, key, value)
+        return out
+
+    @staticmethod
+    def load(path: str | Path | None) -> Config:
+        """A TOML file, a name in ``configs/`` (``"paper"``), or None for ``configs/quick.toml``."""
+        path = Path(path) if path else CONFIGS / "quick.toml"
+        if not path.exists() and (CONFIGS / f"{path}.toml").exists():
+            path = CONFIGS / f"{path}.toml"
+        if not path.is_file():
+            raise InputError(f"no config file {path}")
+        try:
+            return Config.from_dict(tomllib.loads(path.read_text()))
+        except tomllib.TOMLDecodeError as e:
+            raise InputError(f"{path}: {e}") from None
+
+    def as_dict(self) -> dict:
+        return asdict(self)

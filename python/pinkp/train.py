@@ -1,0 +1,315 @@
+"""Train PINKP: ``python -m pinkp.train [--config configs/NAME.toml] [--out runs/NAME] [--resume]``.
+
+Trains on the default synthetic dataset (generated first if missing) unless the config names
+another. Every epoch: a progress bar with the live loss terms, validation on the validation
+subjects, ``last.pt`` and (when validation improves) ``best.pt`` written atomically, a line of
+``metrics.jsonl`` and ``loss_curve.png``. ``--resume`` continues from ``last.pt`` exactly as an
+uninterrupted run would (shuffling is a function of seed and epoch).
+
+A checkpoint is self-describing — weights, config, joint and link lists, normalisation
+statistics, the subjects' URDF hashes — and loads with ``torch.load(path, weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pinkp.body import PAPER_JOINTS
+from pinkp.config import Config
+from pinkp.data import LOSS_LINKS, Normalization, WindowDataset, schema
+from pinkp.data.synth import ensure_default_dataset
+from pinkp.errors import InputError, PinkpError
+from pinkp.kinematics import KinematicModel
+from pinkp.losses import LossWeights, PhysicsLoss, data_losses
+from pinkp.nets import PINKP
+
+CHECKPOINT_FORMAT = "pinkp-checkpoint/1"
+TERMS = ("pos", "vel", "fk", "dk")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise InputError("device 'cuda' requested but CUDA is not available")
+    return torch.device(name)
+
+
+def dataset_folder(config: Config) -> Path:
+    return Path(config.data.folder) if config.data.folder else ensure_default_dataset()
+
+
+def subject_models(folder: Path, dataset: WindowDataset) -> dict[int, KinematicModel]:
+    """Each subject's own kinematic model (with the predicted joints), by dataset index."""
+    manifest = schema.read_manifest(folder)
+    urdf = {s["name"]: folder / s["urdf"] for s in manifest["subjects"]}
+    return {
+        i: KinematicModel.from_urdf(urdf[name], dataset.joints)
+        for i, name in enumerate(dataset.subjects)
+    }
+
+
+def build_network(config: Config, joints, normalization: Normalization, imus: int) -> PINKP:
+    return PINKP(
+        joints,
+        normalization,
+        imus=imus,
+        window=config.data.window,
+        horizon=config.data.horizon,
+        hidden=config.model.hidden,
+        trunk=config.model.trunk,
+        use_buffer=config.model.use_buffer,
+    )
+
+
+def to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+class Trainer:
+    """One training run: data, network, losses, optimiser, and its output folder."""
+
+    def __init__(self, config: Config, out: Path, progress: bool = True):
+        self.config, self.out, self.progress = config, Path(out), progress
+        torch.manual_seed(config.run.seed)
+        self.device = pick_device(config.run.device)
+        self.folder = dataset_folder(config)
+        d = config.data
+        common = dict(joints=PAPER_JOINTS, links=LOSS_LINKS, window=d.window, horizon=d.horizon)
+        self.train_set = WindowDataset(self.folder, "train", stride=d.stride, **common)
+        self.val_set = WindowDataset(self.folder, "val", stride=d.eval_stride, **common)
+        self.net = build_network(
+            config, PAPER_JOINTS, self.train_set.normalization, len(self.train_set.imu_links)
+        )
+        self.net.to(self.device)
+        self.weights = LossWeights(**vars(config.loss))
+        self.physics = PhysicsLoss(
+            subject_models(self.folder, self.train_set), LOSS_LINKS, self.train_set.tasks
+        )
+        o = config.optim
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=o.lr)
+        self.scheduler = torch.optim.lr_scheduler.StepLR(
+            self.optimizer, step_size=o.step_size, gamma=o.gamma
+        )
+        self.epoch, self.best, self.history = 0, math.inf, []
+
+    # -- steps ------------------------------------------------------------------------------
+
+    def losses(self, batch: dict[str, torch.Tensor], train: bool = True) -> dict[str, torch.Tensor]:
+        s, sdot = self.net(batch["acc"], batch["ori"], batch["s_buffer"], batch["sdot_buffer"])
+        l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"])
+        terms = {"pos": l_pos, "vel": l_vel}
+        w = self.weights
+        if train and (w.fk or w.dk):
+            physics_batch = {
+                k: v.cpu()
+                for k, v in batch.items()
+                if k.startswith(("base", "link", "task", "subject"))
+            }
+            l_fk, l_dk = self.physics(
+                physics_batch, s.cpu(), sdot.cpu(), fk=bool(w.fk), dk=bool(w.dk)
+            )
+            terms["fk"], terms["dk"] = l_fk.to(s), l_dk.to(s)
+        terms["total"] = sum(getattr(w, k) * v for k, v in terms.items())
+        return terms
+
+    def step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        self.optimizer.zero_grad(set_to_none=True)
+        terms = self.losses(batch)
+        terms["total"].backward()
+        self.optimizer.step()
+        return {k: float(v) for k, v in terms.items()}
+
+    def train_epoch(self) -> dict[str, float]:
+        self.net.train()
+        o = self.config.optim
+        # The order is a function of (seed, epoch) alone, so a resumed run sees the same batches.
+        generator = torch.Generator().manual_seed(self.config.run.seed * 100_003 + self.epoch)
+        order = torch.randperm(len(self.train_set), generator=generator)
+        batches = order.split(o.batch_size)
+        if o.max_steps_per_epoch:
+            batches = batches[: o.max_steps_per_epoch]
+        sums: dict[str, float] = {}
+        bar = tqdm(
+            batches,
+            desc=f"epoch {self.epoch + 1}/{o.epochs}",
+            disable=not self.progress,
+            leave=False,
+        )
+        for i, index in enumerate(bar, 1):
+            terms = self.step(to_device(self.train_set[index], self.device))
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            bar.set_postfix({k: f"{sums[k] / i:.4g}" for k in ("total", *TERMS) if k in sums})
+        return {k: v / len(batches) for k, v in sums.items()}
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        self.net.eval()
+        sums, count, abs30 = {"pos": 0.0, "vel": 0.0}, 0, 0.0
+        step = min(29, self.config.data.horizon - 1)
+        for index in torch.arange(len(self.val_set)).split(512):
+            batch = to_device(self.val_set[index], self.device)
+            s, sdot = self.net(batch["acc"], batch["ori"], batch["s_buffer"], batch["sdot_buffer"])
+            l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"])
+            sums["pos"] += float(l_pos) * len(index)
+            sums["vel"] += float(l_vel) * len(index)
+            abs30 += float((s[:, step] - batch["s"][:, step]).abs().mean()) * len(index)
+            count += len(index)
+        out = {k: v / count for k, v in sums.items()}
+        out["pMAE30_deg"] = math.degrees(abs30 / count)
+        return out
+
+    # -- checkpoints ------------------------------------------------------------------------
+
+    def checkpoint(self) -> dict:
+        manifest = schema.read_manifest(self.folder)
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "epoch": self.epoch,
+            "weights": self.net.state_dict(),
+            "config": self.config.as_dict(),
+            "joints": list(self.train_set.joints),
+            "imu_links": list(self.train_set.imu_links),
+            "links": list(self.train_set.links),
+            "normalization": self.train_set.normalization.as_dict(),
+            "urdf_sha256": {s["name"]: s["urdf_sha256"] for s in manifest["subjects"]},
+            "dataset": str(self.folder),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "best": self.best,
+            "history": self.history,
+        }
+
+    def save(self, name: str) -> None:
+        path = self.out / name
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.checkpoint(), tmp)
+        os.replace(tmp, path)  # atomic: a kill never leaves a half-written checkpoint
+
+    def resume(self) -> None:
+        path = self.out / "last.pt"
+        if not path.is_file():
+            raise InputError(f"--resume: no checkpoint {path}")
+        state = torch.load(path, weights_only=True, map_location=self.device)
+        if state["config"] != self.config.as_dict():
+            raise InputError(f"--resume: {path} was trained with another configuration")
+        self.net.load_state_dict(state["weights"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.epoch, self.best, self.history = state["epoch"], state["best"], list(state["history"])
+
+    # -- the run ----------------------------------------------------------------------------
+
+    def write_logs(self) -> None:
+        with open(self.out / "metrics.jsonl", "w") as f:
+            for record in self.history:
+                f.write(json.dumps(record) + "\n")
+        plot_history(self.history, self.out / "loss_curve.png")
+
+    def run(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        o = self.config.optim
+        print(
+            f"training on {self.device}: {len(self.train_set)} windows of {len(self.train_set.subjects)} subjects, "
+            f"validating on {len(self.val_set)}; output {self.out}",
+            file=sys.stderr,
+        )
+        while self.epoch < o.epochs:
+            t0 = time.perf_counter()
+            train = self.train_epoch()
+            self.scheduler.step()
+            val = self.validate()
+            self.epoch += 1
+            record = {
+                "epoch": self.epoch,
+                "lr": self.optimizer.param_groups[0]["lr"],
+                "seconds": round(time.perf_counter() - t0, 2),
+                "train": train,
+                "val": val,
+            }
+            self.history.append(record)
+            improved = val["pMAE30_deg"] < self.best
+            if improved:
+                self.best = val["pMAE30_deg"]
+            self.save("last.pt")
+            if improved:
+                self.save("best.pt")
+            self.write_logs()
+            terms = " ".join(f"{k}={train[k]:.4g}" for k in ("total", *TERMS) if k in train)
+            print(
+                f"epoch {self.epoch}/{o.epochs} {record['seconds']:.0f}s  train {terms}  "
+                f"val pMAE@30 {val['pMAE30_deg']:.2f} deg{' *' if improved else ''}",
+                file=sys.stderr,
+            )
+
+
+def plot_history(history: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [r["epoch"] for r in history]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    for k in ("total", *TERMS):
+        if k in history[0]["train"]:
+            ax.semilogy(epochs, [r["train"][k] for r in history], marker="o", label=f"train {k}")
+    for k in ("pos", "vel"):
+        ax.semilogy(epochs, [r["val"][k] for r in history], "--", marker="x", label=f"val {k}")
+    bx.plot(epochs, [r["val"]["pMAE30_deg"] for r in history], marker="o")
+    ax.set_xlabel("epoch")
+    ax.set_title("loss terms")
+    ax.legend(fontsize=8)
+    bx.set_xlabel("epoch")
+    bx.set_ylabel("deg")
+    bx.set_title("validation pMAE at t = 30")
+    for a in (ax, bx):
+        a.grid(alpha=0.3)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m pinkp.train",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--config", default=None, help="TOML file or a name in configs/ (default: quick)"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="run folder (default: runs/<config name>)"
+    )
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        config = Config.load(args.config)
+        name = Path(args.config).stem if args.config else "quick"
+        trainer = Trainer(config, args.out or Path("runs") / name, progress=not args.no_progress)
+        if args.resume:
+            trainer.resume()
+        trainer.run()
+    except (PinkpError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=4)
+    raise SystemExit(main())
