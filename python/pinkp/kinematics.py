@@ -369,11 +369,16 @@ def link_twists(
 
 class _PhysicsLoss(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, model, links, with_twists, base_pose, base_twist, s, sdot, *targets):
-        arrays = [_to_numpy(t) for t in (base_pose, base_twist, s, sdot, *targets)]
-        frames = model.frame_indices(links)
-        fk, dk, gs_fk, gs_dk, gsd_dk = model._rust.physics_loss(
-            frames, *(a.reshape(-1) for a in arrays), with_twists
+    def forward(
+        ctx, models, links, model_index, with_twists, base_pose, base_twist, s, sdot, *targets
+    ):
+        arrays = [_to_numpy(t).reshape(-1) for t in (base_pose, base_twist, s, sdot, *targets)]
+        fk, dk, gs_fk, gs_dk, gsd_dk = _pinkp_kin.physics_loss(
+            [m._rust for m in models],
+            [m.frame_indices(links) for m in models],
+            model_index,
+            *arrays,
+            with_twists,
         )
         shape = s.shape
         ctx.grads = [_like(g.reshape(shape), s) for g in (gs_fk, gs_dk, gsd_dk)]
@@ -383,11 +388,12 @@ class _PhysicsLoss(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_fk, grad_dk):
         gs_fk, gs_dk, gsd_dk = ctx.grads
-        return (None,) * 5 + (grad_fk * gs_fk + grad_dk * gs_dk, grad_dk * gsd_dk) + (None,) * 5
+        grad_s, grad_sdot = grad_fk * gs_fk + grad_dk * gs_dk, grad_dk * gsd_dk
+        return (None,) * 6 + (grad_s, grad_sdot) + (None,) * 5
 
 
 def physics_loss(
-    model: KinematicModel,
+    model: KinematicModel | Sequence[KinematicModel],
     links: Links,
     base_pose: torch.Tensor,
     base_twist: torch.Tensor,
@@ -398,6 +404,7 @@ def physics_loss(
     target_twist: torch.Tensor | None,
     pose_weight: torch.Tensor,
     twist_weight: torch.Tensor | None,
+    model_index: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The weighted squared errors of link poses and twists, summed over states and links:
     ``(Σ w (|p - p*|² + |R - R*|²_F), Σ u |v - v*|²)``, differentiable in ``s`` and ``sdot``.
@@ -406,17 +413,23 @@ def physics_loss(
     errors, in one Rust pass per state for the value and the gradient together (the
     physics-informed losses of training). Shapes: ``(..., 4, 4)``, ``(..., 6)``, ``(..., n)``,
     ``(..., n)``, targets ``(..., L, 3)``, ``(..., L, 3, 3)``, ``(..., L, 6)``, weights
-    ``(..., L)``; ``target_twist = twist_weight = None`` skips the twist term.
+    ``(..., L)``; ``target_twist = twist_weight = None`` skips the twist term. With several
+    models (e.g. one per subject, all with the same joints), ``model_index`` ``(...)`` picks
+    each state's.
     """
+    models = [model] if isinstance(model, KinematicModel) else list(model)
+    if not models or any(m.joint_names != models[0].joint_names for m in models):
+        raise InputError("physics_loss needs models with the same joints")
     names = _names(links)
-    model.frame_indices(names)
+    for m in models:
+        m.frame_indices(names)
     with_twists = target_twist is not None
     n_links = len(names)
     if not with_twists:
         target_twist = s.new_zeros(*s.shape[:-1], n_links, 6)
         twist_weight = s.new_zeros(*s.shape[:-1], n_links)
     tensors = dict(base_pose=base_pose, base_twist=base_twist, s=s, sdot=sdot)
-    expanded = _expand(model, **tensors)
+    expanded = _expand(models[0], **tensors)
     batch = expanded[2].shape[:-1]
     shapes = {
         "target_pos": (target_pos, (n_links, 3)),
@@ -428,6 +441,13 @@ def physics_loss(
     targets = []
     for name, (t, trailing) in shapes.items():
         if not isinstance(t, torch.Tensor) or tuple(t.shape[t.ndim - len(trailing) :]) != trailing:
-            raise InputError(f"{name} must be a tensor of shape (..., {', '.join(map(str, trailing))})")
+            raise InputError(
+                f"{name} must be a tensor of shape (..., {', '.join(map(str, trailing))})"
+            )
         targets.append(t.detach().expand(*batch, *trailing))
-    return _PhysicsLoss.apply(model, names, with_twists, *expanded, *targets)
+    index = None
+    if model_index is not None:
+        index = model_index.detach().expand(batch).reshape(-1).cpu().tolist()
+    elif len(models) > 1:
+        raise InputError("model_index is needed with several models")
+    return _PhysicsLoss.apply(models, names, index, with_twists, *expanded, *targets)

@@ -53,30 +53,33 @@ class PhysicsLoss:
     Uses :func:`pinkp.kinematics.physics_loss`: value and gradient in one Rust pass.
     """
 
-    def __init__(self, models: Mapping[int, KinematicModel], links: Sequence[str], tasks: Sequence[str]):
+    def __init__(
+        self, models: Mapping[int, KinematicModel], links: Sequence[str], tasks: Sequence[str]
+    ):
         self.models, self.links, self.tasks = dict(models), list(links), tuple(tasks)
 
-    def __call__(self, batch: Mapping[str, torch.Tensor], s_pred, sdot_pred, fk: bool = True, dk: bool = True):
+    def __call__(
+        self, batch: Mapping[str, torch.Tensor], s_pred, sdot_pred, fk: bool = True, dk: bool = True
+    ):
         mask = link_mask(self.tasks, batch["task"], self.links).to(s_pred)
         batch_size, horizon = s_pred.shape[:2]
         # 1/(D K) per sample (D = its active links), then the batch mean.
-        weight = (mask / mask.sum(-1, keepdim=True))[:, None, :].expand(-1, horizon, -1) / (horizon * batch_size)
-        l_fk = l_dk = s_pred.new_zeros((), dtype=torch.float64)
-        for subject in batch["subject"].unique().tolist():
-            rows = (batch["subject"] == subject).nonzero().squeeze(1)
-            w = weight[rows]
-            a, b = physics_loss(
-                self.models[subject],
-                self.links,
-                batch["base_pose"][rows],
-                batch["base_twist"][rows],
-                s_pred[rows],
-                sdot_pred[rows],
-                batch["link_p"][rows],
-                batch["link_R"][rows],
-                batch["link_v"][rows] if dk else None,
-                w if fk else torch.zeros_like(w),
-                w if dk else None,
-            )
-            l_fk, l_dk = l_fk + a, l_dk + b
-        return l_fk, l_dk
+        weight = (mask / mask.sum(-1, keepdim=True))[:, None, :].expand(-1, horizon, -1) / (
+            horizon * batch_size
+        )
+        subjects = sorted(self.models)
+        index = torch.searchsorted(torch.tensor(subjects), batch["subject"].cpu())
+        return physics_loss(
+            [self.models[k] for k in subjects],
+            self.links,
+            batch["base_pose"],
+            batch["base_twist"],
+            s_pred,
+            sdot_pred,
+            batch["link_p"],
+            batch["link_R"],
+            batch["link_v"] if dk else None,
+            weight if fk else torch.zeros_like(weight),
+            weight if dk else None,
+            model_index=index[:, None].expand(-1, horizon),
+        )

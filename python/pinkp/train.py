@@ -128,7 +128,7 @@ class Trainer:
         terms = self.losses(batch)
         terms["total"].backward()
         self.optimizer.step()
-        return {k: float(v) for k, v in terms.items()}
+        return {k: float(v.detach()) for k, v in terms.items()}
 
     def train_epoch(self) -> dict[str, float]:
         self.net.train()
@@ -221,8 +221,9 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         o = self.config.optim
         print(
-            f"training on {self.device}: {len(self.train_set)} windows of {len(self.train_set.subjects)} subjects, "
-            f"validating on {len(self.val_set)}; output {self.out}",
+            f"training on {self.device}: {len(self.train_set)} windows of "
+            f"{len(self.train_set.subjects)} subjects, validating on {len(self.val_set)}; "
+            f"output {self.out}",
             file=sys.stderr,
         )
         while self.epoch < o.epochs:

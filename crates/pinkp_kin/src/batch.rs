@@ -140,7 +140,99 @@ fn evaluate(
     Ok(())
 }
 
-/// Evaluates every state of the batch and lets `query` write `width` numbers per state.
+/// The models that evaluate a batch: one for every state, or one per state (e.g. each
+/// subject's own model in a training batch). All must have the same degrees of freedom.
+#[derive(Debug, Clone, Copy)]
+pub struct Models<'a> {
+    pub models: &'a [&'a Model],
+    /// Index into `models` for each state; `None` when there is a single model.
+    pub of_state: Option<&'a [usize]>,
+}
+
+impl<'a> Models<'a> {
+    fn check(&self, count: usize) -> Result<()> {
+        let n = self.models[0].dofs();
+        if let Some(m) = self.models.iter().find(|m| m.dofs() != n) {
+            return Err(KinError::Shape {
+                name: "models",
+                expected: n,
+                got: m.dofs(),
+                detail: "every model of a batch must have the same degrees of freedom".into(),
+            });
+        }
+        match self.of_state {
+            None if self.models.len() == 1 => Ok(()),
+            None => Err(KinError::Shape {
+                name: "model_of_state",
+                expected: count,
+                got: 0,
+                detail: "a model index per state is needed with several models".into(),
+            }),
+            Some(index) => {
+                expect_len(
+                    "model_of_state",
+                    index.len(),
+                    count,
+                    format!("{count} states"),
+                )?;
+                match index.iter().find(|&&m| m >= self.models.len()) {
+                    Some(&m) => Err(KinError::Shape {
+                        name: "model_of_state",
+                        expected: self.models.len(),
+                        got: m,
+                        detail: "model indices must be below the number of models".into(),
+                    }),
+                    None => Ok(()),
+                }
+            }
+        }
+    }
+
+    fn of(&self, state: usize) -> usize {
+        self.of_state.map_or(0, |index| index[state])
+    }
+}
+
+/// Evaluates every state of the batch with its model and lets `query` write `width` numbers
+/// per state; `query` gets the model's index, the evaluated workspace and the state index.
+fn run_models<F>(
+    set: Models<'_>,
+    inputs: &Inputs<'_>,
+    order: Order,
+    width: usize,
+    query: F,
+) -> Result<Vec<f64>>
+where
+    F: Fn(usize, &Data, usize, &mut [f64]) + Sync,
+{
+    let count = batch_size(set.models[0], inputs, order)?;
+    set.check(count)?;
+    let mut out = vec![0.0; count * width];
+    let workspaces = || set.models.iter().map(|m| Data::new(m)).collect::<Vec<_>>();
+    let state = |data: &mut Vec<Data>, i: usize| {
+        let m = set.of(i);
+        evaluate(set.models[m], &mut data[m], inputs, order, i).map(|_| m)
+    };
+    if width == 0 {
+        // Nothing to write, but bad states must still be reported.
+        (0..count)
+            .into_par_iter()
+            .with_min_len(MIN_STATES_PER_TASK)
+            .try_for_each_init(workspaces, |data, i| state(data, i).map(|_| ()))?;
+        return Ok(out);
+    }
+    out.par_chunks_mut(width)
+        .enumerate()
+        .with_min_len(MIN_STATES_PER_TASK)
+        .try_for_each_init(workspaces, |data, (i, slot)| {
+            let m = state(data, i)?;
+            query(m, &data[m], i, slot);
+            Ok(())
+        })?;
+    Ok(out)
+}
+
+/// [`run_models`] with one model for the whole batch.
 fn run<F>(
     model: &Model,
     inputs: &Inputs<'_>,
@@ -151,31 +243,13 @@ fn run<F>(
 where
     F: Fn(&Data, usize, &mut [f64]) + Sync,
 {
-    let count = batch_size(model, inputs, order)?;
-    let mut out = vec![0.0; count * width];
-    if width == 0 {
-        // Nothing to write, but bad states must still be reported.
-        (0..count)
-            .into_par_iter()
-            .with_min_len(MIN_STATES_PER_TASK)
-            .try_for_each_init(
-                || Data::new(model),
-                |data, i| evaluate(model, data, inputs, order, i),
-            )?;
-        return Ok(out);
-    }
-    out.par_chunks_mut(width)
-        .enumerate()
-        .with_min_len(MIN_STATES_PER_TASK)
-        .try_for_each_init(
-            || Data::new(model),
-            |data, (i, slot)| {
-                evaluate(model, data, inputs, order, i)?;
-                query(data, i, slot);
-                Ok(())
-            },
-        )?;
-    Ok(out)
+    let set = Models {
+        models: &[model],
+        of_state: None,
+    };
+    run_models(set, inputs, order, width, |_, data, i, slot| {
+        query(data, i, slot)
+    })
 }
 
 /// Splits state-major `[a | b]` records into two state-major arrays.
@@ -389,13 +463,33 @@ pub struct LossTargets<'a> {
 /// Returns state-major `(fk (N), dk (N), grad_s_fk (N x n), grad_s_dk (N x n), grad_sdot_dk (N x n))`;
 /// `with_twists = false` skips the twist term (and its velocity recursion).
 pub fn physics_loss_batch(
-    model: &Model,
-    frames: &[usize],
+    set: Models<'_>,
+    frames: &[Vec<usize>],
     inputs: &Inputs<'_>,
     targets: &LossTargets<'_>,
     with_twists: bool,
 ) -> Result<[Vec<f64>; 5]> {
-    check_frames(model, frames)?;
+    if frames.len() != set.models.len() || set.models.is_empty() {
+        return Err(KinError::Shape {
+            name: "frames",
+            expected: set.models.len(),
+            got: frames.len(),
+            detail: "one frame list per model".into(),
+        });
+    }
+    for (model, list) in set.models.iter().zip(frames) {
+        check_frames(model, list)?;
+    }
+    let model = set.models[0];
+    let l = frames[0].len();
+    if frames.iter().any(|f| f.len() != l) {
+        return Err(KinError::Shape {
+            name: "frames",
+            expected: l,
+            got: frames.iter().map(Vec::len).max().unwrap_or(0),
+            detail: "the same number of frames for every model".into(),
+        });
+    }
     let order = if with_twists {
         Order::Velocity
     } else {
@@ -420,7 +514,8 @@ pub fn physics_loss_batch(
         )?;
     }
     let width = 2 + 3 * n;
-    let records = run(model, inputs, order, width, |data, i, out| {
+    let records = run_models(set, inputs, order, width, |m, data, i, out| {
+        let (model, frames) = (set.models[m], &frames[m]);
         let (losses, grads) = out.split_at_mut(2);
         let (grad_s_fk, rest) = grads.split_at_mut(n);
         let (grad_s_dk, grad_sdot_dk) = rest.split_at_mut(n);

@@ -87,6 +87,12 @@ pub fn frame_pose_vjp(
 
 /// Adds `(∂v/∂s)ᵀ g` to `grad_s` and `(∂v/∂ṡ)ᵀ g` to `grad_sdot`, for an upstream gradient `g`
 /// (6) on a frame's twist. Needs [`crate::forward_velocity`].
+///
+/// For a revolute node `k` (axis z at o, twist (ṗ_k, ω_k)) and the frame at p with twist
+/// (v, w), `r = p - o`, the two columns dotted with `g = (a, b)` reduce by triple-product
+/// identities to `z · (r × a + b)` and
+/// `z · (a (r·ω_k) - r (ω_k·a) + v × a + w × b - ṗ_k × a - ω_k × b)`: about half the work of
+/// forming the columns of [`frame_twist_derivatives`] (which the tests check this against).
 pub fn frame_twist_vjp(
     model: &Model,
     data: &Data,
@@ -98,10 +104,21 @@ pub fn frame_twist_vjp(
     let pos = frame_pose(model, data, frame).pos;
     let twist = frame_twist(model, data, frame);
     let g = Motion::from_slice(grad_twist);
-    let dot = |m: &Motion| m.lin.dot(&g.lin) + m.ang.dot(&g.ang);
+    let per_frame = twist.lin.cross(&g.lin) + twist.ang.cross(&g.ang);
     for k in model.support(frame) {
         let dof = model.nodes[k].dof;
-        grad_s[dof] += dot(&twist_position_column(model, data, k, &pos, &twist));
-        grad_sdot[dof] += dot(&motion_column(model, data, k, &pos));
+        let z = data.axis[k];
+        let node = &data.velocity[k];
+        if model.nodes[k].kind.is_revolute() {
+            let r = pos - data.pose[k].pos;
+            grad_sdot[dof] += z.dot(&(r.cross(&g.lin) + g.ang));
+            let by_s = g.lin * r.dot(&node.ang) - r * node.ang.dot(&g.lin) + per_frame
+                - node.lin.cross(&g.lin)
+                - node.ang.cross(&g.ang);
+            grad_s[dof] += z.dot(&by_s);
+        } else {
+            grad_sdot[dof] += z.dot(&g.lin);
+            grad_s[dof] += node.ang.cross(&z).dot(&g.lin);
+        }
     }
 }

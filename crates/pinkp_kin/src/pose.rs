@@ -64,7 +64,10 @@ pub enum Placement {
 
 impl Placement {
     pub fn new(pose: Pose) -> Placement {
-        match (pose.rot == Matrix3::identity(), pose.pos == Vector3::zeros()) {
+        match (
+            pose.rot == Matrix3::identity(),
+            pose.pos == Vector3::zeros(),
+        ) {
             (true, true) => Placement::Identity,
             (true, false) => Placement::Translation(pose.pos),
             _ => Placement::General(pose),

@@ -313,51 +313,64 @@ impl PyModel {
             .py_err()?;
         Ok((out(py, a), out(py, b)))
     }
+}
 
-    /// See `batch::physics_loss_batch`; returns `(fk, dk, grad_s_fk, grad_s_dk, grad_sdot_dk)`.
-    #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (frames, base_pose, base_twist, s, sdot, target_pos, target_rot, target_twist, pose_weight, twist_weight, with_twists))]
-    fn physics_loss<'py>(
-        &self,
-        py: Python<'py>,
-        frames: Vec<usize>,
-        base_pose: Array<'py>,
-        base_twist: Array<'py>,
-        s: Array<'py>,
-        sdot: Array<'py>,
-        target_pos: Array<'py>,
-        target_rot: Array<'py>,
-        target_twist: Array<'py>,
-        pose_weight: Array<'py>,
-        twist_weight: Array<'py>,
-        with_twists: bool,
-    ) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            base_twist: slice("base_twist", &base_twist)?,
-            sdot: slice("sdot", &sdot)?,
-            ..Default::default()
-        };
-        let targets = batch::LossTargets {
-            pos: slice("target_pos", &target_pos)?,
-            rot: slice("target_rot", &target_rot)?,
-            twist: slice("target_twist", &target_twist)?,
-            pose_weight: slice("pose_weight", &pose_weight)?,
-            twist_weight: slice("twist_weight", &twist_weight)?,
-        };
-        let arrays = py
-            .detach(|| {
-                batch::physics_loss_batch(&self.inner, &frames, &inputs, &targets, with_twists)
-            })
-            .py_err()?;
-        Ok(arrays.into_iter().map(|a| out(py, a)).collect())
+/// See `batch::physics_loss_batch`: the physics loss of a batch whose state i is evaluated
+/// with `models[model_of_state[i]]` (or `models[0]` for all when `model_of_state` is None);
+/// returns `(fk, dk, grad_s_fk, grad_s_dk, grad_sdot_dk)`.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (models, frames, model_of_state, base_pose, base_twist, s, sdot, target_pos, target_rot, target_twist, pose_weight, twist_weight, with_twists))]
+fn physics_loss<'py>(
+    py: Python<'py>,
+    models: Vec<PyRef<'py, PyModel>>,
+    frames: Vec<Vec<usize>>,
+    model_of_state: Option<Vec<usize>>,
+    base_pose: Array<'py>,
+    base_twist: Array<'py>,
+    s: Array<'py>,
+    sdot: Array<'py>,
+    target_pos: Array<'py>,
+    target_rot: Array<'py>,
+    target_twist: Array<'py>,
+    pose_weight: Array<'py>,
+    twist_weight: Array<'py>,
+    with_twists: bool,
+) -> PyResult<Vec<Bound<'py, PyArray1<f64>>>> {
+    if models.is_empty() {
+        return Err(PyValueError::new_err(
+            "physics_loss needs at least one model",
+        ));
     }
+    let inner: Vec<&Model> = models.iter().map(|m| &m.inner).collect();
+    let set = batch::Models {
+        models: &inner,
+        of_state: model_of_state.as_deref(),
+    };
+    let inputs = Inputs {
+        base_pose: slice("base_pose", &base_pose)?,
+        s: slice("s", &s)?,
+        base_twist: slice("base_twist", &base_twist)?,
+        sdot: slice("sdot", &sdot)?,
+        ..Default::default()
+    };
+    let targets = batch::LossTargets {
+        pos: slice("target_pos", &target_pos)?,
+        rot: slice("target_rot", &target_rot)?,
+        twist: slice("target_twist", &target_twist)?,
+        pose_weight: slice("pose_weight", &pose_weight)?,
+        twist_weight: slice("twist_weight", &twist_weight)?,
+    };
+    let arrays = py
+        .detach(|| batch::physics_loss_batch(set, &frames, &inputs, &targets, with_twists))
+        .py_err()?;
+    Ok(arrays.into_iter().map(|a| out(py, a)).collect())
 }
 
 #[pymodule]
 #[pyo3(name = "_pinkp_kin")]
 fn pinkp_kin_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyModel>()?;
+    m.add_function(wrap_pyfunction!(physics_loss, m)?)?;
     Ok(())
 }

@@ -90,7 +90,8 @@ class Normalization:
 
 
 class WindowDataset(torch.utils.data.Dataset):
-    """Windows of one split of a dataset folder, as dicts of float32 tensors.
+    """Windows of one split of a dataset folder, as dicts of tensors (float32; float64 for
+    the base and link keys that the physics losses use).
 
     ``dataset[i]`` is one window; ``dataset[[i, j, ...]]`` (or a tensor of indices) a batch,
     gathered at once. Keys: ``acc (M,I,3)``, ``ori (M,I,9)``, ``s_buffer``, ``sdot_buffer``
@@ -141,8 +142,13 @@ class WindowDataset(torch.utils.data.Dataset):
             task_of.append(np.full(len(ends), self.tasks.index(r["task"])))
             subject_of.append(np.full(len(ends), self.subjects.index(r["subject"])))
             offset += count
+        # Network inputs and targets in float32; the physics targets stay float64, the precision
+        # the kinematics work in, so the losses never convert them.
         self._data = {
-            k: torch.from_numpy(np.concatenate(v).astype(np.float32)) for k, v in arrays.items()
+            k: torch.from_numpy(
+                np.concatenate(v).astype(np.float64 if k in _PHYSICS else np.float32)
+            )
+            for k, v in arrays.items()
         }
         self._ends = torch.from_numpy(np.concatenate(starts))
         self._task = torch.from_numpy(np.concatenate(task_of))
@@ -207,4 +213,5 @@ class WindowDataset(torch.utils.data.Dataset):
         return int(self._ends[index])
 
 
+_PHYSICS = ("base_pose", "base_twist", "link_p", "link_R", "link_v")
 _ARRAY_KEYS = ("acc", "ori", "s", "sdot", "base_pose", "base_twist", "link_p", "link_R", "link_v")
