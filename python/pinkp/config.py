@@ -17,7 +17,7 @@ class DataConfig:
     folder: str = ""  # empty: the default synthetic dataset
     window: int = 10
     horizon: int = 60
-    stride: int = 4
+    stride: int = 2
     eval_stride: int = 15
 
 
@@ -38,10 +38,10 @@ class LossConfig:
 
 @dataclass
 class OptimConfig:
-    epochs: int = 6
+    epochs: int = 8
     batch_size: int = 256
     lr: float = 1e-3
-    step_size: int = 2
+    step_size: int = 3
     gamma: float = 0.5
     max_steps_per_epoch: int = 0  # 0: the whole training split each epoch
 

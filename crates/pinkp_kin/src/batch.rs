@@ -495,11 +495,7 @@ pub fn physics_loss_batch(
     } else {
         Order::Position
     };
-    let (count, l, n) = (
-        batch_size(model, inputs, order)?,
-        frames.len(),
-        model.dofs(),
-    );
+    let (count, n) = (batch_size(model, inputs, order)?, model.dofs());
     let per = |w: usize| format!("{count} states x {l} frames x {w}");
     expect_len("target_pos", targets.pos.len(), count * l * 3, per(3))?;
     expect_len("target_rot", targets.rot.len(), count * l * 9, per(9))?;

@@ -1,0 +1,204 @@
+"""Evaluate a checkpoint: ``python -m pinkp.evaluate --checkpoint PATH [--data DIR] [--json OUT]
+[--plots DIR]``.
+
+On the test subjects (unseen in training): pMAE (deg) and vMAE (deg/s) at prediction steps
+t = 1, 30, 60 per task — over the lower-body joints for locomotion tasks and all predicted
+joints for whole-body tasks (DESIGN §5) — for PINKP and two baselines on the same windows:
+``hold`` (the last buffered state, held) and ``constant_velocity`` (extrapolated from the last
+buffered state and velocity). The buffer is ground truth (teacher forcing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pinkp.body import body_part
+from pinkp.config import Config
+from pinkp.data import Normalization, WindowDataset
+from pinkp.data.motion import LOCOMOTION_TASKS
+from pinkp.data.synth import FPS
+from pinkp.errors import InputError, PinkpError
+from pinkp.train import CHECKPOINT_FORMAT, build_network, pick_device
+
+STEPS = (1, 30, 60)
+METHODS = ("pinkp", "hold", "constant_velocity")
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
+    """The network of a checkpoint (in eval mode) and the checkpoint dict."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"no checkpoint {path}")
+    state = torch.load(path, weights_only=True, map_location=device)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{path} is not a pinkp checkpoint")
+    config = Config.from_dict(state["config"])
+    normalization = Normalization.from_dict(state["normalization"])
+    net = build_network(config, state["joints"], normalization, len(state["imu_links"]))
+    net.load_state_dict(state["weights"])
+    return net.to(device).eval(), state
+
+
+@torch.no_grad()
+def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
+    """PINKP's predictions and the two baselines for every window: method -> (s, ṡ)."""
+    out = {m: ([], []) for m in METHODS}
+    steps = torch.arange(1, dataset.horizon + 1, dtype=torch.float32)[None, :, None] / FPS
+    for index in torch.arange(len(dataset)).split(batch_size):
+        w = dataset[index]
+        s, sdot = net(*(w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")))
+        last_s, last_v = w["s_buffer"][:, -1:], w["sdot_buffer"][:, -1:]
+        horizon = (-1, dataset.horizon, -1)
+        for method, (ps, pv) in {
+            "pinkp": (s.cpu(), sdot.cpu()),
+            "hold": (last_s.expand(horizon), last_v.expand(horizon)),
+            "constant_velocity": (last_s + last_v * steps, last_v.expand(horizon)),
+        }.items():
+            out[method][0].append(ps)
+            out[method][1].append(pv)
+    return {m: (torch.cat(a), torch.cat(b)) for m, (a, b) in out.items()}
+
+
+def evaluation_joints(dataset: WindowDataset, task: str) -> torch.Tensor:
+    """Lower-body joints for locomotion tasks, every predicted joint for whole-body tasks."""
+    if task in LOCOMOTION_TASKS:
+        return torch.tensor([i for i, j in enumerate(dataset.joints) if body_part(j) == "lower"])
+    return torch.arange(len(dataset.joints))
+
+
+def evaluate(net, dataset: WindowDataset, device) -> dict:
+    """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}}}}}``."""
+    predictions = predict(net, dataset, device)
+    truth = dataset[torch.arange(len(dataset))]
+    result = {}
+    for t, task in enumerate(dataset.tasks):
+        rows = (truth["task"] == t).nonzero().squeeze(1)
+        if len(rows) == 0:
+            continue
+        joints = evaluation_joints(dataset, task)
+        result[task] = {}
+        for method, (s, sdot) in predictions.items():
+            metrics = {"pMAE": {}, "vMAE": {}}
+            for step in STEPS:
+                k = min(step, dataset.horizon) - 1
+                ds = (s[rows, k][:, joints] - truth["s"][rows, k][:, joints]).abs().mean()
+                dv = (sdot[rows, k][:, joints] - truth["sdot"][rows, k][:, joints]).abs().mean()
+                metrics["pMAE"][str(step)] = math.degrees(float(ds))
+                metrics["vMAE"][str(step)] = math.degrees(float(dv))
+            result[task][method] = metrics
+    return {"tasks": result}
+
+
+def format_table(result: dict) -> str:
+    head = f"{'task':32s} {'method':18s}" + "".join(f"  pMAE@{t:<3d}" for t in STEPS)
+    head += "".join(f"  vMAE@{t:<3d}" for t in STEPS)
+    lines = [head, "-" * len(head)]
+    for task, methods in result["tasks"].items():
+        for i, (method, m) in enumerate(methods.items()):
+            row = f"{task if i == 0 else '':32s} {method:18s}"
+            row += "".join(f"  {m['pMAE'][str(t)]:8.2f}" for t in STEPS)
+            row += "".join(f"  {m['vMAE'][str(t)]:8.2f}" for t in STEPS)
+            lines.append(row)
+    lines.append("pMAE in deg, vMAE in deg/s, at prediction steps t (60 Hz); lower-body joints for")
+    lines.append("locomotion tasks, all predicted joints for whole-body tasks; test subjects only.")
+    return "\n".join(lines)
+
+
+def plot(net, folder: Path, state: dict, out: Path, device, seconds: float = 8.0) -> list[Path]:
+    """PNGs of true vs predicted (t = 1 and t = 30) trajectories of a few joints, per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    config = Config.from_dict(state["config"])
+    out.mkdir(parents=True, exist_ok=True)
+    joints = ["jLeftHip_roty", "jLeftKnee_roty", "jRightShoulder_rotz", "jRightElbow_rotz"]
+    paths = []
+    for task in ("forward_walking_normal", "forward_walking_waving_arms"):
+        try:
+            ds = WindowDataset(
+                folder, "test", state["joints"], state["imu_links"], state["links"],
+                window=config.data.window, horizon=config.data.horizon, tasks=[task],
+            )  # fmt: skip
+        except ValueError:
+            continue
+        count = min(len(ds), int(seconds * FPS))
+        w = ds[torch.arange(count)]
+        with torch.no_grad():
+            s, _ = net(*(w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")))
+        s, true, held = s.cpu().numpy(), w["s"].numpy(), w["s_buffer"].numpy()
+        time = np.arange(count) / FPS
+        fig, axes = plt.subplots(
+            len(joints), 1, figsize=(10, 2.2 * len(joints)), sharex=True, constrained_layout=True
+        )
+        for ax, joint in zip(axes, joints, strict=True):
+            j = ds.joints.index(joint)
+            ax.plot(time, np.degrees(true[:, 0, j]), "k", lw=2, label="true")
+            ax.plot(time, np.degrees(s[:, 0, j]), label="PINKP t=1")
+            ax.plot(time[29:], np.degrees(s[: count - 29, 29, j]), label="PINKP t=30 (0.5 s ahead)")
+            ax.plot(time[29:], np.degrees(held[: count - 29, -1, j]), ":", label="hold, t=30")
+            ax.set_ylabel(f"{joint} (deg)", fontsize=8)
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8, ncol=4)
+        axes[0].set_title(f"{task}, test subject {ds.subjects[0]}")
+        axes[-1].set_xlabel("time (s)")
+        path = out / f"{task}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m pinkp.evaluate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--checkpoint", required=True, type=Path)
+    parser.add_argument(
+        "--data", type=Path, default=None, help="dataset folder (default: the checkpoint's)"
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
+    parser.add_argument("--plots", type=Path, default=None, help="folder for trajectory PNGs")
+    parser.add_argument(
+        "--stride", type=int, default=None, help="window stride (default: the config's eval_stride)"
+    )
+    parser.add_argument("--device", default="auto")
+    args = parser.parse_args(argv)
+    try:
+        device = pick_device(args.device)
+        net, state = load_checkpoint(args.checkpoint, device)
+        config = Config.from_dict(state["config"])
+        folder = args.data or Path(state["dataset"])
+        dataset = WindowDataset(
+            folder, "test", state["joints"], state["imu_links"], state["links"],
+            window=config.data.window, horizon=config.data.horizon,
+            stride=args.stride or config.data.eval_stride,
+        )  # fmt: skip
+        result = evaluate(net, dataset, device)
+        result["checkpoint"], result["dataset"] = str(args.checkpoint), str(folder)
+        result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
+        print(format_table(result))
+        if args.json:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(result, indent=2) + "\n")
+        if args.plots:
+            for path in plot(net, folder, state, args.plots, device):
+                print(f"wrote {path}")
+    except (PinkpError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,255 @@
+"""The network, the losses (the fused Rust physics loss against the composite built on the
+differentiable ops), training with checkpoints and exact resume after SIGKILL, evaluation."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+from conftest import ROOT
+from pinkp.body import PAPER_JOINTS, body_part
+from pinkp.config import Config
+from pinkp.data import LOSS_LINKS, WindowDataset
+from pinkp.errors import InputError
+from pinkp.evaluate import evaluate, load_checkpoint
+from pinkp.kinematics import link_poses, link_twists, physics_loss
+from pinkp.losses import PhysicsLoss, data_losses, link_mask
+from pinkp.nets import PINKP
+from pinkp.train import Trainer, subject_models
+
+
+@pytest.fixture(scope="module")
+def train_set(clean_dataset):
+    return WindowDataset(clean_dataset, "train", stride=25)
+
+
+def test_network_shapes_body_split_and_buffer_switch(train_set):
+    w = train_set[torch.arange(4)]
+    net = PINKP(PAPER_JOINTS, train_set.normalization)
+    s, sdot = net(w["acc"], w["ori"], w["s_buffer"], w["sdot_buffer"])
+    assert s.shape == sdot.shape == (4, 60, 31)
+    assert len(net.upper_index) == 12 and len(net.lower_index) == 19
+    assert all(body_part(PAPER_JOINTS[i]) == "upper" for i in net.upper_index)
+    # Without the buffer the prediction ignores it.
+    blind = PINKP(PAPER_JOINTS, train_set.normalization, use_buffer=False)
+    a = blind(w["acc"], w["ori"], w["s_buffer"], w["sdot_buffer"])[0]
+    b = blind(
+        w["acc"], w["ori"], torch.randn_like(w["s_buffer"]), torch.randn_like(w["sdot_buffer"])
+    )[0]
+    torch.testing.assert_close(a, b)
+    # Any joint set: the split follows the body-part map.
+    joints = ["jLeftKnee_roty", "jRightElbow_rotz", "jL5S1_roty"]
+    subset = WindowDataset(train_set.folder, "train", joints=joints, stride=200)
+    net = PINKP(joints, subset.normalization)
+    assert net.upper_index.tolist() == [1] and net.lower_index.tolist() == [0, 2]
+    v = subset[torch.arange(2)]
+    assert net(v["acc"], v["ori"], v["s_buffer"], v["sdot_buffer"])[0].shape == (2, 60, 3)
+
+
+def test_data_losses_match_their_formula():
+    rng = torch.Generator().manual_seed(0)
+    a, b, c, d = (torch.randn(3, 60, 31, generator=rng) for _ in range(4))
+    l_pos, l_vel = data_losses(a, b, c, d)
+    assert float(l_pos) == pytest.approx(float(((a - c) ** 2).sum((1, 2)).mean() / 120))
+    assert float(l_vel) == pytest.approx(float(((b - d) ** 2).sum((1, 2)).mean() / 120))
+
+
+def test_fused_physics_loss_equals_the_composite_and_its_gradient(clean_dataset, train_set):
+    models = subject_models(clean_dataset, train_set)
+    loss = PhysicsLoss(models, LOSS_LINKS, train_set.tasks)
+    batch = train_set[torch.arange(0, len(train_set), max(1, len(train_set) // 24))]
+    s = (batch["s"].double() + 0.05 * torch.randn_like(batch["s"].double())).requires_grad_()
+    sdot = (
+        batch["sdot"].double() + 0.2 * torch.randn_like(batch["sdot"].double())
+    ).requires_grad_()
+    l_fk, l_dk = loss(batch, s, sdot)
+    g_fk = torch.autograd.grad(l_fk, (s,), retain_graph=True)[0]
+    g_dk = torch.autograd.grad(l_dk, (s, sdot))
+
+    # The same loss, written from the definitions with link_poses / link_twists.
+    mask = link_mask(train_set.tasks, batch["task"], LOSS_LINKS).double()
+    weight = mask / mask.sum(-1, keepdim=True)
+    B, K = s.shape[:2]
+    ref_fk = ref_dk = 0.0
+    for i in range(B):
+        model = models[int(batch["subject"][i])]
+        p, R = link_poses(model, LOSS_LINKS, batch["base_pose"][i], s[i])
+        v = link_twists(
+            model, LOSS_LINKS, batch["base_pose"][i], batch["base_twist"][i], s[i], sdot[i]
+        )
+        e = (p - batch["link_p"][i]).square().sum(-1) + (R - batch["link_R"][i]).square().sum(
+            (-1, -2)
+        )
+        ref_fk = ref_fk + (e * weight[i]).sum() / (K * B)
+        ref_dk = ref_dk + ((v - batch["link_v"][i]).square().sum(-1) * weight[i]).sum() / (K * B)
+    assert float(l_fk.detach()) == pytest.approx(float(ref_fk.detach()), rel=1e-10)
+    assert float(l_dk.detach()) == pytest.approx(float(ref_dk.detach()), rel=1e-10)
+    torch.testing.assert_close(g_fk, torch.autograd.grad(ref_fk, (s,), retain_graph=True)[0])
+    for a, b in zip(g_dk, torch.autograd.grad(ref_dk, (s, sdot)), strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_physics_loss_gradcheck(clean_dataset, train_set):
+    model = subject_models(clean_dataset, train_set)[0]
+    w = train_set[torch.arange(2)]
+    H, vb = w["base_pose"][:, :3], w["base_twist"][:, :3]
+    s = w["s"][:, :3].double().requires_grad_()
+    sdot = w["sdot"][:, :3].double().requires_grad_()
+    weight = torch.rand(2, 3, len(LOSS_LINKS), dtype=torch.float64)
+
+    def fn(q, qd):
+        targets = w["link_p"][:, :3], w["link_R"][:, :3], w["link_v"][:, :3]
+        return physics_loss(model, LOSS_LINKS, H, vb, q, qd, *targets, weight, weight)
+
+    assert torch.autograd.gradcheck(fn, (s, sdot))
+
+
+def _tiny_config(folder, out_toml, epochs=3):
+    out_toml.write_text(
+        f"""
+[data]
+folder = "{folder}"
+stride = 30
+eval_stride = 60
+[optim]
+epochs = {epochs}
+batch_size = 32
+max_steps_per_epoch = 6
+step_size = 1
+[run]
+seed = 3
+device = "cpu"
+"""
+    )
+    return out_toml
+
+
+def _train(config, out, resume=False):
+    cmd = [
+        sys.executable,
+        "-m",
+        "pinkp.train",
+        "--config",
+        str(config),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    return subprocess.Popen(
+        cmd + (["--resume"] if resume else []), cwd=ROOT, stderr=subprocess.PIPE, text=True
+    )
+
+
+def _history(out):
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_training_run_outputs_and_exact_resume_after_sigkill(clean_dataset, tmp_path):
+    config = _tiny_config(clean_dataset, tmp_path / "tiny.toml", epochs=4)
+    reference = _train(config, tmp_path / "a")
+    assert reference.wait(timeout=300) == 0, reference.stderr.read()
+    a = tmp_path / "a"
+    for name in ("best.pt", "last.pt", "metrics.jsonl", "loss_curve.png"):
+        assert (a / name).is_file(), name
+    state = torch.load(a / "last.pt", weights_only=True)
+    assert state["joints"] == list(PAPER_JOINTS) and state["links"] == list(LOSS_LINKS)
+    assert set(state["urdf_sha256"]) and state["config"]["optim"]["epochs"] == 4
+    history = _history(a)
+    assert [r["epoch"] for r in history] == [1, 2, 3, 4]
+    assert {"pos", "vel", "fk", "dk", "total"} <= set(history[0]["train"])
+
+    # Kill a second run with SIGKILL during its third epoch, then resume it.
+    b = tmp_path / "b"
+    run = _train(config, b)
+    deadline = time.time() + 300
+    while time.time() < deadline and not (
+        (b / "metrics.jsonl").is_file() and len(_history(b)) >= 2
+    ):
+        time.sleep(0.05)
+    os.kill(run.pid, signal.SIGKILL)
+    run.wait()
+    assert 2 <= len(_history(b)) < 4
+    resumed = _train(config, b, resume=True)
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read()
+    for x, y in zip(history, _history(b), strict=True):
+        assert x["train"] == y["train"] and x["val"] == y["val"]
+
+
+def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
+    config = _tiny_config(clean_dataset, tmp_path / "tiny.toml", epochs=1)
+    run = _train(config, tmp_path / "run")
+    assert run.wait(timeout=300) == 0, run.stderr.read()
+    out = tmp_path / "eval.json"
+    cmd = [
+        sys.executable,
+        "-m",
+        "pinkp.evaluate",
+        "--checkpoint",
+        str(tmp_path / "run" / "best.pt"),
+    ]
+    done = subprocess.run(
+        [*cmd, "--json", str(out), "--plots", str(tmp_path / "plots")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "constant_velocity" in done.stdout and "pMAE@30" in done.stdout
+    result = json.loads(out.read_text())
+    assert set(result["tasks"]) == set(train_set_tasks(clean_dataset))
+    for methods in result["tasks"].values():
+        assert set(methods) == {"pinkp", "hold", "constant_velocity"}
+        for m in methods.values():
+            assert set(m["pMAE"]) == set(m["vMAE"]) == {"1", "30", "60"}
+    assert list((tmp_path / "plots").glob("*.png"))
+    # hold at t = 1 is the mean one-step change of the lower-body joints, from the raw windows
+    net, _state = load_checkpoint(tmp_path / "run" / "best.pt")
+    test = WindowDataset(clean_dataset, "test", stride=60, tasks=["side_stepping"])
+    w = test[torch.arange(len(test))]
+    lower = [i for i, j in enumerate(test.joints) if body_part(j) == "lower"]
+    expected = np.degrees((w["s"][:, 0, lower] - w["s_buffer"][:, -1, lower]).abs().mean().item())
+    got = evaluate(net, test, torch.device("cpu"))["tasks"]["side_stepping"]["hold"]["pMAE"]["1"]
+    assert got == pytest.approx(expected, rel=1e-6)
+
+
+def train_set_tasks(folder):
+    from pinkp.data import schema
+
+    return {r["task"] for r in schema.read_manifest(folder)["sequences"]}
+
+
+def test_bad_configs(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[optim]\nepochz = 3\n")
+    with pytest.raises(InputError, match="epochz"):
+        Config.load(bad)
+    bad.write_text("[optim]\nepochs = 'many'\n")
+    with pytest.raises(InputError, match="epochs must be int"):
+        Config.load(bad)
+    assert Config.load("paper").optim.epochs == 30 and Config.load(None).optim.batch_size == 256
+    done = subprocess.run(
+        [sys.executable, "-m", "pinkp.train", "--config", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 2 and "error:" in done.stderr
+    with pytest.raises(InputError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "none.pt")
+
+
+def test_trainer_step_reduces_the_loss(clean_dataset, tmp_path):
+    config = Config.load(_tiny_config(clean_dataset, tmp_path / "t.toml"))
+    trainer = Trainer(config, tmp_path / "out", progress=False)
+    batch = trainer.train_set[torch.arange(32)]
+    first = trainer.step(batch)["total"]
+    for _ in range(30):
+        last = trainer.step(batch)["total"]
+    assert last < 0.5 * first
