@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from pinkp.kinematics import KinematicModel, link_poses, link_twists
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from pinkp import body
 
 ROOT = Path(__file__).resolve().parent.parent

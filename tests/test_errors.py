@@ -5,10 +5,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pinkp
 import pytest
 import torch
 from conftest import PAPER_JOINTS, URDF_66
+
+import pinkp
 from pinkp.kinematics import KinematicModel, link_poses
 
 LINK = '<link name="{0}"/>'

@@ -16,6 +16,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from conftest import PAPER_JOINTS, ROOT, URDF_48, URDF_66, PinocchioMirror, random_base_pose
+
 from pinkp.errors import InputError
 from pinkp.humanmodel import IMU_SEGMENTS, human_urdf, main
 from pinkp.kinematics import KinematicModel

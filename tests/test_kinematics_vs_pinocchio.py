@@ -7,6 +7,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from conftest import PAPER_JOINTS, URDF_48, URDF_66, PinocchioMirror, random_base_pose, random_urdf
+
 from pinkp.kinematics import KinematicModel
 
 TOL = 1e-9

@@ -7,6 +7,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import polars as pl
+
 from pinkp.data import schema
 from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset

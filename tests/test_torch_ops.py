@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import PAPER_JOINTS, URDF_66, random_base_pose
+
 from pinkp.kinematics import KinematicModel, link_poses, link_twists
 
 LINKS = ["LeftForeArm", "RightLowerLeg", "LeftToe"]

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import ROOT
+
 from pinkp.body import PAPER_JOINTS, body_part
 from pinkp.config import Config
 from pinkp.data import LOSS_LINKS, WindowDataset

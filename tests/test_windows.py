@@ -7,6 +7,7 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
+
 from pinkp.data import LOSS_LINKS, WindowDataset, schema
 from pinkp.data.windows import STATISTICS, compute_statistics
 

@@ -1,6 +1,7 @@
 """Kinematics demo: ``python -m pinkp.demo [--urdf PATH] [--states N]``.
 
-Loads a human URDF with the paper's 31-joint selection, prints the world poses of the five IMU
+Loads a human URDF (default: the project's ``urdf/human_66dof.urdf``) with the paper's 31-joint
+selection, prints the world poses of the five IMU
 links at a random state, and times the batched algorithms.
 """
 
@@ -15,7 +16,7 @@ import numpy as np
 from pinkp.body import IMU_LINKS, PAPER_JOINTS
 from pinkp.kinematics import KinematicModel
 
-DEFAULT_URDF = Path("../shared/fixtures/urdf/humanSubject01_66dof.urdf")
+DEFAULT_URDF = Path(__file__).resolve().parents[2] / "urdf" / "human_66dof.urdf"
 
 
 def _random_states(rng: np.random.Generator, count: int, dofs: int):
