@@ -91,6 +91,7 @@ BAD_URDFS = {
         ),
         "duplicate joint name 'j'",
     ),
+    "deep nesting": ("<robot>" + "<x>" * 5000 + "</x>" * 5000 + "</robot>", "nested deeper"),
     "sensor on unknown link": (
         robot(LINK.format("a"), '<sensor name="s" type="gyroscope"><parent link="x"/></sensor>'),
         "sensor 's' names unknown parent link 'x'",

@@ -271,3 +271,25 @@ def test_same_seed_same_bytes_and_noise_model(tmp_path):
     assert (a / "urdf").is_dir() and schema.read_manifest(a)["subjects"][0]["urdf"].startswith(
         "urdf/"
     )
+
+
+def test_default_dataset_is_regenerated_when_stale(tmp_path, monkeypatch):
+    import pinkp.data.synth as synth
+
+    calls = []
+
+    def fake_generate(folder, progress=True):
+        calls.append(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        schema.write_manifest(
+            folder, {"generator_version": synth.GENERATOR_VERSION, "sequences": []}
+        )
+
+    monkeypatch.setenv("PINKP_DATA", str(tmp_path / "default"))
+    monkeypatch.setattr(synth, "generate", fake_generate)
+    assert synth.ensure_default_dataset() == tmp_path / "default" and len(calls) == 1
+    synth.ensure_default_dataset()
+    assert len(calls) == 1  # current: reused
+    schema.write_manifest(tmp_path / "default", {"generator_version": 0, "sequences": []})
+    synth.ensure_default_dataset()
+    assert len(calls) == 2  # stale: regenerated

@@ -59,3 +59,20 @@ class Model:
         sdot: _F64,
         grad_twist: _F64,
     ) -> tuple[_F64, _F64]: ...
+
+def physics_loss(
+    models: list[Model],
+    frames: list[list[int]],
+    model_of_state: list[int] | None,
+    base_pose: _F64,
+    base_twist: _F64,
+    s: _F64,
+    sdot: _F64,
+    target_pos: _F64,
+    target_rot: _F64,
+    target_twist: _F64,
+    pose_weight: _F64,
+    twist_weight: _F64,
+    with_twists: bool,
+) -> list[_F64]:
+    """``[fk (N), dk (N), grad_s_fk (N*n), grad_s_dk (N*n), grad_sdot_dk (N*n)]``."""

@@ -6,7 +6,7 @@
 
 use rayon::prelude::*;
 
-use crate::data::Data;
+use crate::data::{Data, Motion};
 use crate::derivatives::{
     frame_pose_derivatives, frame_pose_vjp, frame_twist_derivatives, frame_twist_vjp,
 };
@@ -303,20 +303,25 @@ pub fn jacobians_batch(model: &Model, frames: &[usize], inputs: &Inputs<'_>) -> 
     )
 }
 
+/// A 6-vector per frame and state (twists, accelerations), from the recursions of `order`.
+fn motions_batch(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+    order: Order,
+    motion: fn(&Model, &Data, usize) -> Motion,
+) -> Result<Vec<f64>> {
+    check_frames(model, frames)?;
+    run(model, inputs, order, frames.len() * 6, |data, _, out| {
+        for (slot, &f) in out.chunks_exact_mut(6).zip(frames) {
+            motion(model, data, f).write(slot);
+        }
+    })
+}
+
 /// MIXED frame twists `(ṗ, ω)`: N x L x 6.
 pub fn twists_batch(model: &Model, frames: &[usize], inputs: &Inputs<'_>) -> Result<Vec<f64>> {
-    check_frames(model, frames)?;
-    run(
-        model,
-        inputs,
-        Order::Velocity,
-        frames.len() * 6,
-        |data, _, out| {
-            for (slot, &f) in out.chunks_exact_mut(6).zip(frames) {
-                frame_twist(model, data, f).write(slot);
-            }
-        },
-    )
+    motions_batch(model, frames, inputs, Order::Velocity, frame_twist)
 }
 
 /// Classical accelerations `(p̈, ω̇)` of the frames: N x L x 6.
@@ -325,17 +330,12 @@ pub fn classical_accelerations_batch(
     frames: &[usize],
     inputs: &Inputs<'_>,
 ) -> Result<Vec<f64>> {
-    check_frames(model, frames)?;
-    run(
+    motions_batch(
         model,
+        frames,
         inputs,
         Order::Acceleration,
-        frames.len() * 6,
-        |data, _, out| {
-            for (slot, &f) in out.chunks_exact_mut(6).zip(frames) {
-                frame_classical_acceleration(model, data, f).write(slot);
-            }
-        },
+        frame_classical_acceleration,
     )
 }
 

@@ -53,6 +53,24 @@ fn slice<'a>(name: &str, a: &'a PyReadonlyArrayDyn<'_, f64>) -> PyResult<&'a [f6
         .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous float64 array")))
 }
 
+/// The state arrays of a call as [`Inputs`]; velocity arrays may be absent.
+fn states<'a>(
+    base_pose: &'a Array<'_>,
+    s: &'a Array<'_>,
+    velocities: Option<(&'a Array<'_>, &'a Array<'_>)>,
+) -> PyResult<Inputs<'a>> {
+    let mut inputs = Inputs {
+        base_pose: slice("base_pose", base_pose)?,
+        s: slice("s", s)?,
+        ..Default::default()
+    };
+    if let Some((base_twist, sdot)) = velocities {
+        inputs.base_twist = slice("base_twist", base_twist)?;
+        inputs.sdot = slice("sdot", sdot)?;
+    }
+    Ok(inputs)
+}
+
 /// The Rust kinematic model; use it through `pinkp.kinematics.KinematicModel`.
 #[pyclass(name = "Model", module = "pinkp._pinkp_kin", frozen)]
 struct PyModel {
@@ -146,11 +164,7 @@ impl PyModel {
         base_pose: Array<'py>,
         s: Array<'py>,
     ) -> Out<'py> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            ..Default::default()
-        };
+        let inputs = states(&base_pose, &s, None)?;
         Ok(out(
             py,
             py.detach(|| batch::forward_kinematics_batch(&self.inner, &frames, &inputs))
@@ -165,11 +179,7 @@ impl PyModel {
         base_pose: Array<'py>,
         s: Array<'py>,
     ) -> Out<'py> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            ..Default::default()
-        };
+        let inputs = states(&base_pose, &s, None)?;
         Ok(out(
             py,
             py.detach(|| batch::jacobians_batch(&self.inner, &frames, &inputs))
@@ -186,13 +196,7 @@ impl PyModel {
         s: Array<'py>,
         sdot: Array<'py>,
     ) -> Out<'py> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            base_twist: slice("base_twist", &base_twist)?,
-            sdot: slice("sdot", &sdot)?,
-            ..Default::default()
-        };
+        let inputs = states(&base_pose, &s, Some((&base_twist, &sdot)))?;
         Ok(out(
             py,
             py.detach(|| batch::twists_batch(&self.inner, &frames, &inputs))
@@ -213,12 +217,9 @@ impl PyModel {
         sddot: Array<'py>,
     ) -> Out<'py> {
         let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            base_twist: slice("base_twist", &base_twist)?,
-            sdot: slice("sdot", &sdot)?,
             base_acceleration: slice("base_acceleration", &base_acceleration)?,
             sddot: slice("sddot", &sddot)?,
+            ..states(&base_pose, &s, Some((&base_twist, &sdot)))?
         };
         Ok(out(
             py,
@@ -234,11 +235,7 @@ impl PyModel {
         base_pose: Array<'py>,
         s: Array<'py>,
     ) -> Out2<'py> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            ..Default::default()
-        };
+        let inputs = states(&base_pose, &s, None)?;
         let (a, b) = py
             .detach(|| batch::pose_derivatives_batch(&self.inner, &frames, &inputs))
             .py_err()?;
@@ -254,13 +251,7 @@ impl PyModel {
         s: Array<'py>,
         sdot: Array<'py>,
     ) -> Out2<'py> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            base_twist: slice("base_twist", &base_twist)?,
-            sdot: slice("sdot", &sdot)?,
-            ..Default::default()
-        };
+        let inputs = states(&base_pose, &s, Some((&base_twist, &sdot)))?;
         let (a, b) = py
             .detach(|| batch::twist_derivatives_batch(&self.inner, &frames, &inputs))
             .py_err()?;
@@ -276,11 +267,7 @@ impl PyModel {
         grad_pos: Array<'py>,
         grad_rot: Array<'py>,
     ) -> Out<'py> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            ..Default::default()
-        };
+        let inputs = states(&base_pose, &s, None)?;
         let (gp, gr) = (slice("grad_pos", &grad_pos)?, slice("grad_rot", &grad_rot)?);
         Ok(out(
             py,
@@ -300,13 +287,7 @@ impl PyModel {
         sdot: Array<'py>,
         grad_twist: Array<'py>,
     ) -> Out2<'py> {
-        let inputs = Inputs {
-            base_pose: slice("base_pose", &base_pose)?,
-            s: slice("s", &s)?,
-            base_twist: slice("base_twist", &base_twist)?,
-            sdot: slice("sdot", &sdot)?,
-            ..Default::default()
-        };
+        let inputs = states(&base_pose, &s, Some((&base_twist, &sdot)))?;
         let g = slice("grad_twist", &grad_twist)?;
         let (a, b) = py
             .detach(|| batch::twists_vjp_batch(&self.inner, &frames, &inputs, g))
@@ -347,13 +328,7 @@ fn physics_loss<'py>(
         models: &inner,
         of_state: model_of_state.as_deref(),
     };
-    let inputs = Inputs {
-        base_pose: slice("base_pose", &base_pose)?,
-        s: slice("s", &s)?,
-        base_twist: slice("base_twist", &base_twist)?,
-        sdot: slice("sdot", &sdot)?,
-        ..Default::default()
-    };
+    let inputs = states(&base_pose, &s, Some((&base_twist, &sdot)))?;
     let targets = batch::LossTargets {
         pos: slice("target_pos", &target_pos)?,
         rot: slice("target_rot", &target_rot)?,

@@ -41,6 +41,8 @@ FPS = 60
 #: The default noise model of generated datasets.
 DEFAULT_NOISE = ImuNoise()
 GENERATOR = "pinkp.data.synth"
+#: Bumped whenever the synthesis changes, so a cached default dataset is regenerated.
+GENERATOR_VERSION = 2
 #: Links whose poses and twists are stored: the 5 IMU links, plus feet and hands for checks.
 STORED_LINKS = (
     "Pelvis",
@@ -203,6 +205,7 @@ def generate(
     manifest = {
         "pinkp.schema_version": schema.SCHEMA_VERSION,
         "generator": GENERATOR,
+        "generator_version": GENERATOR_VERSION,
         "seed": seed,
         "fps": FPS,
         "noise": noise.as_dict() if noise else None,
@@ -271,9 +274,14 @@ def generate(
 
 
 def ensure_default_dataset(progress: bool = True) -> Path:
-    """The default dataset folder, generated first if it is missing."""
+    """The default dataset folder, generated first if it is missing or was made by another
+    version of the generator."""
     folder = default_dataset_dir()
-    if not (folder / schema.MANIFEST).is_file():
+    try:
+        current = schema.read_manifest(folder).get("generator_version") == GENERATOR_VERSION
+    except FileNotFoundError:
+        current = False
+    if not current:
         print(f"generating the default dataset into {folder} ...", file=sys.stderr)
         generate(folder, progress=progress)
     return folder
