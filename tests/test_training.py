@@ -235,6 +235,7 @@ def test_bad_configs(tmp_path):
     with pytest.raises(InputError, match="epochs must be int"):
         Config.load(bad)
     assert Config.load("paper").optim.epochs == 30 and Config.load(None).optim.batch_size == 256
+    assert Config.load("quick") == Config()  # the dataclass defaults are the quick config
     done = subprocess.run(
         [sys.executable, "-m", "pinkp.train", "--config", str(bad)],
         cwd=ROOT,

@@ -84,7 +84,11 @@ class Config:
 
     @staticmethod
     def load(path: str | Path | None) -> Config:
-        """A TOML file, a name in ``configs/`` (``"paper"``), or None for ``configs/quick.toml``."""
+        """A TOML file, a name in ``configs/`` (``"paper"``), or None for ``configs/quick.toml``
+        (whose values are also the defaults of these dataclasses, for installs without the
+        repository's ``configs/``)."""
+        if path is None and not (CONFIGS / "quick.toml").is_file():
+            return Config()
         path = Path(path) if path else CONFIGS / "quick.toml"
         if not path.exists() and (CONFIGS / f"{path}.toml").exists():
             path = CONFIGS / f"{path}.toml"
