@@ -15,19 +15,14 @@ import numpy as np
 
 from pinkp.body import IMU_LINKS, PAPER_JOINTS
 from pinkp.kinematics import KinematicModel
+from pinkp.rotations import exp_so3
 
 DEFAULT_URDF = Path(__file__).resolve().parents[2] / "urdf" / "human_66dof.urdf"
 
 
 def _random_states(rng: np.random.Generator, count: int, dofs: int):
-    angles = rng.normal(size=(count, 3))
-    theta = np.linalg.norm(angles, axis=1, keepdims=True)[..., None]
-    k = np.zeros((count, 3, 3))
-    ax = angles / theta[..., 0]
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -ax[:, 2], ax[:, 1], -ax[:, 0]
-    k -= k.transpose(0, 2, 1)
     H = np.tile(np.eye(4), (count, 1, 1))
-    H[:, :3, :3] = np.eye(3) + np.sin(theta) * k + (1 - np.cos(theta)) * (k @ k)
+    H[:, :3, :3] = exp_so3(rng.normal(size=(count, 3)))
     H[:, :3, 3] = rng.normal(size=(count, 3))
     return (
         H,

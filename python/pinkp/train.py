@@ -20,7 +20,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -105,12 +104,12 @@ class Trainer:
 
     # -- steps ------------------------------------------------------------------------------
 
-    def losses(self, batch: dict[str, torch.Tensor], train: bool = True) -> dict[str, torch.Tensor]:
+    def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         s, sdot = self.net(batch["acc"], batch["ori"], batch["s_buffer"], batch["sdot_buffer"])
         l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"])
         terms = {"pos": l_pos, "vel": l_vel}
         w = self.weights
-        if train and (w.fk or w.dk):
+        if w.fk or w.dk:
             physics_batch = {
                 k: v.cpu()
                 for k, v in batch.items()
@@ -312,5 +311,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=4)
     raise SystemExit(main())

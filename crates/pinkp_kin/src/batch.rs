@@ -252,18 +252,19 @@ where
     })
 }
 
-/// Splits state-major `[a | b]` records into two state-major arrays.
-fn split(records: Vec<f64>, a: usize, b: usize) -> (Vec<f64>, Vec<f64>) {
-    if a + b == 0 {
-        return (Vec::new(), Vec::new());
+/// Splits state-major records of `N` widths into `N` state-major arrays.
+fn split<const N: usize>(records: Vec<f64>, widths: [usize; N]) -> [Vec<f64>; N] {
+    let width: usize = widths.iter().sum();
+    let count = records.len().checked_div(width).unwrap_or(0);
+    let mut out: [Vec<f64>; N] = widths.map(|w| Vec::with_capacity(count * w));
+    for record in records.chunks_exact(width.max(1)) {
+        let mut start = 0;
+        for (array, w) in out.iter_mut().zip(widths) {
+            array.extend_from_slice(&record[start..start + w]);
+            start += w;
+        }
     }
-    let count = records.len() / (a + b);
-    let (mut first, mut second) = (Vec::with_capacity(count * a), Vec::with_capacity(count * b));
-    for r in records.chunks_exact(a + b) {
-        first.extend_from_slice(&r[..a]);
-        second.extend_from_slice(&r[a..]);
-    }
-    (first, second)
+    out
 }
 
 /// Frame poses as row-major 4x4 matrices: N x L x 16.
@@ -355,7 +356,8 @@ pub fn pose_derivatives_batch(
             frame_pose_derivatives(model, data, f, dp, drot);
         }
     })?;
-    Ok(split(records, a, b))
+    let [first, second] = split(records, [a, b]);
+    Ok((first, second))
 }
 
 /// `(∂v/∂s, ∂v/∂ṡ)` of the frame twists: each N x L x 6 x n.
@@ -374,7 +376,8 @@ pub fn twist_derivatives_batch(
             frame_twist_derivatives(model, data, f, ds, dsdot);
         }
     })?;
-    Ok(split(records, size, size))
+    let [by_s, by_sdot] = split(records, [size, size]);
+    Ok((by_s, by_sdot))
 }
 
 /// Gradient on `s` (N x n) of a scalar whose gradients on the frame positions (N x L x 3) and
@@ -441,7 +444,8 @@ pub fn twists_vjp_batch(
             frame_twist_vjp(model, data, f, g, grad_s, grad_sdot);
         }
     })?;
-    Ok(split(records, n, n))
+    let [grad_s, grad_sdot] = split(records, [n, n]);
+    Ok((grad_s, grad_sdot))
 }
 
 /// Targets and per-(state, frame) weights of the physics loss.
@@ -552,14 +556,5 @@ pub fn physics_loss_batch(
             }
         }
     })?;
-    let mut out: [Vec<f64>; 5] =
-        std::array::from_fn(|c| Vec::with_capacity(count * if c < 2 { 1 } else { n }));
-    for r in records.chunks_exact(width) {
-        out[0].push(r[0]);
-        out[1].push(r[1]);
-        out[2].extend_from_slice(&r[2..2 + n]);
-        out[3].extend_from_slice(&r[2 + n..2 + 2 * n]);
-        out[4].extend_from_slice(&r[2 + 2 * n..]);
-    }
-    Ok(out)
+    Ok(split(records, [1, 1, n, n, n]))
 }

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from pinkp.kinematics import KinematicModel
+from pinkp.rotations import exp_so3
 
 
 @dataclass
@@ -49,18 +50,6 @@ def simulate(model: KinematicModel, links, base, s, sdot, sddot) -> dict[str, Im
         gyro = np.einsum("tji,tj->ti", R, v[:, i, 3:])
         out[link] = ImuSignals(R=R, acc=a[:, i, :3], gyro=gyro, p=T[:, i, :3, 3])
     return out
-
-
-def _exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula for ``(..., 3)`` rotation vectors."""
-    theta = np.linalg.norm(w, axis=-1, keepdims=True)[..., None]
-    k = np.zeros((*w.shape[:-1], 3, 3))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    k = k - np.swapaxes(k, -1, -2)
-    small = theta < 1e-12
-    a = np.where(small, 1.0, np.sin(theta) / np.where(small, 1.0, theta))
-    b = np.where(small, 0.5, (1 - np.cos(theta)) / np.where(small, 1.0, theta**2))
-    return np.eye(3) + a * k + b * (k @ k)
 
 
 @dataclass(frozen=True)
@@ -101,9 +90,7 @@ class ImuNoise:
         """
         count = len(clean.acc)
         mount = (
-            _exp_so3(rng.normal(scale=self.misalignment, size=3))
-            if self.misalignment
-            else np.eye(3)
+            exp_so3(rng.normal(scale=self.misalignment, size=3)) if self.misalignment else np.eye(3)
         )
         acc_bias = self._walk(rng, count, self.acc_bias, self.acc_bias_walk, dt)
         gyro_bias = self._walk(rng, count, self.gyro_bias, self.gyro_bias_walk, dt)
@@ -115,4 +102,4 @@ class ImuNoise:
         R_sensor = clean.R @ mount
         acc = clean.acc + np.einsum("tij,tj->ti", R_sensor, acc_bias + acc_noise)
         gyro = clean.gyro @ mount + gyro_bias + gyro_noise
-        return ImuSignals(R=_exp_so3(err) @ R_sensor, acc=acc, gyro=gyro, p=clean.p)
+        return ImuSignals(R=exp_so3(err) @ R_sensor, acc=acc, gyro=gyro, p=clean.p)

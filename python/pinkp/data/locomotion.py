@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pinkp.kinematics import KinematicModel
+from pinkp.rotations import vee
 
 FEET = ("LeftFoot", "RightFoot")
 
@@ -24,13 +25,6 @@ class BaseMotion:
     pose: np.ndarray  # (T, 4, 4)
     twist: np.ndarray  # (T, 6) MIXED (ṗ_B, ω_B)
     acceleration: np.ndarray  # (T, 6) (p̈_B, ω̇_B)
-
-
-def vee(m: np.ndarray) -> np.ndarray:
-    """The axial vector of the skew part of ``(..., 3, 3)`` matrices."""
-    return 0.5 * np.stack(
-        [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
-    )
 
 
 def angular_motion(R: np.ndarray, Rd: np.ndarray, Rdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,7 @@ turned ``azimuth`` towards the midline; elbow flexion = ±rotz (right +, left -)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -109,7 +109,6 @@ class Schedule:
     heading0: float
     arm_period: float
     arm_phase: float
-    extras: dict = field(default_factory=dict)
 
     @staticmethod
     def random(rng: np.random.Generator, duration: float, speed: float) -> Schedule:

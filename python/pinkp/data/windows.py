@@ -208,10 +208,6 @@ class WindowDataset(torch.utils.data.Dataset):
         """Batched fetch for ``torch.utils.data.DataLoader`` (one gather per key)."""
         return self[torch.as_tensor(indices)]
 
-    def sequence_end(self, index: int) -> int:
-        """The global frame index of window ``index``'s current frame ``m`` (for tests)."""
-        return int(self._ends[index])
-
 
 _PHYSICS = ("base_pose", "base_twist", "link_p", "link_R", "link_v")
 _ARRAY_KEYS = ("acc", "ori", "s", "sdot", "base_pose", "base_twist", "link_p", "link_R", "link_v")
