@@ -10,8 +10,12 @@ if "torch" not in _sys.modules:
     _os.environ.setdefault("GOMP_SPINCOUNT", "10000")
 
 from pinkp.errors import (
+    DatasetError,
+    DatasetNotFoundError,
     InputError,
+    OutputFolderError,
     PinkpError,
+    RecordingError,
     UnknownNameError,
     UrdfError,
     UrdfFileNotFoundError,
@@ -19,8 +23,12 @@ from pinkp.errors import (
 )
 
 __all__ = [
+    "DatasetError",
+    "DatasetNotFoundError",
     "InputError",
+    "OutputFolderError",
     "PinkpError",
+    "RecordingError",
     "UnknownNameError",
     "UrdfError",
     "UrdfFileNotFoundError",

@@ -38,9 +38,32 @@ class InputError(PinkpError, ValueError):
     transform."""
 
 
+class DatasetError(PinkpError, ValueError):
+    """A dataset folder, its manifest, statistics or one of its sequences is missing pieces or
+    inconsistent (the message names the folder or file)."""
+
+
+class DatasetNotFoundError(PinkpError, FileNotFoundError):
+    """The folder is not a pinkp dataset (it has no ``manifest.json``)."""
+
+
+class OutputFolderError(PinkpError, FileExistsError):
+    """An output folder exists and is neither empty nor a pinkp dataset, so nothing was
+    written or deleted there."""
+
+
+class RecordingError(PinkpError, ValueError):
+    """A motion recording (BVH, MVNX) is malformed or cannot be used; the message names the
+    file and, where it can, the line or element."""
+
+
 __all__ = [
+    "DatasetError",
+    "DatasetNotFoundError",
     "InputError",
+    "OutputFolderError",
     "PinkpError",
+    "RecordingError",
     "UnknownNameError",
     "UrdfError",
     "UrdfFileNotFoundError",
