@@ -1,7 +1,9 @@
-"""Rotation helpers shared by the data pipeline and the demo (numpy, batched over leading
-dims)."""
+"""Rotation helpers shared by the data pipeline, the importers, the calibration and the demo
+(numpy, batched over leading dims)."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -23,3 +25,40 @@ def vee(m: np.ndarray) -> np.ndarray:
     return 0.5 * np.stack(
         [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
     )
+
+
+def nearest_rotation(m: np.ndarray) -> np.ndarray:
+    """The nearest rotations (Frobenius) to ``(..., 3, 3)`` matrices."""
+    u, _, vt = np.linalg.svd(m)
+    d = np.ones(m.shape[:-1])
+    d[..., -1] = np.sign(np.linalg.det(u @ vt))
+    return (u * d[..., None, :]) @ vt
+
+
+def chordal_median(rotations: np.ndarray, iterations: int = 20) -> np.ndarray:
+    """``(T, ..., 3, 3) -> (..., 3, 3)``: argmin over SO(3) of ``Σ_t ||R_t - M||_F`` (Weiszfeld
+    iterations from the projected mean): a robust average of rotations over the first axis."""
+    median = nearest_rotation(rotations.mean(axis=0))
+    for _ in range(iterations):
+        distance = np.linalg.norm(rotations - median, axis=(-2, -1))
+        weights = 1.0 / np.maximum(distance, 1e-12)
+        median = nearest_rotation(np.einsum("t...,t...ij->...ij", weights, rotations))
+    return median
+
+
+def nearest_rotation_about_z(m: np.ndarray) -> np.ndarray:
+    """The nearest rotations about z (Frobenius) to ``(..., 3, 3)`` matrices:
+    ``argmax_ψ tr(R_z(ψ)ᵀ m)``."""
+    psi = np.arctan2(m[..., 1, 0] - m[..., 0, 1], m[..., 0, 0] + m[..., 1, 1])
+    c, s = np.cos(psi), np.sin(psi)
+    out = np.zeros((*psi.shape, 3, 3))
+    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
+    out[..., 2, 2] = 1.0
+    return out
+
+
+def rotation_angle(r: np.ndarray) -> np.ndarray:
+    """Rotation angles of ``(..., 3, 3)`` rotations, accurate near 0:
+    ``||R - I||_F = 2√2 sin(θ/2)``."""
+    chord = np.linalg.norm(r - np.eye(3), axis=(-2, -1)) / (2 * math.sqrt(2))
+    return 2 * np.arcsin(np.clip(chord, 0.0, 1.0))

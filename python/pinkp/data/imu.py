@@ -16,6 +16,16 @@ import numpy as np
 from pinkp.kinematics import KinematicModel
 from pinkp.rotations import exp_so3
 
+#: Gravity in the world frame I (DESIGN §2), m/s².
+GRAVITY = np.array([0.0, 0.0, -9.80665])
+GRAVITY.flags.writeable = False
+
+
+def free_acceleration(orientation: np.ndarray, specific_force: np.ndarray) -> np.ndarray:
+    """World free acceleration ``R f + g`` of accelerometers whose specific force ``f (..., 3)``
+    is measured in their own frame, oriented ``R (..., 3, 3)`` in the world."""
+    return np.einsum("...ij,...j->...i", orientation, specific_force) + GRAVITY
+
 
 @dataclass
 class ImuSignals:
