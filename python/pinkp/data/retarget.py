@@ -1,0 +1,234 @@
+"""Retargeting: a recording's joint centres and segment frames -> joint states of the human model.
+
+The recorded person and the model differ in proportions, and skeletons differ in rest pose
+(T-pose, A-pose, Bandai's bones along +X), so neither positions nor joint rotations can be
+copied. Instead, for the model links a skeleton map names (pinkp.data.skeletons):
+
+1. **Scaled targets.** Each mapped link's target is its mapped parent's target plus the model's
+   own segment length along the recorded segment direction; the root follows the recorded
+   pelvis, scaled by the ratio of the model's leg length to the recording's (so strides and
+   feet stay consistent with the model's legs). The targets are thus reachable by the model
+   up to its rigid segments (pelvis, shoulder girdle), whatever the recording's proportions.
+2. **Positions first.** Multi-target IK (the Rust ``inverse_kinematics``, warm started frame
+   to frame, joint limits on) on those positions fixes every swing angle.
+3. **Frames next** (skipped when the recording's frames already are the model's link frames,
+   as in MVNX). Each recorded segment frame differs from the model's link frame by a constant
+   rotation. Where the recording's rest pose puts a segment along the model's T-pose direction
+   (within :data:`REST_TOLERANCE_DEG`, after turning the rest pose to face +x), the offset is
+   read off the rest pose, twist included (a leaf segment — hand, toe, head — follows the bone
+   that carries it). Elsewhere (A-pose arms, Bandai's bones along +X) it
+   is the chordal mean, over the clip, of ``R_recordedᵀ R_model`` from step 2: no rest pose is
+   assumed, but a twist that positions cannot see keeps step 2's mean. A second IK pass adds
+   the recorded frames, so rotated, as orientation targets: they fix the twists (forearm
+   pronation, hip and shoulder rotation).
+
+The per-frame residuals of the final pass are reported.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from pinkp.data.skeletons import MODEL_PARENT
+from pinkp.errors import RecordingError
+from pinkp.humanmodel import BodyDimensions
+from pinkp.kinematics import KinematicModel
+from pinkp.rotations import chordal_median
+
+#: Hip-to-knee plus knee-to-ankle length per metre of standing height, in pinkp.humanmodel's
+#: proportions (Winter 2009): the recording's height estimate divides its leg length by it.
+LEG_PER_HEIGHT = BodyDimensions.from_height(1.0).thigh + BodyDimensions.from_height(1.0).shank
+#: IK weight of position targets (per metre) by link; other links get 1.
+POSITION_WEIGHTS = {"Pelvis": 0.5, "L5": 0.5, "L3": 0.5, "T12": 0.5, "T8": 0.5}
+#: IK weight of orientation targets (per radian): 0.2 makes 10 degrees cost like 3.5 cm.
+ORIENTATION_WEIGHT = 0.2
+#: A rest-pose segment this close to the model's T-pose direction gives its frame offset.
+REST_TOLERANCE_DEG = 15.0
+_LEGS = (
+    ("LeftUpperLeg", "LeftLowerLeg", "LeftFoot"),
+    ("RightUpperLeg", "RightLowerLeg", "RightFoot"),
+)
+
+
+@dataclass(frozen=True)
+class SourceMotion:
+    """What a recording says about the model links it maps, in the pinkp world (metres, z up).
+
+    ``positions (T, L, 3)`` are the joint centres of ``links``; ``orientations (T, L, 3, 3)``
+    the recorded segment frames (in the recording's own segment axes, unless
+    ``frames_match_model``: then they are the model's link frames already). ``rest_positions``
+    and ``rest_orientations`` ``(L, 3)``, ``(L, 3, 3)``: the same in the skeleton's rest pose,
+    where the format has one (BVH: every channel zero).
+    """
+
+    links: tuple[str, ...]
+    positions: np.ndarray
+    orientations: np.ndarray
+    fps: float
+    frames_match_model: bool = False
+    source: str = "recording"
+    rest_positions: np.ndarray | None = None
+    rest_orientations: np.ndarray | None = None
+
+    def point(self, link: str) -> np.ndarray:
+        return self.positions[:, self.links.index(link)]
+
+    def leg_length(self) -> float:
+        """Median over frames of the mean hip-knee-ankle length of both legs (metres)."""
+        lengths = [
+            np.linalg.norm(self.point(hip) - self.point(knee), axis=-1)
+            + np.linalg.norm(self.point(knee) - self.point(ankle), axis=-1)
+            for hip, knee, ankle in _LEGS
+        ]
+        return float(np.median(np.mean(lengths, axis=0)))
+
+    def estimated_height(self) -> float:
+        """Standing height (metres) from the leg length in the model's proportions."""
+        return self.leg_length() / LEG_PER_HEIGHT
+
+
+@dataclass(frozen=True)
+class Retargeted:
+    """Joint states ``s (T, n)`` (the model's joint order) and base poses ``(T, 4, 4)`` at the
+    recording's frames, with the final pass's residuals per frame and mapped link."""
+
+    s: np.ndarray
+    base_pose: np.ndarray
+    position_residual: np.ndarray  # (T, L) metres
+    orientation_residual: np.ndarray | None  # (T, L) radians; None without frame targets
+    links: tuple[str, ...]
+
+
+def _mapped_parent(link: str, mapped: Sequence[str]) -> str:
+    parent = MODEL_PARENT[link]
+    while parent not in mapped:
+        parent = MODEL_PARENT[parent]
+    return parent
+
+
+def scaled_targets(model: KinematicModel, motion: SourceMotion) -> np.ndarray:
+    """Step 1: ``(T, L, 3)`` targets with the model's segment lengths and the recording's
+    segment directions (links ordered parents first, as :class:`SourceMotion` holds them)."""
+    rest = model.forward_kinematics(list(motion.links), np.eye(4), np.zeros(model.dofs))[..., :3, 3]
+    model_legs = np.mean(
+        [
+            np.linalg.norm(rest[motion.links.index(a)] - rest[motion.links.index(b)])
+            + np.linalg.norm(rest[motion.links.index(b)] - rest[motion.links.index(c)])
+            for a, b, c in _LEGS
+        ]
+    )
+    targets = np.empty_like(motion.positions)
+    targets[:, 0] = motion.positions[:, 0] * (model_legs / motion.leg_length())
+    for i, link in enumerate(motion.links[1:], start=1):
+        j = motion.links.index(_mapped_parent(link, motion.links))
+        direction = motion.positions[:, i] - motion.positions[:, j]
+        norm = np.linalg.norm(direction, axis=-1, keepdims=True)
+        if np.any(norm < 1e-9):
+            raise RecordingError(
+                f"{motion.source}: the joints of {link} and {motion.links[j]} coincide"
+            )
+        targets[:, i] = targets[:, j] + np.linalg.norm(rest[i] - rest[j]) * direction / norm
+    return targets
+
+
+def _initial_base(targets: np.ndarray, links: Sequence[str]) -> np.ndarray:
+    """A base pose for the first frame from the hips and the trunk, so IK starts close."""
+    p = {link: targets[0, i] for i, link in enumerate(links)}
+    left = p["LeftUpperLeg"] - p["RightUpperLeg"]
+    up = next((p[k] for k in ("T8", "Neck", "Head", "L3") if k in p), p["Pelvis"] + [0, 0, 1])
+    y = left / np.linalg.norm(left)
+    z = up - p["Pelvis"]
+    z = z - y * (z @ y)
+    z /= np.linalg.norm(z)
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([np.cross(y, z), y, z], axis=1)
+    pose[:3, 3] = p["Pelvis"]
+    return pose
+
+
+def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.ndarray]:
+    """``{link index: offset}`` for the links whose rest-pose bone is along the model's
+    T-pose bone (step 3): ``R_model = R_recorded @ offset`` with ``offset = R_restᵀ Rz(ψ)``,
+    ψ the heading that turns the rest pose's hips onto the model's.
+
+    Only a rest pose that stands like the model's (legs and spine along the T-pose's) is
+    trusted at all: a pose such as Bandai's, every bone along one axis, can put an arm along
+    the model's by chance.
+    """
+    if motion.rest_positions is None or motion.rest_orientations is None:
+        return {}
+    links, rest = motion.links, motion.rest_positions
+    left = rest[links.index("LeftUpperLeg")] - rest[links.index("RightUpperLeg")]
+    if np.hypot(left[0], left[1]) < 0.9 * np.linalg.norm(left):
+        return {}  # hips not side by side: not a standing rest pose
+    psi = np.arctan2(-left[0], left[1])  # Rz(ψ) takes +y (model left) onto ``left``
+    c, s = np.cos(psi), np.sin(psi)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    cos_tol = np.cos(np.radians(REST_TOLERANCE_DEG))
+
+    def along(i: int, j: int) -> bool:
+        recorded, expected = rest[j] - rest[i], Rz @ (model_rest[j] - model_rest[i])
+        norms = np.linalg.norm(recorded) * np.linalg.norm(expected)
+        return bool(norms > 0 and recorded @ expected >= cos_tol * norms)
+
+    bones = [(links.index(_mapped_parent(link, links)), j) for j, link in enumerate(links) if j]
+    standing = [
+        (i, j)
+        for i, j in bones
+        if "Leg" in links[i] or "Foot" in links[i] or links[i] == "Pelvis" and "Leg" not in links[j]
+    ]
+    if not all(along(i, j) for i, j in standing):
+        return {}
+    trusted = {i for i, j in bones if along(i, j)}
+    # A leaf (hand, toe, head: no mapped bone of its own) follows the bone that carries it.
+    parents = {j: i for i, j in bones}
+    trusted |= {j for i, j in bones if j not in parents.values() and along(i, j)}
+    return {i: motion.rest_orientations[i].T @ Rz for i in trusted}
+
+
+def retarget(model: KinematicModel, motion: SourceMotion, max_iterations: int = 30) -> Retargeted:
+    """Steps 1-3 of the module docstring for one recording."""
+    links = list(motion.links)
+    targets = scaled_targets(model, motion)
+    weights = np.array([POSITION_WEIGHTS.get(link, 1.0) for link in links])
+    base0 = _initial_base(targets, links)
+    common = dict(
+        position_weights=weights,
+        initial_base_pose=base0,
+        max_iterations=max_iterations,
+    )
+    if motion.frames_match_model:
+        orientations = motion.orientations
+    else:
+        first = model.inverse_kinematics(links, positions=targets, **common)
+        R_model = model.forward_kinematics(links, first.base_pose, first.s)[..., :3, :3]
+        model_rest = model.forward_kinematics(links, np.eye(4), np.zeros(model.dofs))
+        from_rest = _rest_offsets(model_rest[..., :3, 3], motion)
+        offsets = np.stack(
+            [
+                from_rest.get(i)
+                if i in from_rest
+                else chordal_median(np.swapaxes(motion.orientations[:, i], -1, -2) @ R_model[:, i])
+                for i in range(len(links))
+            ]
+        )
+        orientations = motion.orientations @ offsets
+        common["initial_s"] = first.s[0]
+        common["initial_base_pose"] = first.base_pose[0]
+    result = model.inverse_kinematics(
+        links,
+        positions=targets,
+        orientations=orientations,
+        orientation_weights=ORIENTATION_WEIGHT,
+        **common,
+    )
+    return Retargeted(
+        s=result.s,
+        base_pose=result.base_pose,
+        position_residual=result.position_residual,
+        orientation_residual=result.orientation_residual,
+        links=motion.links,
+    )

@@ -1,0 +1,369 @@
+"""BVH / MVNX import: skeleton detection, a BVH round trip through IK, every shared recording,
+the real IMU columns of MVNX, and the dataset folder the importer writes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pinkp.body import PAPER_JOINTS
+from pinkp.data import schema
+from pinkp.data.bvh import Bvh, read_bvh, write_bvh
+from pinkp.data.importer import import_recordings, main
+from pinkp.data.mvnx import read_mvnx
+from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, detect
+from pinkp.data.windows import WindowDataset
+from pinkp.errors import OutputFolderError, RecordingError
+from pinkp.humanmodel import human_urdf
+from pinkp.kinematics import KinematicModel
+
+MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+BANDAI = MOCAP / "bandai1"
+DEG = np.pi / 180
+
+
+def _joint_names(path: Path) -> list[str]:
+    bvh = read_bvh(path)
+    return [n for n, end in zip(bvh.names, bvh.is_end, strict=True) if not end]
+
+
+@pytest.mark.parametrize(
+    ("path", "expected"),
+    [
+        (BANDAI / "dataset-1_walk_normal_001.bvh", "bandai"),
+        (MOCAP / "games105" / "walk_forward.bvh", "games105"),
+        (MOCAP / "mvnx" / "test_mocap.bvh", "xsens"),
+    ],
+)
+def test_detects_the_shared_skeletons(path, expected):
+    assert detect(_joint_names(path)).name == expected
+
+
+# The CMU naming of the common BVH conversions, and Mixamo's (prefixed) naming.
+CMU = [
+    "Hips",
+    "LHipJoint",
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "LeftToeBase",
+    "RHipJoint",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
+    "RightToeBase",
+    "LowerBack",
+    "Spine",
+    "Spine1",
+    "Neck",
+    "Neck1",
+    "Head",
+    "LeftShoulder",
+    "LeftArm",
+    "LeftForeArm",
+    "LeftHand",
+    "LeftFingerBase",
+    "LeftHandIndex1",
+    "LThumb",
+    "RightShoulder",
+    "RightArm",
+    "RightForeArm",
+    "RightHand",
+    "RightFingerBase",
+    "RightHandIndex1",
+    "RThumb",
+]
+MIXAMO = [
+    f"mixamorig:{n}"
+    for n in [
+        "Hips",
+        "Spine",
+        "Spine1",
+        "Spine2",
+        "Neck",
+        "Head",
+        "LeftShoulder",
+        "LeftArm",
+        "LeftForeArm",
+        "LeftHand",
+        "RightShoulder",
+        "RightArm",
+        "RightForeArm",
+        "RightHand",
+        "LeftUpLeg",
+        "LeftLeg",
+        "LeftFoot",
+        "LeftToeBase",
+        "RightUpLeg",
+        "RightLeg",
+        "RightFoot",
+        "RightToeBase",
+    ]
+]
+
+
+def test_detects_cmu_and_mixamo_naming():
+    assert detect(CMU).name == "cmu"
+    assert detect(MIXAMO).name == "mixamo"
+    # Without the prefix Mixamo is still told apart from CMU by its third spine joint.
+    assert detect([n.split(":")[1] for n in MIXAMO]).name == "mixamo"
+
+
+def test_unknown_skeleton_names_what_is_missing():
+    with pytest.raises(RecordingError, match="lacks"):
+        detect(["Hips", "Spine", "Head", "LeftArm"])
+
+
+def test_every_family_maps_required_links_to_distinct_joints():
+    for skeleton in FAMILIES:
+        names = list(skeleton.joints.values())
+        assert len(set(names)) == len(names), skeleton.name
+        assert set(skeleton.joints) <= set(MODEL_PARENT) | {"Pelvis"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Round trip: a known motion of the model, written as a BVH (y up, centimetres, ZXY channels,
+# T-pose rest), imported onto the same model, gives back its joint angles.
+
+Y_UP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # file axes -> world
+XSENS = next(s for s in FAMILIES if s.name == "xsens")
+
+
+def _known_motion(model: KinematicModel, seconds: float = 4.0, fps: float = 60.0):
+    t = np.arange(round(seconds * fps)) / fps
+    rng = np.random.default_rng(3)
+    s = np.zeros((len(t), model.dofs))
+    limits = model.joint_limits
+    for name in PAPER_JOINTS:
+        j = model.joint_names.index(name)
+        lo, hi = limits[j]
+        centre = np.clip(0.0, lo + 0.35, hi - 0.35)
+        amplitude = min(0.3, centre - lo - 0.05, hi - centre - 0.05)
+        freq, phase = rng.uniform(0.4, 1.0), rng.uniform(0, 2 * np.pi)
+        s[:, j] = centre + amplitude * np.sin(2 * np.pi * freq * t + phase)
+    pose = np.tile(np.eye(4), (len(t), 1, 1))
+    yaw = 0.3 * np.sin(0.5 * t)
+    pose[:, :3, :3] = Rotation.from_euler("z", yaw[:, None]).as_matrix()
+    pose[:, :3, 3] = np.stack([0.8 * t, 0.1 * np.sin(t), 0.95 + 0.02 * np.sin(4 * t)], -1)
+    return t, s, pose
+
+
+def _depth_first(links: tuple[str, ...]) -> list[str]:
+    """The links in BVH file order: each joint followed by its subtree."""
+    order: list[str] = []
+
+    def visit(link: str) -> None:
+        order.append(link)
+        for child in links:
+            if child != "Pelvis" and _mapped(child, links) == link:
+                visit(child)
+
+    visit("Pelvis")
+    return order
+
+
+def _as_bvh(model: KinematicModel, s: np.ndarray, pose: np.ndarray, fps: float) -> Bvh:
+    links = _depth_first(XSENS.links())
+    T = model.forward_kinematics(list(links), pose, s)
+    rest = model.forward_kinematics(list(links), np.eye(4), np.zeros(model.dofs))[:, :3, 3]
+    parents = [-1] + [links.index(_mapped(link, links)) for link in links[1:]]
+    R_file = Y_UP.T @ T[..., :3, :3] @ Y_UP  # global joint frames in file axes
+    local = R_file.copy()
+    for i, p in enumerate(parents):
+        if p >= 0:
+            local[:, i] = np.swapaxes(R_file[:, p], -1, -2) @ R_file[:, i]
+    euler = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_euler("ZXY", degrees=True)
+    euler = euler.reshape(len(s), len(links), 3)
+    root = 100 * T[:, 0, :3, 3] @ Y_UP  # world -> file axes, centimetres
+    motion = np.concatenate([root, euler.reshape(len(s), -1)], axis=1)
+    offsets = np.zeros((len(links), 3))
+    for i, p in enumerate(parents):
+        if p >= 0:
+            offsets[i] = 100 * (rest[i] - rest[p]) @ Y_UP
+    rotations = ("Zrotation", "Xrotation", "Yrotation")
+    channels = [("Xposition", "Yposition", "Zposition", *rotations)] + [rotations] * (
+        len(links) - 1
+    )
+    return Bvh(
+        names=tuple(XSENS.joints[link] for link in links),
+        parents=np.array(parents),
+        offsets=offsets,
+        channels=tuple(channels),
+        is_end=np.zeros(len(links), dtype=bool),
+        frame_time=1 / fps,
+        motion=motion,
+    )
+
+
+def _mapped(link: str, links) -> str:
+    parent = MODEL_PARENT[link]
+    while parent not in links:
+        parent = MODEL_PARENT[parent]
+    return parent
+
+
+@pytest.fixture(scope="module")
+def subject(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("subject")
+    text = human_urdf(1.72, 68.0, name="roundtrip")
+    (folder / "subject.urdf").write_text(text)
+    return folder / "subject.urdf", KinematicModel.from_urdf_string(text)
+
+
+def test_bvh_round_trip_recovers_joint_angles(tmp_path, subject):
+    urdf, model = subject
+    t, s, pose = _known_motion(model)
+    path = tmp_path / "known.bvh"
+    write_bvh(path, _as_bvh(model, s, pose, fps=60.0))
+    out, reports = import_recordings(
+        "bvh", [path], tmp_path / "ds", urdf=urdf, noise=None, progress=False, task="known"
+    )
+    assert reports[0].status == "ok" and reports[0].skeleton == "xsens"
+    frame = pl.read_parquet(next(out.glob("*.parquet")))
+    recovered = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "s"))
+    truth = s[:, [model.joint_names.index(j) for j in PAPER_JOINTS]]
+    assert recovered.shape == truth.shape
+    # Away from the ends, where the zero-phase filter's padding reflects the motion.
+    inner = slice(30, -30)
+    error = np.abs(recovered[inner] - truth[inner])
+    assert error.max() < 1.0 * DEG, (np.degrees(error.max(0)), PAPER_JOINTS)
+    # The base too, and velocities against the known ones (finite differences of the truth).
+    base = schema.read_block(frame, schema.base_columns()["p"])
+    assert np.abs(base[inner] - pose[inner, :3, 3]).max() < 0.005
+    sdot = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "sdot"))
+    sdot_truth = np.gradient(truth, t, axis=0)
+    assert np.abs(sdot[inner] - sdot_truth[inner]).max() < 3 * DEG
+
+
+# ---------------------------------------------------------------------------------------------
+# The shared real recordings.
+
+SHARED_BVH = [*sorted((MOCAP / "games105").glob("*.bvh")), MOCAP / "mvnx" / "test_mocap.bvh"]
+BANDAI_SAMPLE = [
+    BANDAI / f"dataset-1_{c}_normal_001.bvh"
+    for c in ("walk", "walk-back", "walk-left", "bye", "run", "bow")
+]
+
+
+@pytest.fixture(scope="module")
+def bandai_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bandai") / "ds"
+    folder, reports = import_recordings(
+        "bvh",
+        BANDAI_SAMPLE,
+        out,
+        task_from_name=r"dataset-1_(?P<task>[a-z-]+)_",
+        subject="bandai-normal",
+        progress=False,
+    )
+    return folder, reports
+
+
+def test_bandai_imports_with_small_residuals(bandai_dataset):
+    folder, reports = bandai_dataset
+    assert [r.status for r in reports] == ["ok"] * len(BANDAI_SAMPLE)
+    for r in reports:
+        assert r.skeleton == "bandai"
+        assert 1.4 < r.height < 2.0
+        assert r.position_cm[0] < 3.0, r  # mean residual of the final IK pass
+    manifest = schema.read_manifest(folder)
+    assert set(manifest["tasks"]) == {"walk", "walk-back", "walk-left", "bye", "run", "bow"}
+    assert set(manifest["locomotion_tasks"]) == {"walk", "walk-back", "walk-left", "run"}
+
+
+def _walk_frame(folder: Path) -> pl.DataFrame:
+    manifest = schema.read_manifest(folder)
+    record = next(r for r in manifest["sequences"] if r["task"] == "walk")
+    return pl.read_parquet(folder / record["file"])
+
+
+def test_bandai_walking_is_gait(bandai_dataset):
+    """Knee flexion peaks of 50-75 degrees and a stance foot that stays put (< 10 cm/s)."""
+    folder, _ = bandai_dataset
+    frame = _walk_frame(folder)
+    for side in ("Left", "Right"):
+        knee = frame[f"s/j{side}Knee_roty"].to_numpy()
+        assert 50 * DEG < knee.max() < 75 * DEG, np.degrees(knee.max())
+    v = np.stack(
+        [
+            np.linalg.norm(schema.read_block(frame, schema.link_columns(f)["v"]), axis=-1)
+            for f in ("LeftFoot", "RightFoot")
+        ]
+    )
+    stance = v.min(axis=0)  # the slower foot of each frame is the one on the ground
+    assert np.median(stance) < 0.10, np.median(stance)
+
+
+def test_imported_dataset_feeds_windows(bandai_dataset):
+    folder, _ = bandai_dataset
+    data = WindowDataset(folder, "train", window=10, horizon=60)
+    batch = data[[0, len(data) - 1]]
+    assert batch["acc"].shape == (2, 10, 5, 3) and batch["s"].shape == (2, 60, 31)
+    assert all(np.isfinite(v.numpy()).all() for v in batch.values())
+    stats = json.loads((folder / "normalization.json").read_text())
+    assert "imu/Pelvis/acc/x" in stats
+
+
+def test_every_shared_bvh_imports(tmp_path):
+    _out, reports = import_recordings("bvh", SHARED_BVH, tmp_path / "ds", progress=False)
+    assert [r.status for r in reports] == ["ok"] * len(SHARED_BVH), [r.status for r in reports]
+    assert {r.skeleton for r in reports} == {"games105", "xsens"}
+
+
+def test_mvnx_without_the_lower_leg_imus_fails_with_its_reason(tmp_path):
+    path = MOCAP / "mvnx" / "test_mocap.mvnx"
+    missing = read_mvnx(path).missing_sensors(["LeftLowerLeg", "RightLowerLeg"])
+    assert missing  # an upper-body configuration
+    with pytest.raises(RecordingError, match="cannot be used for training"):
+        import_recordings("mvnx", [path], tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds").exists()
+
+
+def test_mvnx_real_imu_columns_are_the_recorded_signals(tmp_path):
+    path = MOCAP / "mvnx" / "Meri-020.mvnx"
+    recording = read_mvnx(path)
+    out, reports = import_recordings(
+        "mvnx", [path], tmp_path / "ds", fps=recording.frame_rate, progress=False
+    )
+    assert reports[0].status == "ok"
+    frame = pl.read_parquet(next(out.glob("*.parquet")))
+    assert len(frame) == recording.frames
+    for link in ("Pelvis", "LeftForeArm", "RightForeArm", "LeftLowerLeg", "RightLowerLeg"):
+        i = recording.sensor_index(link)
+        columns = schema.imu_columns(link)
+        acc = schema.read_block(frame, columns["acc"])
+        # MVNX 3 stores the specific force in the sensor frame: rotated, gravity removed.
+        free = recording.sensor_orientation[:, i] @ recording.sensor_acceleration[:, i, :, None]
+        np.testing.assert_allclose(acc, free[..., 0] - [0, 0, 9.80665], atol=1e-12)
+        stored = schema.read_block(frame, columns["R"], (3, 3))
+        # One constant mounting rotation M: stored = recorded @ M.
+        M = np.swapaxes(recording.sensor_orientation[:, i], -1, -2) @ stored
+        np.testing.assert_allclose(M, np.broadcast_to(M[0], M.shape), atol=1e-12)
+        np.testing.assert_allclose(M[0] @ M[0].T, np.eye(3), atol=1e-12)
+    assert schema.read_metadata(next(out.glob("*.parquet")))["imu"] == "recorded"
+
+
+def test_refuses_a_foreign_output_folder(tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "thesis.tex").write_text("precious")
+    with pytest.raises(OutputFolderError):
+        import_recordings("bvh", SHARED_BVH[:1], out, progress=False)
+    assert (out / "thesis.tex").read_text() == "precious"
+
+
+def test_cli_prints_the_summary_and_splits_by_subject(tmp_path, capsys):
+    files = [str(p) for p in sorted((MOCAP / "games105").glob("*.bvh"))]
+    code = main(["bvh", *files, "--out", str(tmp_path / "ds"), "--split-by", "subject"])
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "6 of 6 files imported" in printed and "games105" in printed
+    manifest = schema.read_manifest(tmp_path / "ds")
+    splits = {r["subject"]: r["split"] for r in manifest["sequences"]}
+    assert len(splits) == 6 and "test" in splits.values() and "train" in splits.values()
+    assert main(["bvh", str(tmp_path / "nothing.bvh"), "--out", str(tmp_path / "x")]) == 2
