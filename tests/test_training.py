@@ -23,7 +23,7 @@ from pinkp.evaluate import evaluate, load_checkpoint
 from pinkp.kinematics import link_poses, link_twists, physics_loss
 from pinkp.losses import PhysicsLoss, data_losses, link_mask
 from pinkp.nets import PINKP
-from pinkp.train import Trainer, subject_models
+from pinkp.train import Trainer
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def test_network_shapes_body_split_and_buffer_switch(train_set):
     torch.testing.assert_close(a, b)
     # Any joint set: the split follows the body-part map.
     joints = ["jLeftKnee_roty", "jRightElbow_rotz", "jL5S1_roty"]
-    subset = WindowDataset(train_set.folder, "train", joints=joints, stride=200)
+    subset = WindowDataset(train_set.folders, "train", joints=joints, stride=200)
     net = PINKP(joints, subset.normalization)
     assert net.upper_index.tolist() == [1] and net.lower_index.tolist() == [0, 2]
     v = subset[torch.arange(2)]
@@ -62,9 +62,9 @@ def test_data_losses_match_their_formula():
     assert float(l_vel) == pytest.approx(float(((b - d) ** 2).sum((1, 2)).mean() / 120))
 
 
-def test_fused_physics_loss_equals_the_composite_and_its_gradient(clean_dataset, train_set):
-    models = subject_models(clean_dataset, train_set)
-    loss = PhysicsLoss(models, LOSS_LINKS, train_set.tasks)
+def test_fused_physics_loss_equals_the_composite_and_its_gradient(train_set):
+    models = train_set.loss_models()
+    loss = PhysicsLoss.for_dataset(train_set)
     batch = train_set[torch.arange(0, len(train_set), max(1, len(train_set) // 24))]
     s = (batch["s"].double() + 0.05 * torch.randn_like(batch["s"].double())).requires_grad_()
     sdot = (
@@ -97,8 +97,8 @@ def test_fused_physics_loss_equals_the_composite_and_its_gradient(clean_dataset,
         torch.testing.assert_close(a, b)
 
 
-def test_physics_loss_gradcheck(clean_dataset, train_set):
-    model = subject_models(clean_dataset, train_set)[0]
+def test_physics_loss_gradcheck(train_set):
+    model = train_set.loss_models()[0]
     w = train_set[torch.arange(2)]
     H, vb = w["base_pose"][:, :3], w["base_twist"][:, :3]
     s = w["s"][:, :3].double().requires_grad_()

@@ -22,6 +22,9 @@ class Model:
     @property
     def dofs(self) -> int: ...
     @property
+    def joint_limits(self) -> _F64:
+        """``2n`` numbers: ``[lower, upper]`` per joint (``±inf`` when unbounded)."""
+    @property
     def warnings(self) -> list[str]: ...
     @property
     def sensors(self) -> list[tuple[str, str, str, list[float]]]: ...
@@ -59,6 +62,24 @@ class Model:
         sdot: _F64,
         grad_twist: _F64,
     ) -> tuple[_F64, _F64]: ...
+    def inverse_kinematics(
+        self,
+        frames: list[int],
+        sequences: int,
+        steps: int,
+        positions: _F64 | None,
+        position_weights: _F64 | None,
+        orientations: _F64 | None,
+        orientation_weights: _F64 | None,
+        base_pose: _F64 | None,
+        initial_s: _F64 | None,
+        initial_base_pose: _F64 | None,
+        regularization: float,
+        max_iterations: int,
+        tolerance: float,
+    ) -> tuple[_F64, _F64, _F64, _F64, npt.NDArray[np.uint32], npt.NDArray[np.bool_]]:
+        """``(s, base_pose, position_residual, orientation_residual, iterations, converged)``,
+        flat in (sequence, step, frame) order."""
 
 def physics_loss(
     models: list[Model],

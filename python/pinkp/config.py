@@ -14,7 +14,11 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 @dataclass
 class DataConfig:
-    folder: str = ""  # empty: the default synthetic dataset
+    """``folder`` or ``folders`` (several datasets in one run; not both); both empty: the
+    default synthetic dataset. Relative paths are from the working directory."""
+
+    folder: str = ""
+    folders: list[str] = field(default_factory=list)
     window: int = 10
     horizon: int = 60
     stride: int = 2
@@ -79,7 +83,11 @@ class Config:
                     value = float(value)
                 if not isinstance(value, expected):
                     raise InputError(f"[{name}] {key} must be {expected.__name__}, got {value!r}")
+                if expected is list and not all(isinstance(v, str) for v in value):
+                    raise InputError(f"[{name}] {key} must be a list of strings, got {value!r}")
                 setattr(section, key, value)
+        if out.data.folder and out.data.folders:
+            raise InputError("[data] folder and folders are mutually exclusive: use one")
         return out
 
     @staticmethod

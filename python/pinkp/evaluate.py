@@ -1,9 +1,12 @@
-"""Evaluate a checkpoint: ``python -m pinkp.evaluate --checkpoint PATH [--data DIR] [--json OUT]
-[--plots DIR]``.
+"""Evaluate a checkpoint: ``python -m pinkp.evaluate --checkpoint PATH [--data DIR ...]
+[--json OUT] [--plots DIR]``.
 
-On the test subjects (unseen in training): pMAE (deg) and vMAE (deg/s) at prediction steps
-t = 1, 30, 60 per task — over the lower-body joints for locomotion tasks and all predicted
-joints for whole-body tasks (DESIGN §5) — for PINKP and two baselines on the same windows:
+On the test subjects (unseen in training) of the checkpoint's dataset folders, or of the
+folders given with ``--data`` (which may be datasets the model never saw, e.g. an imported
+recording with only a test split): pMAE (deg) and vMAE (deg/s) at prediction steps
+t = 1, 30, 60 per task — over the lower-body joints for locomotion tasks (the manifest's
+``locomotion_tasks``, by default the synthetic four) and all predicted joints for whole-body
+tasks (DESIGN §5) — for PINKP and two baselines on the same windows:
 ``hold`` (the last buffered state, held) and ``constant_velocity`` (extrapolated from the last
 buffered state and velocity). The buffer is ground truth (teacher forcing).
 """
@@ -22,9 +25,8 @@ import torch
 from pinkp.body import body_part
 from pinkp.config import Config
 from pinkp.data import Normalization, WindowDataset
-from pinkp.data.motion import LOCOMOTION_TASKS
 from pinkp.data.synth import FPS
-from pinkp.errors import InputError, PinkpError
+from pinkp.errors import DatasetError, InputError, PinkpError
 from pinkp.train import CHECKPOINT_FORMAT, build_network, pick_device
 
 STEPS = (1, 30, 60)
@@ -68,7 +70,7 @@ def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
 
 def evaluation_joints(dataset: WindowDataset, task: str) -> torch.Tensor:
     """Lower-body joints for locomotion tasks, every predicted joint for whole-body tasks."""
-    if task in LOCOMOTION_TASKS:
+    if task in dataset.locomotion_tasks:
         return torch.tensor([i for i, j in enumerate(dataset.joints) if body_part(j) == "lower"])
     return torch.arange(len(dataset.joints))
 
@@ -111,8 +113,18 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def plot(net, folder: Path, state: dict, out: Path, device, seconds: float = 8.0) -> list[Path]:
-    """PNGs of true vs predicted (t = 1 and t = 30) trajectories of a few joints, per task."""
+def checkpoint_folders(state: dict) -> list[Path]:
+    """The dataset folders a checkpoint was trained on."""
+    if "datasets" in state:
+        return [Path(f) for f in state["datasets"]]
+    return [Path(state["dataset"])]  # checkpoints written before several folders
+
+
+def plot(
+    net, dataset: WindowDataset, state: dict, out: Path, device, seconds: float = 8.0
+) -> list[Path]:
+    """PNGs of true vs predicted (t = 1 and t = 30) trajectories of a few joints, for the
+    first locomotion task and the first whole-body task of ``dataset``'s folders."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,36 +132,44 @@ def plot(net, folder: Path, state: dict, out: Path, device, seconds: float = 8.0
 
     config = Config.from_dict(state["config"])
     out.mkdir(parents=True, exist_ok=True)
-    joints = ["jLeftHip_roty", "jLeftKnee_roty", "jRightShoulder_rotz", "jRightElbow_rotz"]
+    wanted = ["jLeftHip_roty", "jLeftKnee_roty", "jRightShoulder_rotz", "jRightElbow_rotz"]
+    joints = [j for j in wanted if j in state["joints"]]
+    locomotion = [t for t in dataset.tasks if t in dataset.locomotion_tasks]
+    whole_body = [t for t in dataset.tasks if t not in dataset.locomotion_tasks]
     paths = []
-    for task in ("forward_walking_normal", "forward_walking_waving_arms"):
+    for task in locomotion[:1] + whole_body[:1]:
         try:
             ds = WindowDataset(
-                folder, "test", state["joints"], state["imu_links"], state["links"],
+                dataset.folders, "test", state["joints"], state["imu_links"], state["links"],
                 window=config.data.window, horizon=config.data.horizon, tasks=[task],
             )  # fmt: skip
-        except ValueError:
+        except DatasetError:
             continue
         count = min(len(ds), int(seconds * FPS))
+        lag = min(29, ds.horizon - 1)
+        if not joints or count <= lag:
+            continue
         w = ds[torch.arange(count)]
         with torch.no_grad():
             s, _ = net(*(w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")))
         s, true, held = s.cpu().numpy(), w["s"].numpy(), w["s_buffer"].numpy()
         time = np.arange(count) / FPS
         fig, axes = plt.subplots(
-            len(joints), 1, figsize=(10, 2.2 * len(joints)), sharex=True, constrained_layout=True
-        )
-        for ax, joint in zip(axes, joints, strict=True):
+            len(joints), 1, figsize=(10, 2.2 * len(joints)), sharex=True, constrained_layout=True,
+            squeeze=False,
+        )  # fmt: skip
+        for ax, joint in zip(axes[:, 0], joints, strict=True):
             j = ds.joints.index(joint)
+            ahead = f"PINKP t={lag + 1} ({lag / FPS:.2f} s ahead)"
             ax.plot(time, np.degrees(true[:, 0, j]), "k", lw=2, label="true")
             ax.plot(time, np.degrees(s[:, 0, j]), label="PINKP t=1")
-            ax.plot(time[29:], np.degrees(s[: count - 29, 29, j]), label="PINKP t=30 (0.5 s ahead)")
-            ax.plot(time[29:], np.degrees(held[: count - 29, -1, j]), ":", label="hold, t=30")
+            ax.plot(time[lag:], np.degrees(s[: count - lag, lag, j]), label=ahead)
+            ax.plot(time[lag:], np.degrees(held[: count - lag, -1, j]), ":", label="hold")
             ax.set_ylabel(f"{joint} (deg)", fontsize=8)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8, ncol=4)
-        axes[0].set_title(f"{task}, test subject {ds.subjects[0]}")
-        axes[-1].set_xlabel("time (s)")
+        axes[0, 0].legend(fontsize=8, ncol=4)
+        axes[0, 0].set_title(f"{task}, test subject {ds.subjects[int(w['subject'][0])]}")
+        axes[-1, 0].set_xlabel("time (s)")
         path = out / f"{task}.png"
         fig.savefig(path, dpi=100)
         plt.close(fig)
@@ -165,7 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--checkpoint", required=True, type=Path)
     parser.add_argument(
-        "--data", type=Path, default=None, help="dataset folder (default: the checkpoint's)"
+        "--data",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="dataset folder(s) to evaluate (default: the checkpoint's)",
     )
     parser.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
     parser.add_argument("--plots", type=Path, default=None, help="folder for trajectory PNGs")
@@ -178,21 +203,21 @@ def main(argv: list[str] | None = None) -> int:
         device = pick_device(args.device)
         net, state = load_checkpoint(args.checkpoint, device)
         config = Config.from_dict(state["config"])
-        folder = args.data or Path(state["dataset"])
+        folders = args.data or checkpoint_folders(state)
         dataset = WindowDataset(
-            folder, "test", state["joints"], state["imu_links"], state["links"],
+            folders, "test", state["joints"], state["imu_links"], state["links"],
             window=config.data.window, horizon=config.data.horizon,
             stride=args.stride or config.data.eval_stride,
         )  # fmt: skip
         result = evaluate(net, dataset, device)
-        result["checkpoint"], result["dataset"] = str(args.checkpoint), str(folder)
+        result["checkpoint"], result["datasets"] = str(args.checkpoint), list(map(str, folders))
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
         print(format_table(result))
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=2) + "\n")
         if args.plots:
-            for path in plot(net, folder, state, args.plots, device):
+            for path in plot(net, dataset, state, args.plots, device):
                 print(f"wrote {path}")
     except (PinkpError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

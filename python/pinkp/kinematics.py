@@ -26,7 +26,7 @@ import torch
 from pinkp import _pinkp_kin
 from pinkp.errors import InputError
 
-__all__ = ["KinematicModel", "Sensor", "link_poses", "link_twists", "physics_loss"]
+__all__ = ["IkResult", "KinematicModel", "Sensor", "link_poses", "link_twists", "physics_loss"]
 
 Links = str | Sequence[str]
 
@@ -40,6 +40,36 @@ class Sensor:
     link: str
     pose: np.ndarray
     """4x4 pose of the sensor frame in its link's frame."""
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """Solution of :meth:`KinematicModel.inverse_kinematics`; ``...`` are the sequence dims."""
+
+    s: np.ndarray
+    """``(..., T, n)`` joint positions, within the joint limits."""
+    base_pose: np.ndarray
+    """``(..., T, 4, 4)`` base poses (the given ones when ``base_pose`` was passed)."""
+    position_residual: np.ndarray
+    """``(..., T, L)`` metres: ``|p* - p|``, unweighted; NaN without a (finite) target."""
+    orientation_residual: np.ndarray
+    """``(..., T, L)`` radians: the angle of ``R* Rᵀ``, unweighted; NaN without a target."""
+    iterations: np.ndarray
+    """``(..., T)`` int: steps tried (accepted or rejected) at each time step."""
+    converged: np.ndarray
+    """``(..., T)`` bool: a tolerance test, not ``max_iterations``, stopped the solver."""
+
+
+def _broadcast(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a flat contiguous float64 array broadcast to ``shape``, or InputError."""
+    a = np.asarray(value)
+    if a.dtype.kind not in "fiu":
+        raise InputError(f"{name} must be a real numeric array, got dtype {a.dtype}")
+    try:
+        a = np.broadcast_to(a, shape)
+    except ValueError:
+        raise InputError(f"{name} of shape {a.shape} does not broadcast to {shape}") from None
+    return np.ascontiguousarray(a, dtype=np.float64).reshape(-1)
 
 
 def _batched(**arrays) -> tuple[tuple[int, ...], list[np.ndarray]]:
@@ -126,6 +156,13 @@ class KinematicModel:
     @property
     def dofs(self) -> int:
         return len(self._joint_names)
+
+    @property
+    def joint_limits(self) -> np.ndarray:
+        """``(n, 2)`` float64: ``[lower, upper]`` position limit of each joint, in the order of
+        :attr:`joint_names` (radians or metres; ``±inf`` for continuous joints and for joints
+        without a ``<limit>`` element)."""
+        return np.asarray(self._rust.joint_limits).reshape(self.dofs, 2)
 
     @property
     def sensors(self) -> tuple[Sensor, ...]:
@@ -243,6 +280,113 @@ class KinematicModel:
         )
         gs, gsd = self._rust.twists_vjp(frames, bp, bt, q, qd, g)
         return gs.reshape(*batch, n), gsd.reshape(*batch, n)
+
+    def inverse_kinematics(
+        self,
+        frames: Links,
+        positions=None,
+        orientations=None,
+        position_weights=1.0,
+        orientation_weights=1.0,
+        base_pose=None,
+        initial_s=None,
+        initial_base_pose=None,
+        regularization: float = 1e-4,
+        max_iterations: int = 50,
+        tolerance: float = 1e-10,
+    ) -> IkResult:
+        """Joint positions (and base poses) that best place ``frames`` on world targets.
+
+        Each time step minimises ``Σ_l w_p |p*_l - p_l|² + w_o |log(R*_l R_lᵀ)|²`` (weights on
+        squared errors; metres and radians; the orientation error is a world-frame rotation
+        vector) by Levenberg–Marquardt in Rust, within the joint limits (:attr:`joint_limits`).
+        The base update is ``p_B += Δp``, ``R_B = exp(Δω) R_B`` (MIXED). ``regularization`` is a
+        proximal damping of every step: degrees of freedom the targets do not determine stay at
+        the previous time step's solution instead of drifting, and determined ones are not
+        biased. Time steps are warm-started in order; sequences run in parallel (GIL released).
+
+        Shapes (``...`` = independent sequences, ``T`` = time, ``L = len(frames)``):
+
+        - ``positions``: ``(..., T, L, 3)``; ``orientations``: ``(..., T, L, 3, 3)``; at least one.
+        - ``position_weights`` / ``orientation_weights``: ``>= 0``, broadcastable to
+          ``(..., T, L)``. Weight 0 switches a target off (a missing marker); NaN targets are
+          allowed only there.
+        - ``base_pose``: ``(..., T, 4, 4)`` known base poses, then not solved; ``None`` solves
+          the base too.
+        - ``initial_s``: ``(..., n)`` start of each sequence's first step (default zeros),
+          projected onto the limits. ``initial_base_pose``: ``(..., 4, 4)`` (default: the rigid
+          alignment of the frames at ``initial_s`` onto the first step's targets).
+        - ``max_iterations`` bounds the steps tried per time step; a time step has converged
+          when a step moves no coordinate by more than ``tolerance`` (m or rad) or an accepted
+          step lowers the cost by at most ``tolerance`` times the cost.
+
+        Raises :class:`~pinkp.errors.UnknownNameError` for an unknown frame and
+        :class:`~pinkp.errors.InputError` for wrong shapes, negative or non-finite weights,
+        non-finite weighted targets, orientations that are not rotations, base poses that are
+        not rigid transforms, or options out of range.
+        """
+        names = _names(frames)
+        indices = self.frame_indices(names)
+        n_frames, n = len(indices), self.dofs
+        if positions is None and orientations is None:
+            raise InputError("inverse_kinematics needs positions, orientations or both")
+        given = {
+            "positions": (positions, (n_frames, 3)),
+            "orientations": (orientations, (n_frames, 3, 3)),
+            "base_pose": (base_pose, (4, 4)),
+        }
+        given = {k: v for k, v in given.items() if v[0] is not None}
+        batch_t, flat = _batched(**given)
+        arrays = dict(zip(given, flat, strict=True))
+        if not batch_t:
+            raise InputError(
+                "the targets need a time axis: positions (..., T, L, 3), orientations "
+                "(..., T, L, 3, 3)"
+            )
+        batch, steps = batch_t[:-1], batch_t[-1]
+        sequences = int(np.prod(batch, dtype=np.int64))
+        weight_args = {"positions": position_weights, "orientations": orientation_weights}
+        weights = {
+            k: _broadcast(f"{k[:-1]}_weights", w, (*batch_t, n_frames))
+            for k, w in weight_args.items()
+            if k in arrays
+        }
+        initial = {
+            "initial_s": (initial_s, (*batch, n)),
+            "initial_base_pose": (initial_base_pose, (*batch, 4, 4)),
+        }
+        initial = {
+            k: None if v is None else _broadcast(k, v, shape) for k, (v, shape) in initial.items()
+        }
+        if not (isinstance(max_iterations, int | np.integer) and max_iterations >= 0):
+            raise InputError(f"max_iterations must be an integer >= 0, got {max_iterations!r}")
+        options = {"regularization": regularization, "tolerance": tolerance}
+        for name, value in options.items():
+            if not isinstance(value, int | float | np.integer | np.floating):
+                raise InputError(f"{name} must be a number, got {value!r}")
+        s, base, res_p, res_o, iterations, converged = self._rust.inverse_kinematics(
+            indices,
+            sequences,
+            steps,
+            arrays.get("positions"),
+            weights.get("positions"),
+            arrays.get("orientations"),
+            weights.get("orientations"),
+            arrays.get("base_pose"),
+            initial["initial_s"],
+            initial["initial_base_pose"],
+            float(regularization),
+            int(max_iterations),
+            float(tolerance),
+        )
+        return IkResult(
+            s=s.reshape(*batch_t, n),
+            base_pose=base.reshape(*batch_t, 4, 4),
+            position_residual=res_p.reshape(*batch_t, n_frames),
+            orientation_residual=res_o.reshape(*batch_t, n_frames),
+            iterations=iterations.astype(np.int64).reshape(batch_t),
+            converged=converged.reshape(batch_t),
+        )
 
 
 def _names(links: Links | None) -> list[str] | None:

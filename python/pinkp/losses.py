@@ -6,6 +6,12 @@ difference taken on the flattened matrices; ``L_DK = 1/(DK) Σ_i Σ_t ||G(q̃_t,
 with ``q̃ = (true base pose, predicted s)`` and ``ν̃ = (true base twist, predicted ṡ)``, over the
 D links selected per sample (lower legs for locomotion tasks, plus forearms for whole-body
 tasks). Each subject is evaluated on its own kinematic model.
+
+The joints that are not predicted but move a loss link (the *context joints*, e.g. the spine
+and the knee ``rotx`` of the Xsens model; :func:`pinkp.data.windows.context_joints`) take
+their recorded values: the model is evaluated at ``s = (s̃, s_context)``, ``ṡ = (ṡ̃,
+ṡ_context)``, so a real person's moving spine is not blamed on the predicted joints, and the
+gradients reach the predicted joints only.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ from dataclasses import dataclass
 import torch
 
 from pinkp.data.motion import LOCOMOTION_TASKS
+from pinkp.data.windows import PHYSICS_KEYS, WindowDataset
+from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, physics_loss
 
 LOWER_LEGS = ("LeftLowerLeg", "RightLowerLeg")
@@ -39,47 +47,138 @@ def data_losses(s_pred, sdot_pred, s, sdot) -> tuple[torch.Tensor, torch.Tensor]
     return l_pos, l_vel
 
 
-def link_mask(tasks: Sequence[str], task_index: torch.Tensor, links: Sequence[str]) -> torch.Tensor:
+def link_mask(
+    tasks: Sequence[str],
+    task_index: torch.Tensor,
+    links: Sequence[str],
+    locomotion_tasks: Sequence[str] = LOCOMOTION_TASKS,
+) -> torch.Tensor:
     """``(B, L)`` 1 where link l counts for the sample's task: lower legs always, the other
-    links (the forearms) for whole-body tasks only."""
-    whole_body = torch.tensor([t not in LOCOMOTION_TASKS for t in tasks])[task_index]
+    links (the forearms) for whole-body tasks only (those not in ``locomotion_tasks``)."""
+    whole_body = torch.tensor([t not in locomotion_tasks for t in tasks])[task_index]
     always = torch.tensor([link in LOWER_LEGS for link in links])
     return (always[None, :] | whole_body[:, None]).to(torch.get_default_dtype())
+
+
+@dataclass(frozen=True)
+class _Group:
+    """Subjects whose loss models have the same joints: one fused call covers them."""
+
+    subjects: torch.Tensor  # sorted subject indices
+    models: list[KinematicModel]  # in that order
+    context: slice | torch.Tensor | None  # its columns of s_context (see _columns)
+
+
+def _columns(index: list[int], width: int) -> slice | torch.Tensor | None:
+    """How a group takes its columns of ``s_context`` (``width`` wide): ``None`` for none, a
+    full slice (a view, no copy) for all of them in order, else an index tensor."""
+    if not index:
+        return None
+    return slice(None) if index == list(range(width)) else torch.tensor(index)
 
 
 class PhysicsLoss:
     """``L_FK`` and ``L_DK`` over the links ``links``, with one kinematic model per subject.
 
-    Uses :func:`pinkp.kinematics.physics_loss`: value and gradient in one Rust pass.
+    ``models`` maps a subject index to its model, whose joints are ``joints`` (the predicted
+    ones, in the network's order) followed by some of ``context_joints``, the columns of the
+    batch's ``s_context`` / ``sdot_context``. Uses :func:`pinkp.kinematics.physics_loss`:
+    value and gradient in one Rust pass per group of subjects with the same joints (one group
+    for a dataset of one model family). Build it for a dataset with :meth:`for_dataset`.
     """
 
+    #: The keys of a batch that the loss reads.
+    keys = (*PHYSICS_KEYS, "task", "subject")
+
     def __init__(
-        self, models: Mapping[int, KinematicModel], links: Sequence[str], tasks: Sequence[str]
+        self,
+        models: Mapping[int, KinematicModel],
+        links: Sequence[str],
+        tasks: Sequence[str],
+        joints: Sequence[str],
+        context_joints: Sequence[str] = (),
+        locomotion_tasks: Sequence[str] = LOCOMOTION_TASKS,
     ):
-        self.models, self.links, self.tasks = dict(models), list(links), tuple(tasks)
+        self.links, self.tasks = list(links), tuple(tasks)
+        self.locomotion_tasks = tuple(locomotion_tasks)
+        joints, context = tuple(joints), tuple(context_joints)
+        by_joints: dict[tuple[str, ...], list[int]] = {}
+        for key in sorted(models):
+            names = models[key].joint_names
+            extra = names[len(joints) :]
+            if names[: len(joints)] != joints or not set(extra) <= set(context):
+                raise InputError(
+                    f"the loss model of subject {key} has the joints {names}: expected the "
+                    f"predicted joints followed by context joints"
+                )
+            by_joints.setdefault(names, []).append(key)
+        if not by_joints:
+            raise InputError("PhysicsLoss needs at least one model")
+        self._groups = [
+            _Group(
+                subjects=torch.tensor(keys),
+                models=[models[k] for k in keys],
+                context=_columns([context.index(j) for j in names[len(joints) :]], len(context)),
+            )
+            for names, keys in by_joints.items()
+        ]
+        self._subjects = torch.tensor(sorted(models))
+
+    @classmethod
+    def for_dataset(cls, dataset: WindowDataset) -> PhysicsLoss:
+        """The losses of ``dataset``'s windows: its subjects' models, links, tasks and context
+        joints."""
+        return cls(
+            dataset.loss_models(),
+            dataset.links,
+            dataset.tasks,
+            dataset.joints,
+            dataset.context_joints,
+            dataset.locomotion_tasks,
+        )
 
     def __call__(
         self, batch: Mapping[str, torch.Tensor], s_pred, sdot_pred, fk: bool = True, dk: bool = True
-    ):
-        mask = link_mask(self.tasks, batch["task"], self.links).to(s_pred)
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        subject = batch["subject"].cpu()
+        if not torch.isin(subject, self._subjects).all():
+            raise InputError("the batch holds a subject that PhysicsLoss has no model for")
+        mask = link_mask(self.tasks, batch["task"].cpu(), self.links, self.locomotion_tasks)
         batch_size, horizon = s_pred.shape[:2]
         # 1/(D K) per sample (D = its active links), then the batch mean.
-        weight = (mask / mask.sum(-1, keepdim=True))[:, None, :].expand(-1, horizon, -1) / (
-            horizon * batch_size
-        )
-        subjects = sorted(self.models)
-        index = torch.searchsorted(torch.tensor(subjects), batch["subject"].cpu())
-        return physics_loss(
-            [self.models[k] for k in subjects],
-            self.links,
-            batch["base_pose"],
-            batch["base_twist"],
-            s_pred,
-            sdot_pred,
-            batch["link_p"],
-            batch["link_R"],
-            batch["link_v"] if dk else None,
-            weight if fk else torch.zeros_like(weight),
-            weight if dk else None,
-            model_index=index[:, None].expand(-1, horizon),
-        )
+        weight = (mask.double() / mask.sum(-1, keepdim=True))[:, None, :].expand(
+            -1, horizon, -1
+        ) / (horizon * batch_size)
+        l_fk = l_dk = s_pred.new_zeros((), dtype=torch.float64)
+        for group in self._groups:
+            rows = None if len(self._groups) == 1 else torch.isin(subject, group.subjects)
+            if rows is not None and not rows.any():
+                continue
+
+            def take(x: torch.Tensor, rows=rows) -> torch.Tensor:
+                return x if rows is None else x[rows]
+
+            s, sdot = take(s_pred), take(sdot_pred)
+            if group.context is not None:
+                s_context = take(batch["s_context"])[..., group.context]
+                sdot_context = take(batch["sdot_context"])[..., group.context]
+                # One copy each, promoted to float64 (the gradient flows back to s_pred).
+                s, sdot = torch.cat([s, s_context], -1), torch.cat([sdot, sdot_context], -1)
+            w = take(weight)
+            index = torch.searchsorted(group.subjects, take(subject))
+            a, b = physics_loss(
+                group.models,
+                self.links,
+                take(batch["base_pose"]),
+                take(batch["base_twist"]),
+                s,
+                sdot,
+                take(batch["link_p"]),
+                take(batch["link_R"]),
+                take(batch["link_v"]) if dk else None,
+                w if fk else torch.zeros_like(w),
+                w if dk else None,
+                model_index=index[:, None].expand(-1, horizon),
+            )
+            l_fk, l_dk = l_fk + a, l_dk + b
+        return l_fk, l_dk

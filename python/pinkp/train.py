@@ -1,13 +1,16 @@
 """Train PINKP: ``python -m pinkp.train [--config configs/NAME.toml] [--out runs/NAME] [--resume]``.
 
 Trains on the default synthetic dataset (generated first if missing) unless the config names
-another. Every epoch: a progress bar with the live loss terms, validation on the validation
-subjects, ``last.pt`` and (when validation improves) ``best.pt`` written atomically, a line of
-``metrics.jsonl`` and ``loss_curve.png``. ``--resume`` continues from ``last.pt`` exactly as an
+another folder (``[data] folder``) or several (``[data] folders``: their windows together, each
+subject with its own URDF, statistics over the union of their training splits). Every epoch:
+a progress bar with the live loss terms, validation on the validation subjects, ``last.pt``
+and (when validation improves) ``best.pt`` written atomically, a line of ``metrics.jsonl`` and
+``loss_curve.png``. ``--resume`` continues from ``last.pt`` exactly as an
 uninterrupted run would (shuffling is a function of seed and epoch).
 
 A checkpoint is self-describing — weights, config, joint and link lists, normalisation
-statistics, the subjects' URDF hashes — and loads with ``torch.load(path, weights_only=True)``.
+statistics, the dataset folders (absolute) and the subjects' URDF hashes — and loads with
+``torch.load(path, weights_only=True)``.
 """
 
 from __future__ import annotations
@@ -25,10 +28,10 @@ from tqdm import tqdm
 
 from pinkp.body import PAPER_JOINTS
 from pinkp.config import Config
-from pinkp.data import LOSS_LINKS, Normalization, WindowDataset, schema
+from pinkp.data import LOSS_LINKS, Normalization, WindowDataset
 from pinkp.data.synth import ensure_default_dataset
+from pinkp.data.windows import subject_records
 from pinkp.errors import InputError, PinkpError
-from pinkp.kinematics import KinematicModel
 from pinkp.losses import LossWeights, PhysicsLoss, data_losses
 from pinkp.nets import PINKP
 
@@ -44,18 +47,13 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def dataset_folder(config: Config) -> Path:
-    return Path(config.data.folder) if config.data.folder else ensure_default_dataset()
-
-
-def subject_models(folder: Path, dataset: WindowDataset) -> dict[int, KinematicModel]:
-    """Each subject's own kinematic model (with the predicted joints), by dataset index."""
-    manifest = schema.read_manifest(folder)
-    urdf = {s["name"]: folder / s["urdf"] for s in manifest["subjects"]}
-    return {
-        i: KinematicModel.from_urdf(urdf[name], dataset.joints)
-        for i, name in enumerate(dataset.subjects)
-    }
+def dataset_folders(config: Config) -> tuple[Path, ...]:
+    """The config's dataset folders (relative paths from the working directory), or the
+    default synthetic dataset."""
+    d = config.data
+    if d.folders:
+        return tuple(Path(f) for f in d.folders)
+    return (Path(d.folder),) if d.folder else (ensure_default_dataset(),)
 
 
 def build_network(config: Config, joints, normalization: Normalization, imus: int) -> PINKP:
@@ -82,19 +80,17 @@ class Trainer:
         self.config, self.out, self.progress = config, Path(out), progress
         torch.manual_seed(config.run.seed)
         self.device = pick_device(config.run.device)
-        self.folder = dataset_folder(config)
+        self.folders = dataset_folders(config)
         d = config.data
         common = dict(joints=PAPER_JOINTS, links=LOSS_LINKS, window=d.window, horizon=d.horizon)
-        self.train_set = WindowDataset(self.folder, "train", stride=d.stride, **common)
-        self.val_set = WindowDataset(self.folder, "val", stride=d.eval_stride, **common)
+        self.train_set = WindowDataset(self.folders, "train", stride=d.stride, **common)
+        self.val_set = WindowDataset(self.folders, "val", stride=d.eval_stride, **common)
         self.net = build_network(
             config, PAPER_JOINTS, self.train_set.normalization, len(self.train_set.imu_links)
         )
         self.net.to(self.device)
         self.weights = LossWeights(**vars(config.loss))
-        self.physics = PhysicsLoss(
-            subject_models(self.folder, self.train_set), LOSS_LINKS, self.train_set.tasks
-        )
+        self.physics = PhysicsLoss.for_dataset(self.train_set)
         o = config.optim
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=o.lr)
         self.scheduler = torch.optim.lr_scheduler.StepLR(
@@ -110,11 +106,7 @@ class Trainer:
         terms = {"pos": l_pos, "vel": l_vel}
         w = self.weights
         if w.fk or w.dk:
-            physics_batch = {
-                k: v.cpu()
-                for k, v in batch.items()
-                if k.startswith(("base", "link", "task", "subject"))
-            }
+            physics_batch = {k: batch[k].cpu() for k in PhysicsLoss.keys}
             l_fk, l_dk = self.physics(
                 physics_batch, s.cpu(), sdot.cpu(), fk=bool(w.fk), dk=bool(w.dk)
             )
@@ -172,7 +164,6 @@ class Trainer:
     # -- checkpoints ------------------------------------------------------------------------
 
     def checkpoint(self) -> dict:
-        manifest = schema.read_manifest(self.folder)
         return {
             "format": CHECKPOINT_FORMAT,
             "epoch": self.epoch,
@@ -182,8 +173,11 @@ class Trainer:
             "imu_links": list(self.train_set.imu_links),
             "links": list(self.train_set.links),
             "normalization": self.train_set.normalization.as_dict(),
-            "urdf_sha256": {s["name"]: s["urdf_sha256"] for s in manifest["subjects"]},
-            "dataset": str(self.folder),
+            "urdf_sha256": {
+                name: record.get("urdf_sha256", "")
+                for name, (_, record) in subject_records(self.folders).items()
+            },
+            "datasets": [str(f.resolve()) for f in self.folders],
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "best": self.best,

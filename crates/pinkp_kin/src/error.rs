@@ -105,6 +105,14 @@ pub enum KinError {
         pos: Option<TextPos>,
     },
 
+    #[error("joint '{joint}' has invalid position limits lower={lower}, upper={upper} (need lower <= upper){}", at(pos))]
+    InvalidLimit {
+        joint: String,
+        lower: f64,
+        upper: f64,
+        pos: Option<TextPos>,
+    },
+
     #[error(
         "unknown joint '{name}' in the joint selection (movable joints of the model: {known})"
     )]
@@ -132,6 +140,16 @@ pub enum KinError {
 
     #[error("base_pose of state {state} is not a rigid transform: {reason}")]
     InvalidBasePose { state: usize, reason: String },
+
+    /// A value that is out of its domain: a negative weight, a target that is not finite where
+    /// it is weighted, a matrix that is not a rotation, an option out of range. `at` locates it
+    /// (e.g. "sequence 2, step 17, frame 'LeftHand'") or is empty.
+    #[error("{name}{}: {reason}", if at.is_empty() { String::new() } else { format!(" at {at}") })]
+    InvalidValue {
+        name: &'static str,
+        at: String,
+        reason: String,
+    },
 }
 
 pub type Result<T> = std::result::Result<T, KinError>;

@@ -4,7 +4,8 @@
 //! state's recursions. Per-state algorithms are named for what they compute (pinocchio style):
 //! [`forward_kinematics`], [`forward_velocity`], [`forward_acceleration`], then frame queries
 //! ([`frame_pose`], [`frame_jacobian`], [`frame_twist`], derivatives and vector-Jacobian
-//! products). The [`batch`] module evaluates them over many states in parallel.
+//! products). The [`batch`] module evaluates them over many states in parallel; [`ik`] solves
+//! multi-target inverse kinematics (batched in [`batch::inverse_kinematics_batch`]).
 //!
 //! Conventions (DESIGN §2): world z up, floating base at the URDF root, MIXED velocities
 //! `v_i = (ṗ_i, ω_i)` in the world frame, Jacobians 6 x (6 + n) with rows `[linear; angular]` and
@@ -15,6 +16,7 @@ mod columns;
 mod data;
 mod derivatives;
 mod error;
+pub mod ik;
 mod jacobian;
 mod joint;
 mod kinematics;

@@ -36,6 +36,8 @@ pub struct Model {
     name: String,
     root: String,
     joint_names: Vec<String>,
+    /// `(lower, upper)` of each degree of freedom, in the caller's order.
+    joint_limits: Vec<(f64, f64)>,
     link_names: Vec<String>,
     sensors: Vec<Sensor>,
     warnings: Vec<String>,
@@ -82,6 +84,13 @@ impl Model {
             }
             if dof_of_joint[j].replace(dof).is_some() {
                 return Err(KinError::DuplicateSelection { name: name.clone() });
+            }
+        }
+
+        let mut joint_limits = vec![(0.0, 0.0); joint_names.len()];
+        for (desc, dof) in desc.joints.iter().zip(&dof_of_joint) {
+            if let Some(dof) = dof {
+                joint_limits[*dof] = desc.limits;
             }
         }
 
@@ -145,6 +154,7 @@ impl Model {
             root: desc.links[desc.root].clone(),
             name: desc.name,
             joint_names,
+            joint_limits,
             link_names: desc.links,
             sensors: desc.sensors,
             warnings: desc.warnings,
@@ -183,6 +193,13 @@ impl Model {
         &self.joint_names
     }
 
+    /// `(lower, upper)` position limits of the degrees of freedom, in the caller's order
+    /// (radians or metres). Continuous joints, and revolute or prismatic joints without a
+    /// `<limit>` element, are unbounded: `(-inf, inf)`.
+    pub fn joint_limits(&self) -> &[(f64, f64)] {
+        &self.joint_limits
+    }
+
     pub fn dofs(&self) -> usize {
         self.joint_names.len()
     }
@@ -208,6 +225,15 @@ impl Model {
             .get(name)
             .copied()
             .ok_or_else(|| KinError::UnknownFrame { name: name.into() })
+    }
+
+    /// The name of a frame index (a link, or a sensor after the links), for messages.
+    pub fn frame_name(&self, frame: usize) -> &str {
+        let links = self.link_names.len();
+        match frame.checked_sub(links) {
+            None => &self.link_names[frame],
+            Some(k) => self.sensors.get(k).map_or("?", |s| s.name.as_str()),
+        }
     }
 
     pub fn frame_indices<S: AsRef<str>>(&self, names: &[S]) -> Result<Vec<usize>> {

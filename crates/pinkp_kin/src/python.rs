@@ -11,6 +11,7 @@ use pyo3::prelude::*;
 
 use crate::batch::{self, Inputs};
 use crate::error::KinError;
+use crate::ik::{IkOptions, Targets};
 use crate::model::Model;
 
 /// Maps each error to its `pinkp.errors` class (defined in Python, where multiple inheritance
@@ -20,9 +21,10 @@ fn to_py_err(err: KinError) -> PyErr {
         KinError::FileNotFound { .. } => "UrdfFileNotFoundError",
         KinError::Io { .. } => "UrdfReadError",
         KinError::UnknownJoint { .. } | KinError::UnknownFrame { .. } => "UnknownNameError",
-        KinError::Shape { .. } | KinError::NonFinite { .. } | KinError::InvalidBasePose { .. } => {
-            "InputError"
-        }
+        KinError::Shape { .. }
+        | KinError::NonFinite { .. }
+        | KinError::InvalidBasePose { .. }
+        | KinError::InvalidValue { .. } => "InputError",
         _ => "UrdfError",
     };
     let message = err.to_string();
@@ -80,6 +82,35 @@ struct PyModel {
 type Array<'py> = PyReadonlyArrayDyn<'py, f64>;
 type Out<'py> = PyResult<Bound<'py, PyArray1<f64>>>;
 type Out2<'py> = PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)>;
+/// `(s, base_pose, position_residual, orientation_residual, iterations, converged)`, flat.
+type IkOut<'py> = PyResult<(
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<u32>>,
+    Bound<'py, PyArray1<bool>>,
+)>;
+
+/// Target values and weights as [`Targets`]; both or neither must be given.
+fn targets<'a>(
+    name: &str,
+    values: &'a Option<Array<'_>>,
+    weights: &'a Option<Array<'_>>,
+) -> PyResult<Option<Targets<'a>>> {
+    match (values, weights) {
+        (None, _) => Ok(None),
+        (Some(v), Some(w)) => Ok(Some(Targets {
+            values: slice(name, v)?,
+            weights: slice(&format!("{name} weights"), w)?,
+        })),
+        (Some(_), None) => Err(PyValueError::new_err(format!("{name} need their weights"))),
+    }
+}
+
+fn optional<'a>(name: &str, a: &'a Option<Array<'_>>) -> PyResult<Option<&'a [f64]>> {
+    a.as_ref().map(|a| slice(name, a)).transpose()
+}
 
 fn out<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_vec(py, v)
@@ -132,6 +163,18 @@ impl PyModel {
     #[getter]
     fn dofs(&self) -> usize {
         self.inner.dofs()
+    }
+
+    /// `2n` numbers: lower and upper position limit of each joint (±inf when unbounded).
+    #[getter]
+    fn joint_limits<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        let flat = self
+            .inner
+            .joint_limits()
+            .iter()
+            .flat_map(|&(lo, hi)| [lo, hi])
+            .collect();
+        out(py, flat)
     }
 
     #[getter]
@@ -293,6 +336,54 @@ impl PyModel {
             .detach(|| batch::twists_vjp_batch(&self.inner, &frames, &inputs, g))
             .py_err()?;
         Ok((out(py, a), out(py, b)))
+    }
+
+    /// See `batch::inverse_kinematics_batch`; arrays are flat (sequence, step, frame order).
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (frames, sequences, steps, positions, position_weights, orientations, orientation_weights, base_pose, initial_s, initial_base_pose, regularization, max_iterations, tolerance))]
+    fn inverse_kinematics<'py>(
+        &self,
+        py: Python<'py>,
+        frames: Vec<usize>,
+        sequences: usize,
+        steps: usize,
+        positions: Option<Array<'py>>,
+        position_weights: Option<Array<'py>>,
+        orientations: Option<Array<'py>>,
+        orientation_weights: Option<Array<'py>>,
+        base_pose: Option<Array<'py>>,
+        initial_s: Option<Array<'py>>,
+        initial_base_pose: Option<Array<'py>>,
+        regularization: f64,
+        max_iterations: usize,
+        tolerance: f64,
+    ) -> IkOut<'py> {
+        let problem = batch::IkProblem {
+            frames: &frames,
+            sequences,
+            steps,
+            positions: targets("positions", &positions, &position_weights)?,
+            orientations: targets("orientations", &orientations, &orientation_weights)?,
+            base_pose: optional("base_pose", &base_pose)?,
+            initial_s: optional("initial_s", &initial_s)?,
+            initial_base_pose: optional("initial_base_pose", &initial_base_pose)?,
+            options: IkOptions {
+                regularization,
+                max_iterations,
+                tolerance,
+            },
+        };
+        let solution = py
+            .detach(|| batch::inverse_kinematics_batch(&self.inner, &problem))
+            .py_err()?;
+        Ok((
+            out(py, solution.s),
+            out(py, solution.base_pose),
+            out(py, solution.position_residual),
+            out(py, solution.orientation_residual),
+            PyArray1::from_vec(py, solution.iterations),
+            PyArray1::from_vec(py, solution.converged),
+        ))
     }
 }
 

@@ -4,7 +4,7 @@
 //! errors with positions, element positions for later messages, and the iDynTree `<sensor>` tags that
 //! urdf-rs drops; then urdf-rs reads links and joints; then the graph is checked to be one tree.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use nalgebra::{Unit, Vector3};
 
@@ -30,6 +30,9 @@ pub(crate) struct JointDesc {
     pub kind: Option<JointKind>,
     pub origin: Pose,
     pub child: usize,
+    /// `(lower, upper)` position limits; `(-inf, inf)` for continuous and fixed joints and for
+    /// revolute or prismatic joints without a `<limit>` element.
+    pub limits: (f64, f64),
 }
 
 /// A URDF that is known to be a single tree of supported joints.
@@ -184,6 +187,48 @@ fn positions(doc: &roxmltree::Document<'_>) -> Positions {
     Positions(map)
 }
 
+/// Names of the joints that have a `<limit>` element: urdf-rs fills a missing one with zeros,
+/// which would lock the joint, so its presence is read from the XML.
+fn joints_with_limit(doc: &roxmltree::Document<'_>) -> HashSet<String> {
+    doc.root_element()
+        .children()
+        .filter(|n| n.has_tag_name("joint") && n.children().any(|c| c.has_tag_name("limit")))
+        .filter_map(|n| n.attribute("name").map(str::to_owned))
+        .collect()
+}
+
+/// The position limits of a joint (see [`JointDesc::limits`]); urdf-rs has already applied the
+/// URDF version's defaults for missing `lower`/`upper` attributes.
+fn joint_limits(
+    joint: &urdf_rs::Joint,
+    has_limit: bool,
+    pos: Option<TextPos>,
+    warnings: &mut Vec<String>,
+) -> Result<(f64, f64)> {
+    use urdf_rs::JointType as T;
+    const UNBOUNDED: (f64, f64) = (f64::NEG_INFINITY, f64::INFINITY);
+    if !matches!(joint.joint_type, T::Revolute | T::Prismatic) {
+        return Ok(UNBOUNDED);
+    }
+    if !has_limit {
+        warnings.push(format!(
+            "joint '{}' has no <limit> element; it is treated as unbounded",
+            joint.name
+        ));
+        return Ok(UNBOUNDED);
+    }
+    let (lower, upper) = (joint.limit.lower, joint.limit.upper);
+    if lower.is_nan() || upper.is_nan() || lower > upper {
+        return Err(KinError::InvalidLimit {
+            joint: joint.name.clone(),
+            lower,
+            upper,
+            pos,
+        });
+    }
+    Ok((lower, upper))
+}
+
 fn joint_kind(joint: &urdf_rs::Joint, pos: Option<TextPos>) -> Result<Option<JointKind>> {
     use urdf_rs::JointType as T;
     let axis = || {
@@ -224,6 +269,7 @@ pub(crate) fn describe(text: &str) -> Result<Description> {
     }
     check_depth(&doc)?;
     let pos = positions(&doc);
+    let limited = joints_with_limit(&doc);
     let sensors = parse_sensors(&doc)?;
     let robot = read_with_urdf_rs(text)?;
 
@@ -290,11 +336,13 @@ pub(crate) fn describe(text: &str) -> Result<Description> {
                 joint.name
             ));
         }
+        let has_limit = limited.contains(&joint.name);
         joints.push(JointDesc {
             name: joint.name.clone(),
             kind: joint_kind(joint, jpos)?,
             origin: Pose::from_xyz_rpy(xyz, rpy),
             child,
+            limits: joint_limits(joint, has_limit, jpos, &mut warnings)?,
         });
     }
 

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from pinkp.data.smooth import TAU, bump, ramps, rot_x, rot_y, rot_z, smoothstep
+from pinkp.errors import InputError
 
 DEG = math.pi / 180
 #: Gait-cycle phase of peak hip flexion (terminal swing).
@@ -176,7 +177,7 @@ class MotionModel:
         clap_azimuth: float = 0.0,
     ):
         if task not in PROFILES:
-            raise ValueError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
+            raise InputError(f"unknown task {task!r}; tasks: {', '.join(TASKS)}")
         self.index = {name: i for i, name in enumerate(joint_names)}
         self.n = len(joint_names)
         self.task, self.profile, self.style, self.schedule = task, PROFILES[task], style, schedule

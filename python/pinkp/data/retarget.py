@@ -175,10 +175,12 @@ def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.
         return bool(norms > 0 and recorded @ expected >= cos_tol * norms)
 
     bones = [(links.index(_mapped_parent(link, links)), j) for j, link in enumerate(links) if j]
+    # The legs, and the spine's first bone (the pelvis's bones to the hips are not bones).
+    legs = ("UpperLeg", "LowerLeg", "Foot")
     standing = [
         (i, j)
         for i, j in bones
-        if "Leg" in links[i] or "Foot" in links[i] or links[i] == "Pelvis" and "Leg" not in links[j]
+        if links[i].endswith(legs) or (links[i] == "Pelvis" and not links[j].endswith(legs))
     ]
     if not all(along(i, j) for i, j in standing):
         return {}

@@ -17,7 +17,6 @@ import argparse
 import hashlib
 import math
 import os
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -28,12 +27,14 @@ import torch
 from tqdm import tqdm
 
 from pinkp.data import schema
-from pinkp.data.imu import ImuNoise, imu_links, simulate
-from pinkp.data.locomotion import place_base
+from pinkp.data.columns import STORED_LINKS, sequence_columns
+from pinkp.data.folders import output_folder
+from pinkp.data.imu import ImuNoise
+from pinkp.data.locomotion import BaseMotion, place_base
 from pinkp.data.motion import DEG, PROFILES, TASKS, GaitStyle, MotionModel, Schedule
 from pinkp.data.smooth import time_derivatives
 from pinkp.data.windows import compute_statistics
-from pinkp.errors import InputError
+from pinkp.errors import DatasetError, DatasetNotFoundError, InputError, PinkpError
 from pinkp.humanmodel import human_urdf
 from pinkp.kinematics import KinematicModel
 
@@ -43,18 +44,6 @@ DEFAULT_NOISE = ImuNoise()
 GENERATOR = "pinkp.data.synth"
 #: Bumped whenever the synthesis changes, so a cached default dataset is regenerated.
 GENERATOR_VERSION = 2
-#: Links whose poses and twists are stored: the 5 IMU links, plus feet and hands for checks.
-STORED_LINKS = (
-    "Pelvis",
-    "LeftForeArm",
-    "RightForeArm",
-    "LeftLowerLeg",
-    "RightLowerLeg",
-    "LeftFoot",
-    "RightFoot",
-    "LeftHand",
-    "RightHand",
-)
 
 
 def default_dataset_dir() -> Path:
@@ -126,16 +115,26 @@ def clap_azimuth(
     return 0.5 * (lo + hi)
 
 
-def synthesize(
+@dataclass(frozen=True)
+class Motion:
+    """Joint and base trajectories of one sequence, with their exact time derivatives."""
+
+    t: np.ndarray  # (T,)
+    s: np.ndarray  # (T, n), and its first and second derivatives
+    sdot: np.ndarray
+    sddot: np.ndarray
+    base: BaseMotion
+
+
+def synthesize_motion(
     model: KinematicModel,
     task: str,
     style: GaitStyle,
     minutes: float,
     rng: np.random.Generator,
-    noise: ImuNoise | None,
     clap: float,
-) -> dict[str, np.ndarray]:
-    """The columns of one sequence (DESIGN §4)."""
+) -> Motion:
+    """The joint trajectories of one sequence of ``task`` and the base placed under them."""
     count = round(minutes * 60 * FPS)
     dt = 1.0 / FPS
     t = torch.arange(count, dtype=torch.float64) * dt
@@ -146,30 +145,22 @@ def synthesize(
         tuple(x.numpy() for x in triple) for triple in (values, rates, accels)
     )
     base = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd))
+    return Motion(t.numpy(), s, sd, sdd, base)
 
-    columns: dict[str, np.ndarray] = {"t": t.numpy()}
-    columns |= schema.block(schema.joint_columns(model.joint_names, "s"), s)
-    columns |= schema.block(schema.joint_columns(model.joint_names, "sdot"), sd)
-    names = schema.base_columns()
-    columns |= schema.block(names["p"], base.pose[:, :3, 3])
-    columns |= schema.block(names["R"], base.pose[:, :3, :3])
-    columns |= schema.block(names["v"], base.twist[:, :3])
-    columns |= schema.block(names["w"], base.twist[:, 3:])
-    for link, clean in simulate(model, imu_links(model), base, s, sd, sdd).items():
-        signals = noise.apply(rng, clean, dt) if noise else clean
-        names = schema.imu_columns(link)
-        for key in ("acc", "R", "gyro", "p"):
-            columns |= schema.block(names[key], getattr(signals, key))
-    links = list(STORED_LINKS)
-    T = model.forward_kinematics(links, base.pose, s)
-    v = model.link_twist(links, base.pose, base.twist, s, sd)
-    for i, link in enumerate(links):
-        names = schema.link_columns(link)
-        columns |= schema.block(names["p"], T[:, i, :3, 3])
-        columns |= schema.block(names["R"], T[:, i, :3, :3])
-        columns |= schema.block(names["v"], v[:, i, :3])
-        columns |= schema.block(names["w"], v[:, i, 3:])
-    return columns
+
+def synthesize(
+    model: KinematicModel,
+    task: str,
+    style: GaitStyle,
+    minutes: float,
+    rng: np.random.Generator,
+    noise: ImuNoise | None,
+    clap: float,
+) -> dict[str, np.ndarray]:
+    """The columns of one sequence (DESIGN §4): :func:`synthesize_motion`, then the simulated
+    IMUs and the stored links (:func:`pinkp.data.columns.sequence_columns`)."""
+    m = synthesize_motion(model, task, style, minutes, rng, clap)
+    return sequence_columns(model, m.t, m.s, m.sdot, m.sddot, m.base, rng, noise)
 
 
 def generate(
@@ -184,23 +175,38 @@ def generate(
     tasks: tuple[str, ...] = TASKS,
     progress: bool = True,
 ) -> Path:
-    """Writes a dataset folder and returns it. The folder is rebuilt from scratch."""
+    """Writes a dataset folder and returns it. ``out`` must not exist, be empty or hold a pinkp
+    dataset, which is then replaced once the new one is complete
+    (:mod:`pinkp.data.folders`); anything else raises
+    :class:`~pinkp.errors.OutputFolderError` and is left untouched."""
     if train_subjects < 1 or minutes_per_task <= 0 or eval_minutes_per_task <= 0:
         raise InputError("need at least one training subject and a positive duration")
     unknown = [t for t in tasks if t not in PROFILES]
     if unknown:
         raise InputError(f"unknown tasks {unknown}; tasks: {', '.join(TASKS)}")
-    out = Path(out)
-    staging = out.with_name(out.name + ".partial")
-    shutil.rmtree(staging, ignore_errors=True)
-    (staging / "urdf").mkdir(parents=True)
-    rng = np.random.default_rng(seed)
     counts = {"train": train_subjects, "val": val_subjects, "test": test_subjects}
     minutes = {
         "train": minutes_per_task,
         "val": eval_minutes_per_task,
         "test": eval_minutes_per_task,
     }
+    with output_folder(out) as staging:
+        _write(staging, counts, minutes, seed, noise, tasks, progress)
+    return Path(out)
+
+
+def _write(
+    staging: Path,
+    counts: dict[str, int],
+    minutes: dict[str, float],
+    seed: int,
+    noise: ImuNoise | None,
+    tasks: tuple[str, ...],
+    progress: bool,
+) -> None:
+    """Every file of the dataset, into ``staging``."""
+    (staging / "urdf").mkdir()
+    rng = np.random.default_rng(seed)
     subjects = make_subjects(rng, counts, minutes)
     manifest = {
         "pinkp.schema_version": schema.SCHEMA_VERSION,
@@ -268,9 +274,6 @@ def generate(
     bar.close()
     schema.write_manifest(staging, manifest)
     compute_statistics(staging)
-    shutil.rmtree(out, ignore_errors=True)
-    staging.replace(out)
-    return out
 
 
 def ensure_default_dataset(progress: bool = True) -> Path:
@@ -279,7 +282,7 @@ def ensure_default_dataset(progress: bool = True) -> Path:
     folder = default_dataset_dir()
     try:
         current = schema.read_manifest(folder).get("generator_version") == GENERATOR_VERSION
-    except FileNotFoundError:
+    except (DatasetNotFoundError, DatasetError):  # missing or unreadable: (re)generate
         current = False
     if not current:
         print(f"generating the default dataset into {folder} ...", file=sys.stderr)
@@ -324,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
             test_subjects=args.eval_subjects[1],
             eval_minutes_per_task=args.eval_minutes_per_task,
         )
-    except InputError as e:
+    except (PinkpError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     manifest = schema.read_manifest(out)
