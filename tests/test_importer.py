@@ -134,12 +134,20 @@ Y_UP = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # file axe
 XSENS = next(s for s in FAMILIES if s.name == "xsens")
 
 
-def _known_motion(model: KinematicModel, seconds: float = 4.0, fps: float = 60.0):
+#: The joints of hips, knees, shoulders and elbows: every family's map determines them.
+LIMB_JOINTS = tuple(
+    j for j in PAPER_JOINTS if any(k in j for k in ("Hip", "Knee", "Shoulder_", "Elbow"))
+)
+
+
+def _known_motion(
+    model: KinematicModel, joints=PAPER_JOINTS, seconds: float = 4.0, fps: float = 60.0
+):
     t = np.arange(round(seconds * fps)) / fps
     rng = np.random.default_rng(3)
     s = np.zeros((len(t), model.dofs))
     limits = model.joint_limits
-    for name in PAPER_JOINTS:
+    for name in joints:
         j = model.joint_names.index(name)
         lo, hi = limits[j]
         centre = np.clip(0.0, lo + 0.35, hi - 0.35)
@@ -167,12 +175,19 @@ def _depth_first(links: tuple[str, ...]) -> list[str]:
     return order
 
 
-def _as_bvh(model: KinematicModel, s: np.ndarray, pose: np.ndarray, fps: float) -> Bvh:
-    links = _depth_first(XSENS.links())
+def _as_bvh(
+    model: KinematicModel, s, pose, fps: float, skeleton=XSENS, rest_s: np.ndarray | None = None
+) -> Bvh:
+    """The motion as a BVH of ``skeleton``'s joint names whose rest pose is the model at
+    ``rest_s`` (default: the T-pose): global joint frames are the links' rotations relative to
+    that rest, in the file's axes."""
+    links = _depth_first(skeleton.links())
     T = model.forward_kinematics(list(links), pose, s)
-    rest = model.forward_kinematics(list(links), np.eye(4), np.zeros(model.dofs))[:, :3, 3]
+    rest_s = np.zeros(model.dofs) if rest_s is None else rest_s
+    rest = model.forward_kinematics(list(links), np.eye(4), rest_s)
     parents = [-1] + [links.index(_mapped(link, links)) for link in links[1:]]
-    R_file = Y_UP.T @ T[..., :3, :3] @ Y_UP  # global joint frames in file axes
+    relative = T[..., :3, :3] @ np.swapaxes(rest[:, :3, :3], -1, -2)
+    R_file = Y_UP.T @ relative @ Y_UP
     local = R_file.copy()
     for i, p in enumerate(parents):
         if p >= 0:
@@ -184,13 +199,13 @@ def _as_bvh(model: KinematicModel, s: np.ndarray, pose: np.ndarray, fps: float) 
     offsets = np.zeros((len(links), 3))
     for i, p in enumerate(parents):
         if p >= 0:
-            offsets[i] = 100 * (rest[i] - rest[p]) @ Y_UP
+            offsets[i] = 100 * (rest[i, :3, 3] - rest[p, :3, 3]) @ Y_UP
     rotations = ("Zrotation", "Xrotation", "Yrotation")
     channels = [("Xposition", "Yposition", "Zposition", *rotations)] + [rotations] * (
         len(links) - 1
     )
     return Bvh(
-        names=tuple(XSENS.joints[link] for link in links),
+        names=tuple(skeleton.joints[link] for link in links),
         parents=np.array(parents),
         offsets=offsets,
         channels=tuple(channels),
@@ -215,29 +230,54 @@ def subject(tmp_path_factory):
     return folder / "subject.urdf", KinematicModel.from_urdf_string(text)
 
 
-def test_bvh_round_trip_recovers_joint_angles(tmp_path, subject):
-    urdf, model = subject
-    t, s, pose = _known_motion(model)
+def _round_trip(tmp_path, urdf, model, joints, **bvh):
+    t, s, pose = _known_motion(model, joints)
     path = tmp_path / "known.bvh"
-    write_bvh(path, _as_bvh(model, s, pose, fps=60.0))
+    write_bvh(path, _as_bvh(model, s, pose, fps=60.0, **bvh))
     out, reports = import_recordings(
         "bvh", [path], tmp_path / "ds", urdf=urdf, noise=None, progress=False, task="known"
     )
-    assert reports[0].status == "ok" and reports[0].skeleton == "xsens"
+    assert reports[0].status == "ok"
     frame = pl.read_parquet(next(out.glob("*.parquet")))
-    recovered = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "s"))
-    truth = s[:, [model.joint_names.index(j) for j in PAPER_JOINTS]]
-    assert recovered.shape == truth.shape
     # Away from the ends, where the zero-phase filter's padding reflects the motion.
     inner = slice(30, -30)
-    error = np.abs(recovered[inner] - truth[inner])
+    recovered = schema.read_block(frame, schema.joint_columns(joints, "s"))[inner]
+    truth = s[inner][:, [model.joint_names.index(j) for j in joints]]
+    return reports[0], frame, t, pose, recovered, truth
+
+
+def test_bvh_round_trip_recovers_joint_angles(tmp_path, subject):
+    """Xsens naming maps every segment: all 31 joints, the base and the velocities return."""
+    report, frame, t, pose, recovered, truth = _round_trip(tmp_path, *subject, PAPER_JOINTS)
+    assert report.skeleton == "xsens"
+    error = np.abs(recovered - truth)
     assert error.max() < 1.0 * DEG, (np.degrees(error.max(0)), PAPER_JOINTS)
-    # The base too, and velocities against the known ones (finite differences of the truth).
-    base = schema.read_block(frame, schema.base_columns()["p"])
-    assert np.abs(base[inner] - pose[inner, :3, 3]).max() < 0.005
-    sdot = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "sdot"))
-    sdot_truth = np.gradient(truth, t, axis=0)
-    assert np.abs(sdot[inner] - sdot_truth[inner]).max() < 3 * DEG
+    base = schema.read_block(frame, schema.base_columns()["p"])[30:-30]
+    assert np.abs(base - pose[30:-30, :3, 3]).max() < 0.005
+    sdot = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "sdot"))[30:-30]
+    central = np.gradient(truth, t[30:-30], axis=0)[1:-1]  # one-sided at the window's ends
+    assert np.abs(sdot[1:-1] - central).max() < 3 * DEG
+
+
+@pytest.mark.parametrize("name", ["bandai", "games105", "cmu", "mixamo"])
+@pytest.mark.parametrize("rest", ["tpose", "apose"])
+def test_round_trip_of_every_family_and_rest_pose(tmp_path, subject, name, rest):
+    """Fewer spine joints and an A-pose rest (arm frames then found from the motion): hip,
+    knee, shoulder and elbow angles still return."""
+    urdf, model = subject
+    rest_s = np.zeros(model.dofs)
+    if rest == "apose":
+        for side, sign in (("Right", 1.0), ("Left", -1.0)):
+            rest_s[model.joint_names.index(f"j{side}Shoulder_rotx")] = sign * 45 * DEG
+    skeleton = next(s for s in FAMILIES if s.name == name)
+    report, _, _, _, recovered, truth = _round_trip(
+        tmp_path, urdf, model, LIMB_JOINTS, skeleton=skeleton, rest_s=rest_s
+    )
+    assert report.skeleton == name
+    error = np.degrees(np.abs(recovered - truth).max(0))
+    legs = [i for i, j in enumerate(LIMB_JOINTS) if "Hip" in j or "Knee" in j]
+    assert error[legs].max() < 1.0, dict(zip(LIMB_JOINTS, error.round(2), strict=True))
+    assert error.max() < 5.0, dict(zip(LIMB_JOINTS, error.round(2), strict=True))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -13,14 +13,13 @@ copied. Instead, for the model links a skeleton map names (pinkp.data.skeletons)
    to frame, joint limits on) on those positions fixes every swing angle.
 3. **Frames next** (skipped when the recording's frames already are the model's link frames,
    as in MVNX). Each recorded segment frame differs from the model's link frame by a constant
-   rotation. Where the recording's rest pose puts a segment along the model's T-pose direction
-   (within :data:`REST_TOLERANCE_DEG`, after turning the rest pose to face +x), the offset is
-   read off the rest pose, twist included (a leaf segment — hand, toe, head — follows the bone
-   that carries it). Elsewhere (A-pose arms, Bandai's bones along +X) it
-   is the chordal mean, over the clip, of ``R_recordedᵀ R_model`` from step 2: no rest pose is
-   assumed, but a twist that positions cannot see keeps step 2's mean. A second IK pass adds
-   the recorded frames, so rotated, as orientation targets: they fix the twists (forearm
-   pronation, hip and shoulder rotation).
+   rotation. When the recording's rest pose stands like the model's T-pose (legs and spine),
+   the offset is read off the rest pose, twist included, taking each segment as the T-pose's
+   swung onto its rest bone (T-pose, A-pose, MVN's calibration pose). Otherwise (Bandai's
+   bones along +X) it is the chordal median, over the clip, of ``R_recordedᵀ R_model`` from
+   step 2: no rest pose is assumed, but a twist that positions cannot see keeps step 2's mean.
+   A second IK pass adds the recorded frames, so rotated, as orientation targets: they fix
+   the twists (forearm pronation, hip and shoulder rotation).
 
 The per-frame residuals of the final pass are reported.
 """
@@ -36,7 +35,7 @@ from pinkp.data.skeletons import MODEL_PARENT
 from pinkp.errors import RecordingError
 from pinkp.humanmodel import BodyDimensions
 from pinkp.kinematics import KinematicModel
-from pinkp.rotations import chordal_median
+from pinkp.rotations import chordal_median, exp_so3, rotation_angle
 
 #: Hip-to-knee plus knee-to-ankle length per metre of standing height, in pinkp.humanmodel's
 #: proportions (Winter 2009): the recording's height estimate divides its leg length by it.
@@ -45,7 +44,7 @@ LEG_PER_HEIGHT = BodyDimensions.from_height(1.0).thigh + BodyDimensions.from_hei
 POSITION_WEIGHTS = {"Pelvis": 0.5, "L5": 0.5, "L3": 0.5, "T12": 0.5, "T8": 0.5}
 #: IK weight of orientation targets (per radian): 0.2 makes 10 degrees cost like 3.5 cm.
 ORIENTATION_WEIGHT = 0.2
-#: A rest-pose segment this close to the model's T-pose direction gives its frame offset.
+#: A rest pose whose legs and spine are this close to the model's T-pose gives the offsets.
 REST_TOLERANCE_DEG = 15.0
 _LEGS = (
     ("LeftUpperLeg", "LeftLowerLeg", "LeftFoot"),
@@ -149,14 +148,27 @@ def _initial_base(targets: np.ndarray, links: Sequence[str]) -> np.ndarray:
     return pose
 
 
-def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.ndarray]:
-    """``{link index: offset}`` for the links whose rest-pose bone is along the model's
-    T-pose bone (step 3): ``R_model = R_recorded @ offset`` with ``offset = R_restᵀ Rz(ψ)``,
-    ψ the heading that turns the rest pose's hips onto the model's.
+def _swing(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking direction ``a`` onto direction ``b``."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    axis, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-9:  # opposite: any axis normal to a
+        normal = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return exp_so3(np.pi * normal / np.linalg.norm(normal))
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)
 
-    Only a rest pose that stands like the model's (legs and spine along the T-pose's) is
-    trusted at all: a pose such as Bandai's, every bone along one axis, can put an arm along
-    the model's by chance.
+
+def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.ndarray]:
+    """``{link index: offset}`` read off the recording's rest pose (step 3), or ``{}`` when
+    the rest pose does not stand like the model's T-pose (legs and spine within
+    :data:`REST_TOLERANCE_DEG`; Bandai's rest pose, every bone along one axis, does not).
+
+    The rest pose is turned to face +x (ψ from the hips). Each segment is taken to be the
+    model's T-pose segment swung, without twist, onto its rest-pose bone direction (``Q``,
+    the identity for a T-pose; a rotation about the forward axis for A-pose arms), so
+    ``R_model = R_recorded @ offset`` with ``offset = R_restᵀ Q Rz(ψ)``. A segment with no
+    mapped bone of its own (hand, toe, head) swings with the bone that carries it.
     """
     if motion.rest_positions is None or motion.rest_orientations is None:
         return {}
@@ -167,28 +179,24 @@ def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.
     psi = np.arctan2(-left[0], left[1])  # Rz(ψ) takes +y (model left) onto ``left``
     c, s = np.cos(psi), np.sin(psi)
     Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    cos_tol = np.cos(np.radians(REST_TOLERANCE_DEG))
-
-    def along(i: int, j: int) -> bool:
-        recorded, expected = rest[j] - rest[i], Rz @ (model_rest[j] - model_rest[i])
-        norms = np.linalg.norm(recorded) * np.linalg.norm(expected)
-        return bool(norms > 0 and recorded @ expected >= cos_tol * norms)
-
-    bones = [(links.index(_mapped_parent(link, links)), j) for j, link in enumerate(links) if j]
-    # The legs, and the spine's first bone (the pelvis's bones to the hips are not bones).
     legs = ("UpperLeg", "LowerLeg", "Foot")
-    standing = [
-        (i, j)
-        for i, j in bones
-        if links[i].endswith(legs) or (links[i] == "Pelvis" and not links[j].endswith(legs))
-    ]
-    if not all(along(i, j) for i, j in standing):
+    own, carried, standing = {}, {0: np.eye(3)}, True
+    # Children in map order: a trunk link's spine child comes before its sided children.
+    for j, link in enumerate(links[1:], start=1):
+        i = links.index(_mapped_parent(link, links))
+        recorded, expected = rest[j] - rest[i], Rz @ (model_rest[j] - model_rest[i])
+        if min(np.linalg.norm(recorded), np.linalg.norm(expected)) < 1e-9:
+            return {}
+        swing = _swing(expected, recorded)
+        if links[i].endswith(legs) or (links[i] == "Pelvis" and not link.endswith(legs)):
+            standing &= rotation_angle(swing) <= np.radians(REST_TOLERANCE_DEG)
+        own.setdefault(i, swing)
+        carried[j] = swing
+    if not standing:
         return {}
-    trusted = {i for i, j in bones if along(i, j)}
-    # A leaf (hand, toe, head: no mapped bone of its own) follows the bone that carries it.
-    parents = {j: i for i, j in bones}
-    trusted |= {j for i, j in bones if j not in parents.values() and along(i, j)}
-    return {i: motion.rest_orientations[i].T @ Rz for i in trusted}
+    return {
+        i: motion.rest_orientations[i].T @ own.get(i, carried[i]) @ Rz for i in range(len(links))
+    }
 
 
 def retarget(model: KinematicModel, motion: SourceMotion, max_iterations: int = 30) -> Retargeted:
