@@ -112,6 +112,7 @@ def test_detects_cmu_and_mixamo_naming():
     assert detect(MIXAMO).name == "mixamo"
     # Without the prefix Mixamo is still told apart from CMU by its third spine joint.
     assert detect([n.split(":")[1] for n in MIXAMO]).name == "mixamo"
+    assert detect(list(MODEL_PARENT) + ["Pelvis"]).name == "xsens_segments"
 
 
 def test_unknown_skeleton_names_what_is_missing():
@@ -259,7 +260,7 @@ def test_bvh_round_trip_recovers_joint_angles(tmp_path, subject):
     assert np.abs(sdot[1:-1] - central).max() < 3 * DEG
 
 
-@pytest.mark.parametrize("name", ["bandai", "games105", "cmu", "mixamo"])
+@pytest.mark.parametrize("name", ["bandai", "games105", "cmu", "mixamo", "xsens_segments"])
 @pytest.mark.parametrize("rest", ["tpose", "apose"])
 def test_round_trip_of_every_family_and_rest_pose(tmp_path, subject, name, rest):
     """Fewer spine joints and an A-pose rest (arm frames then found from the motion): hip,

@@ -7,7 +7,7 @@ joints than the model) are left out; retargeting then spans the gap with the mod
 segments.
 
 The maps cover the families of ``../shared/mocap`` (Bandai Namco, GAMES-105, Xsens MVN BVH
-export) and the two most common public namings (CMU, as in the widely used BVH conversions of
+export, older and newer naming) and the two most common public namings (CMU, as in the widely used BVH conversions of
 the CMU database, and Mixamo). :func:`detect` picks the family from the joint names alone.
 """
 
@@ -165,6 +165,8 @@ FAMILIES: tuple[SkeletonMap, ...] = (
             }
         ),
     ),
+    # Newer Xsens MVN exports (and MVNX-derived files) name joints by their segments.
+    SkeletonMap("xsens_segments", {link: link for link in _MODEL_ORDER}, markers=("T8",)),
     SkeletonMap(
         "cmu",
         {"Pelvis": "Hips", "L3": "Spine", "T8": "Spine1", "Neck": "Neck", "Head": "Head"}
