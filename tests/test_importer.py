@@ -112,7 +112,7 @@ def test_detects_cmu_and_mixamo_naming():
     assert detect(MIXAMO).name == "mixamo"
     # Without the prefix Mixamo is still told apart from CMU by its third spine joint.
     assert detect([n.split(":")[1] for n in MIXAMO]).name == "mixamo"
-    assert detect(list(MODEL_PARENT) + ["Pelvis"]).name == "xsens_segments"
+    assert detect([*MODEL_PARENT, "Pelvis"]).name == "xsens_segments"
 
 
 def test_unknown_skeleton_names_what_is_missing():

@@ -7,12 +7,21 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import polars as pl
+import pytest
 
 from pinkp.data import schema
 from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
-from pinkp.data.motion import ARM_TASKS, LOCOMOTION_TASKS, TASKS
+from pinkp.data.motion import (
+    ARM_TASKS,
+    LOCOMOTION_TASKS,
+    TASKS,
+    GaitStyle,
+    MotionModel,
+    Schedule,
+)
 from pinkp.data.synth import FPS, STORED_LINKS, generate
+from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
 
 DT = 1.0 / FPS
@@ -293,3 +302,14 @@ def test_default_dataset_is_regenerated_when_stale(tmp_path, monkeypatch):
     schema.write_manifest(tmp_path / "default", {"generator_version": 0, "sequences": []})
     synth.ensure_default_dataset()
     assert len(calls) == 2  # stale: regenerated
+
+
+def test_bad_synthesis_arguments_are_input_errors(tmp_path):
+    schedule = Schedule.random(np.random.default_rng(0), 2.0, 1.0)
+    with pytest.raises(InputError, match="unknown task 'juggling'"):
+        MotionModel(("jLeftKnee_roty",), "juggling", GaitStyle(), schedule)
+    with pytest.raises(InputError, match="unknown tasks"):
+        generate(tmp_path / "x", tasks=("juggling",), progress=False)
+    with pytest.raises(InputError, match="training subject"):
+        generate(tmp_path / "x", train_subjects=0, progress=False)
+    assert not any(tmp_path.iterdir())  # nothing written

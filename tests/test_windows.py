@@ -3,6 +3,9 @@ normalisation from the training split only, batched fetch."""
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import numpy as np
 import polars as pl
 import pytest
@@ -10,6 +13,7 @@ import torch
 
 from pinkp.data import LOSS_LINKS, WindowDataset, schema
 from pinkp.data.windows import STATISTICS, compute_statistics
+from pinkp.errors import DatasetError, DatasetNotFoundError, InputError
 
 M, K = 10, 60
 
@@ -90,10 +94,81 @@ def test_subject_wise_splits_and_training_statistics(clean_dataset, train):
     np.testing.assert_allclose(val.normalization.s[0], train.normalization.s[0])
 
 
+def _one_sequence(clean_dataset, out):
+    """A dataset folder with one training sequence of ``clean_dataset`` and its subject."""
+    manifest = schema.read_manifest(clean_dataset)
+    record = next(schema.sequences(manifest, "train"))
+    subject = next(s for s in manifest["subjects"] if s["name"] == record["subject"])
+    (out / "urdf").mkdir(parents=True)
+    shutil.copy(clean_dataset / record["file"], out / record["file"])
+    shutil.copy(clean_dataset / subject["urdf"], out / subject["urdf"])
+    manifest = {"tasks": [record["task"]], "subjects": [subject], "sequences": [record]}
+    schema.write_manifest(out, manifest)
+    return manifest
+
+
 def test_bad_arguments(clean_dataset, tmp_path):
-    with pytest.raises(ValueError, match="split"):
+    with pytest.raises(InputError, match="split"):
         WindowDataset(clean_dataset, "everything")
-    with pytest.raises(FileNotFoundError, match="manifest"):
+    with pytest.raises(InputError, match="window >= 2"):
+        WindowDataset(clean_dataset, window=1)
+    with pytest.raises(InputError, match="no dataset folder"):
+        WindowDataset([])
+    with pytest.raises(InputError, match="named twice"):
+        WindowDataset([clean_dataset, clean_dataset / ".." / clean_dataset.name])
+    with pytest.raises(DatasetNotFoundError, match="not a pinkp dataset"):
         WindowDataset(tmp_path)
-    with pytest.raises(ValueError, match="no train sequences"):
+    assert issubclass(DatasetNotFoundError, FileNotFoundError)  # callers' except clauses
+    with pytest.raises(DatasetError, match="no train sequences"):
         WindowDataset(clean_dataset, tasks=["juggling"])
+    with pytest.raises(InputError, match="columns for an array"):
+        schema.block(["a", "b"], np.zeros((4, 3)))
+    with pytest.raises(InputError, match="missing metadata keys"):
+        schema.write_sequence(tmp_path / "x.parquet", {"t": np.zeros(3)}, {"task": "walk"})
+    assert not (tmp_path / "x.parquet").exists()
+
+
+def test_broken_datasets_raise_dataset_errors_naming_the_file(clean_dataset, tmp_path):
+    manifest = _one_sequence(clean_dataset, tmp_path / "ds")
+    ds = tmp_path / "ds"
+    record = manifest["sequences"][0]
+    path = ds / schema.MANIFEST
+    WindowDataset(ds, window=M, horizon=K)  # the intact copy loads
+
+    def fails(match):
+        with pytest.raises(DatasetError, match=match):
+            len(WindowDataset(ds, window=M, horizon=K).normalization.s)
+
+    path.write_text("{ not json")
+    fails("not valid JSON")
+    path.write_text("[1, 2]")
+    fails("must hold a JSON object")
+    schema.write_manifest(ds, {k: v for k, v in manifest.items() if k != "tasks"})
+    fails("has no 'tasks'")
+    schema.write_manifest(ds, manifest | {"locomotion_tasks": "walk"})
+    fails("locomotion_tasks")
+    schema.write_manifest(ds, manifest | {"sequences": [record | {"subject": "nobody"}]})
+    fails("'nobody', which its manifest does not list")
+    schema.write_manifest(ds, manifest | {"sequences": [{"file": record["file"]}]})
+    fails("lacks")
+
+    schema.write_manifest(ds, manifest)
+    frame = pl.read_parquet(ds / record["file"])
+    frame.drop("s/jLeftKnee_roty").write_parquet(ds / record["file"])
+    fails(f"{record['file']} lacks the columns s/jLeftKnee_roty")
+    (ds / record["file"]).write_text("not parquet")
+    fails(f"cannot read sequence file .*{record['file']}")
+    (ds / record["file"]).unlink()
+    fails(f"sequence file .*{record['file']} is missing")
+
+    frame.write_parquet(ds / record["file"])
+    (ds / STATISTICS).write_text("{ not json")
+    fails("normalization.json is not valid JSON")
+    stats = compute_statistics(ds)
+    del stats["sdot/jLeftKnee_roty"]
+    (ds / STATISTICS).write_text(json.dumps(stats))
+    fails("lack the columns .*sdot/jLeftKnee_roty")
+    schema.write_manifest(ds, manifest | {"sequences": [record | {"split": "test"}]})
+    with pytest.raises(DatasetError, match="no training sequences"):
+        compute_statistics(ds)
+    assert len(WindowDataset(ds, "test", window=M, horizon=K)) > 0  # evaluable all the same

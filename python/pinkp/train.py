@@ -5,8 +5,8 @@ another folder (``[data] folder``) or several (``[data] folders``: their windows
 subject with its own URDF, statistics over the union of their training splits). Every epoch:
 a progress bar with the live loss terms, validation on the validation subjects, ``last.pt``
 and (when validation improves) ``best.pt`` written atomically, a line of ``metrics.jsonl`` and
-``loss_curve.png``. ``--resume`` continues from ``last.pt`` exactly as an
-uninterrupted run would (shuffling is a function of seed and epoch).
+``loss_curve.png``. ``--resume`` continues from ``last.pt`` exactly as an uninterrupted run
+would (shuffling is a function of seed and epoch).
 
 A checkpoint is self-describing — weights, config, joint and link lists, normalisation
 statistics, the dataset folders (absolute) and the subjects' URDF hashes — and loads with

@@ -4,7 +4,9 @@
 - :mod:`pinkp.data.motion`, :mod:`pinkp.data.locomotion` — the seven tasks, foot-pinned base
 - :mod:`pinkp.data.imu` — IMU signals from the kinematics, and the noise model
 - :mod:`pinkp.data.schema` — columns, parquet files, manifest
-- :mod:`pinkp.data.windows` — :class:`WindowDataset`
+- :mod:`pinkp.data.folders` — which output folders may be written, and atomic publishing
+- :mod:`pinkp.data.windows` — :class:`WindowDataset` over one or several dataset folders,
+  normalisation statistics
 """
 
 from pinkp.data.windows import LOSS_LINKS, Normalization, WindowDataset

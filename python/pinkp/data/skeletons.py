@@ -7,8 +7,9 @@ joints than the model) are left out; retargeting then spans the gap with the mod
 segments.
 
 The maps cover the families of ``../shared/mocap`` (Bandai Namco, GAMES-105, Xsens MVN BVH
-export, older and newer naming) and the two most common public namings (CMU, as in the widely used BVH conversions of
-the CMU database, and Mixamo). :func:`detect` picks the family from the joint names alone.
+export, older and newer naming) and the two most common public namings (CMU, as in the widely
+used BVH conversions of the CMU database, and Mixamo). :func:`detect` picks the family from the
+joint names alone.
 """
 
 from __future__ import annotations

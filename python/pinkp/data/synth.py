@@ -8,7 +8,9 @@ the dataset folder and named in ``manifest.json``. The same seed gives byte-iden
 
 With no flags it writes the default dataset (4 training subjects x 7 tasks x 2 min = 56 min,
 plus 1 validation and 2 test subjects x 7 tasks x 1 min) into :func:`default_dataset_dir`,
-where the trainer looks for it.
+where the trainer looks for it. ``--out`` must be new, empty or a pinkp dataset, which is
+replaced once the new one is complete; any other folder, or a file, is refused and left
+untouched (:mod:`pinkp.data.folders`).
 """
 
 from __future__ import annotations

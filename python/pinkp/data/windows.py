@@ -211,22 +211,30 @@ def subject_records(folders: Folders) -> dict[str, tuple[Path, dict]]:
     out = {}
     for k, folder in enumerate(folders):
         manifest = schema.read_manifest(folder)
-        for record in schema.manifest_entry(manifest, "subjects", folder):
-            if not isinstance(record, dict) or not {"name", "urdf"} <= record.keys():
-                raise DatasetError(f"a subject of {folder / schema.MANIFEST} lacks name or urdf")
+        subjects = schema.manifest_entry(manifest, "subjects", folder)
+        if not isinstance(subjects, list) or not all(
+            isinstance(r, dict) and {"name", "urdf"} <= r.keys() for r in subjects
+        ):
+            raise DatasetError(
+                f"subjects of {folder / schema.MANIFEST} must be a list of records with a "
+                "name and a urdf"
+            )
+        for record in subjects:
             out[subject_key(k, record["name"], len(folders))] = (folder, record)
     return out
 
 
-def locomotion_tasks(manifest: Mapping, folder: Path) -> tuple[str, ...]:
-    """The manifest's ``locomotion_tasks`` (imported datasets name their own), else
-    :data:`pinkp.data.motion.LOCOMOTION_TASKS`."""
-    tasks = manifest.get("locomotion_tasks", LOCOMOTION_TASKS)
-    if not isinstance(tasks, list | tuple) or not all(isinstance(t, str) for t in tasks):
-        raise DatasetError(
-            f"locomotion_tasks of {folder / schema.MANIFEST} must be a list of names"
-        )
-    return tuple(tasks)
+def task_names(manifest: Mapping, folder: Path, key: str = "tasks") -> tuple[str, ...]:
+    """The manifest's list of task names under ``key`` (``"tasks"``, or
+    ``"locomotion_tasks"``, which imported datasets give for their own task names and which
+    defaults to :data:`pinkp.data.motion.LOCOMOTION_TASKS`)."""
+    if key == "locomotion_tasks":
+        names = manifest.get(key, LOCOMOTION_TASKS)
+    else:
+        names = schema.manifest_entry(manifest, key, folder)
+    if not isinstance(names, list | tuple) or not all(isinstance(t, str) for t in names):
+        raise DatasetError(f"{key} of {folder / schema.MANIFEST} must be a list of names")
+    return tuple(names)
 
 
 def context_joints(
@@ -310,13 +318,11 @@ class WindowDataset(torch.utils.data.Dataset):
         self.tasks = (
             tuple(tasks)
             if tasks is not None
-            else _union(
-                schema.manifest_entry(m, "tasks", f)
-                for f, m in zip(self.folders, manifests, strict=True)
-            )
+            else _union(task_names(m, f) for f, m in zip(self.folders, manifests, strict=True))
         )
         locomotion = _union(
-            locomotion_tasks(m, f) for f, m in zip(self.folders, manifests, strict=True)
+            task_names(m, f, "locomotion_tasks")
+            for f, m in zip(self.folders, manifests, strict=True)
         )
         self.locomotion_tasks = tuple(t for t in self.tasks if t in locomotion)
 
