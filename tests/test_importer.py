@@ -408,3 +408,27 @@ def test_cli_prints_the_summary_and_splits_by_subject(tmp_path, capsys):
     splits = {r["subject"]: r["split"] for r in manifest["sequences"]}
     assert len(splits) == 6 and "test" in splits.values() and "train" in splits.values()
     assert main(["bvh", str(tmp_path / "nothing.bvh"), "--out", str(tmp_path / "x")]) == 2
+
+
+def test_physics_losses_vanish_at_the_ground_truth_of_a_real_recording(bandai_dataset):
+    """Real motion moves the spine, shoulders and knee rotx: with those taken from the
+    recording (context joints), L_FK and L_DK are zero at the recorded joint states."""
+    import torch
+
+    from pinkp.losses import PhysicsLoss
+
+    folder, _ = bandai_dataset
+    M, K = 10, 30
+    data = WindowDataset(folder, "train", window=M, horizon=K, tasks=["bye"])
+    assert len(data.context_joints) > 5  # real spine and shoulder motion
+    record = next(r for r in schema.read_manifest(folder)["sequences"] if r["task"] == "bye")
+    frame = pl.read_parquet(folder / record["file"])
+    s = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "s"))
+    sdot = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "sdot"))
+    windows = torch.arange(0, len(data), 25)
+    horizon = (windows[:, None] + M - 1 + torch.arange(K)).numpy()
+    batch = data[windows]
+    l_fk, l_dk = PhysicsLoss.for_dataset(data)(
+        batch, torch.from_numpy(s[horizon]), torch.from_numpy(sdot[horizon])
+    )
+    assert float(l_fk) < 1e-12 and float(l_dk) < 1e-12

@@ -48,11 +48,11 @@ def pick_device(name: str) -> torch.device:
 
 
 def dataset_folders(config: Config) -> tuple[Path, ...]:
-    """The config's dataset folders (relative paths from the working directory), or the
-    default synthetic dataset."""
+    """The config's dataset folders (relative paths from the working directory; an empty
+    entry is the default synthetic dataset), or the default synthetic dataset."""
     d = config.data
     if d.folders:
-        return tuple(Path(f) for f in d.folders)
+        return tuple(Path(f) if f else ensure_default_dataset() for f in d.folders)
     return (Path(d.folder),) if d.folder else (ensure_default_dataset(),)
 
 
