@@ -297,13 +297,19 @@ class KinematicModel:
     ) -> IkResult:
         """Joint positions (and base poses) that best place ``frames`` on world targets.
 
-        Each time step minimises ``Σ_l w_p |p*_l - p_l|² + w_o |log(R*_l R_lᵀ)|²`` (weights on
-        squared errors; metres and radians; the orientation error is a world-frame rotation
-        vector) by Levenberg–Marquardt in Rust, within the joint limits (:attr:`joint_limits`).
-        The base update is ``p_B += Δp``, ``R_B = exp(Δω) R_B`` (MIXED). ``regularization`` is a
-        proximal damping of every step: degrees of freedom the targets do not determine stay at
-        the previous time step's solution instead of drifting, and determined ones are not
-        biased. Time steps are warm-started in order; sequences run in parallel (GIL released).
+        Each time step minimises ``Σ_l w_p |p*_l - p_l|² + w_o |log(R*_l R_lᵀ)|² + μ |q ⊖ q_prev|²``
+        by Levenberg–Marquardt in Rust, within the joint limits (:attr:`joint_limits`). Weights
+        multiply squared errors (metres, radians); the orientation error is the world-frame
+        rotation vector of ``R* Rᵀ``. ``μ = regularization`` pulls towards the previous time
+        step's solution ``q_prev`` (base position, base rotation angle and joints), so degrees
+        of freedom the targets do not determine stay where they were instead of drifting; it
+        makes the determined ones lag by about ``μ/σ²`` of their motion per step (``σ²`` their
+        curvature in the cost); a tiny ``μ`` (1e-9) tracks fully determined motion exactly,
+        ``0`` leaves undetermined ones to the adaptive damping alone. The first step of a sequence
+        has no previous solution and is not pulled. The base update is ``p_B += Δp``,
+        ``R_B = exp(Δω) R_B`` (MIXED). Time steps are warm-started in order; sequences run in
+        parallel (GIL released). It is a local method: a sequence's first step must start in
+        the basin of its solution (everyday poses from the zero pose do, with the default base).
 
         Shapes (``...`` = independent sequences, ``T`` = time, ``L = len(frames)``):
 
@@ -316,9 +322,9 @@ class KinematicModel:
         - ``initial_s``: ``(..., n)`` start of each sequence's first step (default zeros),
           projected onto the limits. ``initial_base_pose``: ``(..., 4, 4)`` (default: the rigid
           alignment of the frames at ``initial_s`` onto the first step's targets).
-        - ``max_iterations`` bounds the steps tried per time step; a time step has converged
-          when a step moves no coordinate by more than ``tolerance`` (m or rad) or an accepted
-          step lowers the cost by at most ``tolerance`` times the cost.
+        - ``max_iterations`` bounds the steps tried (accepted or rejected) per time step; a time
+          step has converged when a step moves no coordinate by more than ``tolerance`` (m or
+          rad) or an accepted step lowers the cost by at most ``tolerance · (1 + cost)``.
 
         Raises :class:`~pinkp.errors.UnknownNameError` for an unknown frame and
         :class:`~pinkp.errors.InputError` for wrong shapes, negative or non-finite weights,

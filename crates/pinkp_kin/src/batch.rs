@@ -599,25 +599,26 @@ pub struct IkSolution {
     pub converged: Vec<bool>,
 }
 
-/// `a * b * ...` or a shape error naming `name` when it overflows.
-fn product(name: &'static str, factors: &[usize]) -> Result<usize> {
-    factors
-        .iter()
-        .try_fold(1usize, |acc, &f| acc.checked_mul(f))
-        .ok_or_else(|| KinError::Shape {
-            name,
-            expected: usize::MAX,
-            got: 0,
-            detail: format!("the sizes {factors:?} overflow"),
-        })
-}
-
 fn invalid(name: &'static str, at: String, reason: impl Into<String>) -> KinError {
     KinError::InvalidValue {
         name,
         at,
         reason: reason.into(),
     }
+}
+
+/// `a * b * ...`, or an error naming `name` when the sizes overflow.
+fn product(name: &'static str, factors: &[usize]) -> Result<usize> {
+    factors
+        .iter()
+        .try_fold(1usize, |acc, &f| acc.checked_mul(f))
+        .ok_or_else(|| {
+            invalid(
+                name,
+                String::new(),
+                format!("the sizes {factors:?} overflow"),
+            )
+        })
 }
 
 /// A rotation target is checked as the rotation block of a rigid transform, so that one
@@ -683,7 +684,8 @@ fn check_targets(
         }
         let value = &targets.values[k * width..(k + 1) * width];
         if value.iter().any(|v| !v.is_finite()) {
-            return Err(invalid(values, at(k), "a weighted target is not finite (NaN or infinity); give it weight 0 to leave it out"));
+            let reason = "a weighted target is not finite; give it weight 0 to leave it out";
+            return Err(invalid(values, at(k), reason));
         }
         if width == 9 {
             check_rotation(value)

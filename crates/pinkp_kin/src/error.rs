@@ -105,7 +105,11 @@ pub enum KinError {
         pos: Option<TextPos>,
     },
 
-    #[error("joint '{joint}' has invalid position limits lower={lower}, upper={upper} (need lower <= upper){}", at(pos))]
+    #[error(
+        "joint '{joint}' has invalid position limits lower={lower}, upper={upper} \
+         (need lower <= upper){}",
+        at(pos)
+    )]
     InvalidLimit {
         joint: String,
         lower: f64,

@@ -3,7 +3,8 @@
 //! least squares (Levenberg–Marquardt) on the crate's own FK and MIXED Jacobian columns.
 //!
 //! Per time step the cost is
-//! `C(q) = Σ_l w_p,l |p*_l - p_l(q)|² + w_o,l |log(R*_l R_l(q)ᵀ)|² + μ |q ⊖ q_prev|²`. The weights multiply *squared* errors (as in the physics loss); the
+//! `C(q) = Σ_l w_p,l |p*_l - p_l(q)|² + w_o,l |log(R*_l R_l(q)ᵀ)|² + μ |q ⊖ q_prev|²`.
+//! The weights multiply *squared* errors (as in the physics loss); the
 //! orientation error is the rotation vector of `R* Rᵀ` in the world frame, matching the MIXED
 //! angular Jacobian rows, with its exact Gauss–Newton Jacobian `J_r⁻¹(e_o) J_ang` (`J_r` the
 //! right Jacobian of SO(3)). The last term, `μ` the `regularization`, pulls towards the previous
@@ -264,6 +265,7 @@ pub struct IkSolver<'m> {
     gradient: Vec<f64>,
     /// The step `Δ`.
     step: Vec<f64>,
+    /// Joints on a bound that the gradient pushes outwards, for the current linearisation.
     frozen: Vec<bool>,
     /// Unknowns held out of the current solve (frozen, or fixed on a bound they would cross),
     /// and their prescribed displacement.
@@ -276,12 +278,13 @@ pub struct IkSolver<'m> {
     columns: Vec<(usize, [f64; 6])>,
     /// The adaptive damping `λ`, carried from step to step.
     lambda: f64,
-    /// `μ` and the state the prior pulls towards (where the current time step started).
+    /// `μ`, added to the diagonal of `H`.
     mu: f64,
     /// The weight of the prior in the cost: `μ`, or 0 on the first time step, which has no
     /// previous solution (there `μ` only damps the steps).
     pull: f64,
     solved_before: bool,
+    /// The state the prior pulls towards: where the current time step started.
     anchor_base: Pose,
     anchor_s: Vec<f64>,
 }
@@ -331,14 +334,12 @@ impl<'m> IkSolver<'m> {
     pub fn align_base(&mut self, targets: &StepTargets<'_>, s: &[f64]) -> Pose {
         forward_kinematics(self.model, &mut self.data, &Pose::IDENTITY, s);
         let (mut weight, mut model_sum, mut target_sum) = (0.0, Vector3::zeros(), Vector3::zeros());
-        let mut points = 0usize;
         for l in 0..self.frames.len() {
             if let Some((w, target)) = targets.position(l) {
                 let p = frame_pose(self.model, &self.data, self.frames[l]).pos;
                 weight += w;
                 model_sum += w * p;
                 target_sum += w * target;
-                points += 1;
             }
         }
         let (model_centre, target_centre) = if weight > 0.0 {
@@ -347,7 +348,7 @@ impl<'m> IkSolver<'m> {
             (Vector3::zeros(), Vector3::zeros())
         };
         let mut cross = Matrix3::zeros();
-        let mut any = points > 0;
+        let mut any = weight > 0.0;
         for l in 0..self.frames.len() {
             let pose = frame_pose(self.model, &self.data, self.frames[l]);
             if let Some((w, target)) = targets.position(l) {
@@ -378,6 +379,8 @@ impl<'m> IkSolver<'m> {
 
     /// Solves one time step starting from `base` and `s` (projected onto the limits), and leaves
     /// the solution there. With `solve_base = false`, `base` is the given base pose and is kept.
+    /// From the second call on, the regularisation pulls towards the state the call starts
+    /// from: pass the previous step's solution (the warm start) for the documented behaviour.
     pub fn solve(
         &mut self,
         targets: &StepTargets<'_>,
