@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from pinkp.body import PAPER_JOINTS
 from pinkp.data import schema
 from pinkp.data.bvh import Bvh, read_bvh, write_bvh
-from pinkp.data.importer import import_recordings, main
+from pinkp.data.importer import bvh_motion, import_recordings, main
 from pinkp.data.mvnx import read_mvnx
 from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, detect
 from pinkp.data.windows import WindowDataset
@@ -432,3 +432,105 @@ def test_physics_losses_vanish_at_the_ground_truth_of_a_real_recording(bandai_da
         batch, torch.from_numpy(s[horizon]), torch.from_numpy(sdot[horizon])
     )
     assert float(l_fk) < 1e-12 and float(l_dk) < 1e-12
+
+
+def _stance_speed(folder: Path, record: dict) -> np.ndarray:
+    """Per frame, the slowest of both ankles and both balls of the feet (m/s): the point of
+    the foot on the ground, whether the heel or the forefoot carries the body."""
+    manifest = schema.read_manifest(folder)
+    subject = next(s for s in manifest["subjects"] if s["name"] == record["subject"])
+    model = KinematicModel.from_urdf(folder / subject["urdf"])
+    frame = pl.read_parquet(folder / record["file"])
+    base = schema.base_columns()
+    pose = np.tile(np.eye(4), (len(frame), 1, 1))
+    pose[:, :3, 3] = schema.read_block(frame, base["p"])
+    pose[:, :3, :3] = schema.read_block(frame, base["R"], (3, 3))
+    v = model.link_twist(
+        ["LeftFoot", "RightFoot", "LeftToe", "RightToe"],
+        pose,
+        schema.read_block(frame, base["v"] + base["w"]),
+        schema.read_block(frame, schema.joint_columns(model.joint_names, "s")),
+        schema.read_block(frame, schema.joint_columns(model.joint_names, "sdot")),
+    )
+    return np.linalg.norm(v[..., :3], axis=-1).min(axis=-1)
+
+
+def _geometric_flexion(path: Path, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An independent retargeting of hip and knee flexion (degrees) at the recording's frames,
+    from its joint centres alone: the knee angle between thigh and shank, the hip angle of the
+    thigh in the pelvis's sagittal plane (pelvis axes from the hips and the trunk)."""
+    motion, _ = bvh_motion(path)
+    P = {link: motion.positions[:, i] for i, link in enumerate(motion.links)}
+    y = P["LeftUpperLeg"] - P["RightUpperLeg"]
+    y /= np.linalg.norm(y, axis=-1, keepdims=True)
+    z = P["T8"] - P["Pelvis"]
+    z -= y * np.sum(z * y, -1, keepdims=True)
+    z /= np.linalg.norm(z, axis=-1, keepdims=True)
+    thigh = P[f"{side}LowerLeg"] - P[f"{side}UpperLeg"]
+    shank = P[f"{side}Foot"] - P[f"{side}LowerLeg"]
+    hip = np.degrees(np.arctan2(np.sum(thigh * np.cross(y, z), -1), -np.sum(thigh * z, -1)))
+    cos = (
+        np.sum(thigh * shank, -1) / np.linalg.norm(thigh, axis=-1) / np.linalg.norm(shank, axis=-1)
+    )
+    times = np.arange(len(hip)) / motion.fps
+    return times, hip, np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def _agrees_with_geometry(folder: Path, record: dict, path: Path) -> None:
+    """Hip and knee flexion of an imported clip against :func:`_geometric_flexion`:
+    correlation >= 0.9 and RMS <= 6 degrees (the issue's bar for held-out recordings)."""
+    frame = pl.read_parquet(folder / record["file"])
+    t = frame["t"].to_numpy()
+    for side in ("Left", "Right"):
+        times, hip, knee = _geometric_flexion(path, side)
+        inside = times <= t[-1]
+        ours = {
+            "hip": -np.degrees(np.interp(times, t, frame[f"s/j{side}Hip_roty"].to_numpy())),
+            "knee": np.degrees(np.interp(times, t, frame[f"s/j{side}Knee_roty"].to_numpy())),
+        }
+        for name, geometric in (("hip", hip), ("knee", knee)):
+            a, b = ours[name][inside], geometric[inside]
+            rms = np.sqrt(np.mean((a - b) ** 2))
+            assert np.corrcoef(a, b)[0, 1] >= 0.9 and rms <= 6.0, (path.name, side, name, rms)
+
+
+def test_shared_walks_of_other_families_agree_with_geometry(tmp_path):
+    walks = [MOCAP / "games105" / "walkF.bvh", MOCAP / "games105" / "walk_and_turn_left.bvh"]
+    out, _ = import_recordings("bvh", walks, tmp_path / "ds", progress=False, noise=None)
+    for record in schema.read_manifest(out)["sequences"]:
+        _agrees_with_geometry(out, record, MOCAP / "games105" / record["source"])
+
+
+def test_all_of_bandai1_imports_and_walks_like_people(tmp_path):
+    """Every clip of ../shared/mocap/bandai1 imports (about a minute). Every walking clip's
+    hip and knee flexion agree with the independent geometric retargeting, and its knee
+    peaks with the recording's own; normal walking peaks at 50-75 degrees (some styles lift
+    the knee further in the recording itself); the stance foot is slower than 10 cm/s (median
+    over clips: the bouncy "happy" style has no still foot in the recording either)."""
+    files = sorted(BANDAI.glob("*.bvh"))
+    assert len(files) == 174
+    out, reports = import_recordings(
+        "bvh",
+        files,
+        tmp_path / "ds",
+        task_from_name=r"dataset-1_(?P<task>[a-z-]+)_",
+        progress=False,
+        noise=None,
+    )
+    assert [r.status for r in reports] == ["ok"] * len(files)
+    manifest = schema.read_manifest(out)
+    walks = [r for r in manifest["sequences"] if r["task"] == "walk"]
+    assert len(walks) == 30
+    stance = {}
+    for record in walks:
+        _agrees_with_geometry(out, record, BANDAI / record["source"])
+        frame = pl.read_parquet(out / record["file"])
+        for side in ("Left", "Right"):
+            peak = np.degrees(frame[f"s/j{side}Knee_roty"].to_numpy().max())
+            recorded = _geometric_flexion(BANDAI / record["source"], side)[2].max()
+            assert abs(peak - recorded) < 6.0, (record["source"], side, peak, recorded)
+            if "_normal_" in record["source"]:
+                assert 50 < peak < 75, (record["source"], side, peak)
+        stance[record["source"]] = float(np.median(_stance_speed(out, record)))
+    assert np.median(list(stance.values())) < 0.10, stance
+    assert max(v for k, v in stance.items() if "happy" not in k) < 0.15, stance

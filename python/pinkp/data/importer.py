@@ -43,7 +43,7 @@ from pinkp.data.imu import ImuNoise, ImuSignals, free_acceleration, sensor_frame
 from pinkp.data.mvnx import Mvnx, read_mvnx
 from pinkp.data.retarget import Retargeted, SourceMotion, retarget
 from pinkp.data.skeletons import MODEL_PARENT, SkeletonMap, detect, family, resolve
-from pinkp.data.trajectory import lowpass, resample
+from pinkp.data.trajectory import DEFAULT_CUTOFF, lowpass, resample
 from pinkp.data.windows import compute_statistics
 from pinkp.errors import InputError, PinkpError, RecordingError
 from pinkp.humanmodel import human_urdf
@@ -316,7 +316,7 @@ def import_recordings(
     split: str = "train",
     locomotion: str = LOCOMOTION_PATTERN,
     fps: float = 60.0,
-    cutoff: float = 6.0,
+    cutoff: float = DEFAULT_CUTOFF,
     seed: int = 0,
     noise: ImuNoise | None = DEFAULT_NOISE,
     require_imus: Sequence[str] = IMU_LINKS,
@@ -531,7 +531,9 @@ def _parser() -> argparse.ArgumentParser:
         help="task names that are locomotion (default: %(default)s)",
     )
     p.add_argument("--fps", type=float, default=60.0, help="output rate (default: 60)")
-    p.add_argument("--cutoff", type=float, default=6.0, help="low-pass cutoff in Hz (default: 6)")
+    p.add_argument(
+        "--cutoff", type=float, default=DEFAULT_CUTOFF, help="low-pass cutoff in Hz (default: 10)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the IMU noise and the split")
     p.add_argument("--clean", action="store_true", help="simulated IMUs without noise")
     p.add_argument("--json", type=Path, help="write the per-file reports as JSON")

@@ -3,8 +3,11 @@ dataset rate with consistent first and second time derivatives.
 
 Recorded motion is noisy at the frame rate, and the IMU simulation differentiates twice, so
 the samples are low-pass filtered first: a zero-phase 4th-order Butterworth filter at
-``cutoff`` Hz (6 Hz by default, Winter's recommendation for gait kinematics; Biomechanics
-and Motor Control of Human Movement, 4th ed., 2009, §3.4). Then a cubic spline through the
+``cutoff`` Hz. The default, :data:`DEFAULT_CUTOFF` = 10 Hz, sits above the 6 Hz that Winter
+recommends for gait marker data (Biomechanics and Motor Control of Human Movement, 4th ed.,
+2009, §3.4) because here it filters joint angles after IK, and at 6 Hz the stance foot of
+imported Bandai walking slid 1.2–1.5x faster than at 10 Hz (its heel strikes are smoothed
+away), while the pelvis acceleration RMS changed by under 10 %. Then a cubic spline through the
 filtered samples gives values and exact first and second derivatives at any time, so ``ṡ``
 and ``s̈`` are the derivatives of the stored ``s`` (C2). The base orientation goes the same
 way through its unit quaternion (sign made continuous, filtered, renormalised) and scipy's
@@ -22,6 +25,8 @@ from scipy.spatial.transform import Rotation, RotationSpline
 from pinkp.data.locomotion import BaseMotion
 from pinkp.errors import InputError
 
+#: Low-pass cutoff of :func:`resample` (Hz): see the module docstring.
+DEFAULT_CUTOFF = 10.0
 #: Filter order of :func:`lowpass` (applied forwards and backwards: zero phase).
 FILTER_ORDER = 4
 
@@ -49,7 +54,7 @@ def resample(
     base_position: np.ndarray,
     base_rotation: np.ndarray,
     fps: float,
-    cutoff: float = 6.0,
+    cutoff: float = DEFAULT_CUTOFF,
 ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray], BaseMotion]:
     """``(t, (s, ṡ, s̈), base)`` at ``fps`` over ``[times[0], times[-1]]``, from samples
     ``s (T, n)``, ``base_position (T, 3)``, ``base_rotation (T, 3, 3)`` at ``times (T,)``
