@@ -27,6 +27,7 @@ from pinkp.config import Config
 from pinkp.data import Normalization, WindowDataset
 from pinkp.data.synth import FPS
 from pinkp.errors import DatasetError, InputError, PinkpError
+from pinkp.nets import OOD_K, OOD_WINDOW
 from pinkp.train import CHECKPOINT_FORMAT, build_network, pick_device
 
 STEPS = (1, 30, 60)
@@ -50,12 +51,16 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
 
 @torch.no_grad()
 def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
-    """PINKP's predictions and the two baselines for every window: method -> (s, ṡ)."""
+    """PINKP's predictions and the two baselines for every window (method -> (s, ṡ)), and each
+    window's out-of-distribution score (:meth:`pinkp.nets.PINKP.ood_score`)."""
     out = {m: ([], []) for m in METHODS}
+    ood = []
     steps = torch.arange(1, dataset.horizon + 1, dtype=torch.float32)[None, :, None] / FPS
     for index in torch.arange(len(dataset)).split(batch_size):
         w = dataset[index]
-        s, sdot = net(*(w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")))
+        inputs = [w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")]
+        s, sdot = net(*inputs)
+        ood.append(net.ood_score(*inputs).cpu())
         last_s, last_v = w["s_buffer"][:, -1:], w["sdot_buffer"][:, -1:]
         horizon = (-1, dataset.horizon, -1)
         for method, (ps, pv) in {
@@ -65,7 +70,7 @@ def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
         }.items():
             out[method][0].append(ps)
             out[method][1].append(pv)
-    return {m: (torch.cat(a), torch.cat(b)) for m, (a, b) in out.items()}
+    return {m: (torch.cat(a), torch.cat(b)) for m, (a, b) in out.items()}, torch.cat(ood)
 
 
 def evaluation_joints(dataset: WindowDataset, task: str) -> torch.Tensor:
@@ -76,8 +81,11 @@ def evaluation_joints(dataset: WindowDataset, task: str) -> torch.Tensor:
 
 
 def evaluate(net, dataset: WindowDataset, device) -> dict:
-    """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}}}}}``."""
-    predictions = predict(net, dataset, device)
+    """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}}}}, "ood": {task:
+    {"windows": fraction of windows out of distribution, "features": mean fraction of
+    features}}}``."""
+    predictions, ood = predict(net, dataset, device)
+    ood_result = {}
     truth = dataset[torch.arange(len(dataset))]
     result = {}
     for t, task in enumerate(dataset.tasks):
@@ -85,6 +93,10 @@ def evaluate(net, dataset: WindowDataset, device) -> dict:
         if len(rows) == 0:
             continue
         joints = evaluation_joints(dataset, task)
+        ood_result[task] = {
+            "windows": float((ood[rows] > OOD_WINDOW).float().mean()),
+            "features": float(ood[rows].mean()),
+        }
         result[task] = {}
         for method, (s, sdot) in predictions.items():
             metrics = {"pMAE": {}, "vMAE": {}}
@@ -95,7 +107,7 @@ def evaluate(net, dataset: WindowDataset, device) -> dict:
                 metrics["pMAE"][str(step)] = math.degrees(float(ds))
                 metrics["vMAE"][str(step)] = math.degrees(float(dv))
             result[task][method] = metrics
-    return {"tasks": result}
+    return {"tasks": result, "ood": ood_result}
 
 
 def format_table(result: dict) -> str:
@@ -110,6 +122,13 @@ def format_table(result: dict) -> str:
             lines.append(row)
     lines.append("pMAE in deg, vMAE in deg/s, at prediction steps t (60 Hz); lower-body joints for")
     lines.append("locomotion tasks, all predicted joints for whole-body tasks; test subjects only.")
+    ood = result.get("ood", {})
+    if ood:
+        lines.append(
+            f"out of distribution (more than {OOD_WINDOW:.0%} of a window's inputs beyond "
+            f"{OOD_K:g} training std): "
+            + ", ".join(f"{task} {o['windows']:.0%}" for task, o in ood.items())
+        )
     return "\n".join(lines)
 
 

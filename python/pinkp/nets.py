@@ -7,8 +7,12 @@ one for the upper and one for the lower body, each with linear heads giving s an
 joints for all K steps. Which block a joint belongs to comes from :func:`pinkp.body.body_part`.
 
 Inputs are normalised inside the network with the training split's statistics (stored in the
-checkpoint with the weights). With the buffer, joint positions are predicted as offsets from the
-last buffered state; without it (the ``use_buffer=False`` ablation) absolutely.
+checkpoint with the weights; standard deviations floored at physical scales,
+pinkp.data.windows.STD_FLOORS) and clipped to ±:data:`INPUT_CLIP` standard deviations, so an
+input the training data never showed cannot drive the network arbitrarily far.
+:meth:`PINKP.ood_score` says how much of a window lies beyond :data:`OOD_K` standard
+deviations. With the buffer, joint positions are predicted as offsets from the last buffered
+state; without it (the ``use_buffer=False`` ablation) absolutely.
 """
 
 from __future__ import annotations
@@ -20,6 +24,13 @@ from torch import nn
 
 from pinkp.body import body_part
 from pinkp.data.windows import Normalization
+
+#: Normalised inputs are clipped to this many standard deviations of the training data.
+INPUT_CLIP = 8.0
+#: A normalised input feature beyond this many standard deviations is out of distribution.
+OOD_K = 4.0
+#: A window is out of distribution when more than this fraction of its features are.
+OOD_WINDOW = 0.05
 
 
 def _block(inputs: int, outputs: int) -> nn.Sequential:
@@ -78,15 +89,11 @@ class PINKP(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(B, M, I, 3), (B, M, I, 9), (B, M-1, n), (B, M-1, n) -> s, ṡ`` each ``(B, K, n)``."""
         batch = acc.shape[0]
+        layers = [self.acc_in, self.ori_in] + ([self.s_in, self.sdot_in] if self.use_buffer else [])
+        scores = self.standard_scores(acc, ori, s_buffer, sdot_buffer)
         features = [
-            self.acc_in(((acc - self.acc_mean) / self.acc_std).flatten(1)),
-            self.ori_in(((ori - self.ori_mean) / self.ori_std).flatten(1)),
+            layer(x.clamp(-INPUT_CLIP, INPUT_CLIP)) for layer, x in zip(layers, scores, strict=True)
         ]
-        if self.use_buffer:
-            features.append(self.s_in(((s_buffer - self.s_mean) / self.s_std).flatten(1)))
-            features.append(
-                self.sdot_in(((sdot_buffer - self.sdot_mean) / self.sdot_std).flatten(1))
-            )
         z = self.trunk(torch.cat(features, -1))
         out = acc.new_zeros(batch, self.horizon, 2, len(self.joints))
         out[..., self.upper_index] = self.upper_head(self.upper(z)).view(batch, self.horizon, 2, -1)
@@ -95,3 +102,23 @@ class PINKP(nn.Module):
         s = origin + out[:, :, 0] * self.s_std
         sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
         return s, sdot
+
+    def standard_scores(self, acc, ori, s_buffer, sdot_buffer) -> list[torch.Tensor]:
+        """The inputs the network reads, in training standard deviations, ``(B, features)``
+        each (acc, ori, and with the buffer s and ṡ), before clipping."""
+        scores = [
+            ((acc - self.acc_mean) / self.acc_std).flatten(1),
+            ((ori - self.ori_mean) / self.ori_std).flatten(1),
+        ]
+        if self.use_buffer:
+            scores.append(((s_buffer - self.s_mean) / self.s_std).flatten(1))
+            scores.append(((sdot_buffer - self.sdot_mean) / self.sdot_std).flatten(1))
+        return scores
+
+    @torch.no_grad()
+    def ood_score(self, acc, ori, s_buffer, sdot_buffer) -> torch.Tensor:
+        """``(B,)``: the fraction of each window's input features beyond :data:`OOD_K`
+        standard deviations of the training statistics (a window is out of distribution when
+        it exceeds :data:`OOD_WINDOW`)."""
+        scores = torch.cat(self.standard_scores(acc, ori, s_buffer, sdot_buffer), -1)
+        return (scores.abs() > OOD_K).float().mean(-1)

@@ -42,7 +42,7 @@ from pinkp.data.folders import check_output, output_folder
 from pinkp.data.imu import ImuNoise, ImuSignals, free_acceleration, sensor_frame
 from pinkp.data.mvnx import Mvnx, read_mvnx
 from pinkp.data.retarget import Retargeted, SourceMotion, retarget
-from pinkp.data.skeletons import MODEL_PARENT, SkeletonMap, detect, family, resolve
+from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, SkeletonMap, detect, family, resolve
 from pinkp.data.trajectory import DEFAULT_CUTOFF, lowpass, resample
 from pinkp.data.windows import compute_statistics
 from pinkp.errors import InputError, PinkpError, RecordingError
@@ -503,7 +503,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--urdf", type=Path, help="the subjects' model (default: generated)")
     p.add_argument("--height", type=float, help="subject height in m (default: estimated)")
     p.add_argument("--mass", type=float, help=f"subject mass in kg (default: BMI {DEFAULT_BMI})")
-    p.add_argument("--skeleton", help="force a skeleton map (bandai, games105, xsens, cmu, mixamo)")
+    p.add_argument(
+        "--skeleton",
+        choices=[s.name for s in FAMILIES],
+        help="force a skeleton map (default: chosen from the joint names)",
+    )
     p.add_argument("--scale", type=float, help="metres per BVH unit (default: detected)")
     task = p.add_mutually_exclusive_group()
     task.add_argument("--task", help="task name of every file")

@@ -144,9 +144,19 @@ def training_statistics(folders: Folders) -> dict[str, dict[str, float]]:
     return parts[0] if len(parts) == 1 else combine_statistics(parts)
 
 
+#: Floors of the normalisation standard deviations, per input kind, in the inputs' units:
+#: acc 0.5 m/s² (a slow walk's pelvis acceleration), ori 0.05 (a rotation-matrix entry: about
+#: 3 degrees), s 0.1 rad (6 degrees), ṡ 1 rad/s. A joint or sensor axis that barely moves in
+#: the training data would otherwise get a tiny standard deviation, and any real motion of it
+#: would enter the network as 10^5 standard deviations (measured on real walking: the old
+#: 1e-6 floor made predictions explode).
+STD_FLOORS = {"acc": 0.5, "ori": 0.05, "s": 0.1, "sdot": 1.0}
+
+
 @dataclass
 class Normalization:
-    """Mean and standard deviation (floored at 1e-6) of the four network inputs."""
+    """Mean and standard deviation (floored at :data:`STD_FLOORS`) of the four network
+    inputs."""
 
     acc: tuple[np.ndarray, np.ndarray]  # (5, 3)
     ori: tuple[np.ndarray, np.ndarray]  # (5, 9)
@@ -157,22 +167,23 @@ class Normalization:
     def from_statistics(
         stats: Mapping, joints: Sequence[str], imu_links: Sequence[str]
     ) -> Normalization:
-        def pick(columns, shape):
+        def pick(kind, columns, shape):
             missing = [c for c in columns if c not in stats]
             if missing:
                 raise DatasetError(f"the normalisation statistics lack the columns {missing}")
             mean = np.array([stats[c]["mean"] for c in columns]).reshape(shape)
-            std = np.array([max(stats[c]["std"] or 0.0, 1e-6) for c in columns]).reshape(shape)
+            floor = STD_FLOORS[kind]
+            std = np.array([max(stats[c]["std"] or 0.0, floor) for c in columns]).reshape(shape)
             return mean, std
 
         acc = [c for link in imu_links for c in schema.imu_columns(link)["acc"]]
         ori = [c for link in imu_links for c in schema.imu_columns(link)["R"]]
         n = len(joints)
         return Normalization(
-            acc=pick(acc, (len(imu_links), 3)),
-            ori=pick(ori, (len(imu_links), 9)),
-            s=pick(schema.joint_columns(joints, "s"), (n,)),
-            sdot=pick(schema.joint_columns(joints, "sdot"), (n,)),
+            acc=pick("acc", acc, (len(imu_links), 3)),
+            ori=pick("ori", ori, (len(imu_links), 9)),
+            s=pick("s", schema.joint_columns(joints, "s"), (n,)),
+            sdot=pick("sdot", schema.joint_columns(joints, "sdot"), (n,)),
         )
 
     def as_dict(self) -> dict[str, list]:
