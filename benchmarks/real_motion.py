@@ -1,37 +1,50 @@
 """How well checkpoints transfer to real motion, side by side on the same windows:
-``python benchmarks/real_motion.py --checkpoint LABEL=PATH [...] [--markdown README.md]``.
+``python benchmarks/real_motion.py --checkpoint LABEL=PATH [...] [--statistics] [--json OUT]
+[--markdown README.md]``.
 
-The real recordings of ``../shared/mocap`` are imported once (``runs/data/``, with the same
-commands as the README): Bandai Namco dataset 1 walking (walk, walk-back, walk-left,
-walk-right) split by style, so the test styles (one actor's childish, chimpira and old walks)
-are never trained on by ``configs/mixed.toml``; and GAMES-105 (another lab, skeleton and
-person; all test). Each checkpoint is evaluated on their test windows with the truth buffer
-(as ``python -m pinkp.evaluate``): pMAE at t = 30 per task next to holding the last state,
-and the mean over the locomotion tasks. ``--markdown FILE`` writes the table into FILE
-between the markers ``<!-- real_motion:start -->`` and ``<!-- real_motion:end -->``.
+The real recordings of ``../shared/mocap`` are imported once into ``runs/data/`` (the README's
+commands): all of Bandai Namco dataset 1, split by style (``--split-by subject``, seed 0), so
+the test styles (childish, chimpira, old) are never trained on by ``configs/mixed.toml``, whose
+walking clips are split the same way; and GAMES-105 (another lab, skeleton and person; all
+test). Each checkpoint is evaluated on their test windows with the truth buffer (as
+``python -m pinkp.evaluate``): pMAE and vMAE at t = 1, 30, 60 per content label next to
+holding the last state and constant velocity, and the fraction of out-of-distribution
+windows. The table shows pMAE at t = 30 and, per recording set, the mean over locomotion and
+over standing content; ``--json`` keeps every number.
+
+``--statistics`` also prints how the default synthetic dataset compares with the imported real
+walking (constant joints, pelvis acceleration and tilt, stance-foot speed).
+``--markdown FILE`` writes the tables into FILE between ``<!-- real_motion:start -->`` and
+``<!-- real_motion:end -->``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import sys
 from pathlib import Path
 
+import numpy as np
+import polars as pl
 import torch
 
+from pinkp.body import PAPER_JOINTS
 from pinkp.config import Config
+from pinkp.data import schema
 from pinkp.data.importer import import_recordings
-from pinkp.data.schema import MANIFEST
+from pinkp.data.synth import ensure_default_dataset
 from pinkp.data.windows import WindowDataset
 from pinkp.evaluate import evaluate, load_checkpoint
+from pinkp.kinematics import KinematicModel
 
 ROOT = Path(__file__).resolve().parents[1]
 MOCAP = ROOT.parent / "shared" / "mocap"
 DATA = ROOT / "runs" / "data"
 IMPORTS = {
-    "bandai1_walks": dict(
-        files=sorted((MOCAP / "bandai1").glob("dataset-1_walk*.bvh")),
+    "bandai1": dict(
+        files=sorted((MOCAP / "bandai1").glob("dataset-1_*.bvh")),
         task_from_name=r"dataset-1_(?P<task>[a-z-]+)_",
         subject_from_name=r"dataset-1_[a-z-]+_(?P<subject>[a-z-]+)_",
         split="subject",
@@ -43,6 +56,10 @@ IMPORTS = {
         split="test",
     ),
 }
+#: Walking content (what configs/mixed.toml trains on, in its training styles).
+WALKING = re.compile(r"^walk")
+#: Content labels of people standing or turning on the spot (the rest are locomotion).
+STANDING = re.compile(r"^(idle|bow|bye|byebye|guide|respond|call|punch|slash|kick|dance.*)$")
 START, END = "<!-- real_motion:start -->", "<!-- real_motion:end -->"
 
 
@@ -50,65 +67,138 @@ def ensure_imports() -> dict[str, Path]:
     folders = {}
     for name, options in IMPORTS.items():
         folder = DATA / name
-        if not (folder / MANIFEST).is_file():
+        if not (folder / schema.MANIFEST).is_file():
             options = dict(options)
             import_recordings("bvh", options.pop("files"), folder, progress=False, **options)
         folders[name] = folder
     return folders
 
 
-def pmae30(checkpoint: Path, folder: Path) -> tuple[dict[str, dict[str, float]], set[str]]:
-    """``{task: {"pinkp": x, "hold": x}}`` on ``folder``'s test windows, and its locomotion
-    tasks."""
+def evaluate_on(checkpoint: Path, folder: Path) -> dict:
+    """``python -m pinkp.evaluate``'s result on ``folder``'s test windows."""
     net, state = load_checkpoint(checkpoint)
     config = Config.from_dict(state["config"])
     dataset = WindowDataset(
         folder, "test", state["joints"], state["imu_links"], state["links"],
         window=config.data.window, horizon=config.data.horizon, stride=config.data.eval_stride,
     )  # fmt: skip
-    result = evaluate(net, dataset, torch.device("cpu"))["tasks"]
-    return {
-        task: {m: methods[m]["pMAE"]["30"] for m in ("pinkp", "hold")}
-        for task, methods in result.items()
-    }, set(dataset.locomotion_tasks)
+    return evaluate(net, dataset, torch.device("cpu"))
 
 
-def table(checkpoints: dict[str, Path], folders: dict[str, Path]) -> str:
-    labels = list(checkpoints)
-    head = "| recordings | task | hold | " + " | ".join(labels) + " |"
-    lines = [head, "|" + "---|" * (3 + len(labels))]
-    for name, folder in folders.items():
-        results = {label: pmae30(path, folder) for label, path in checkpoints.items()}
-        first, locomotion = results[labels[0]]
-        tasks = sorted(first)
-        for task in tasks:
-            hold = first[task]["hold"]
-            cells = [_cell(results[label][0][task]["pinkp"], hold) for label in labels]
-            lines.append(f"| {name} | {task} | {hold:.2f} | " + " | ".join(cells) + " |")
-        moving = [t for t in tasks if t in locomotion]
-        if moving:
-            hold = sum(first[t]["hold"] for t in moving) / len(moving)
-            cells = [
-                _cell(sum(results[label][0][t]["pinkp"] for t in moving) / len(moving), hold)
-                for label in labels
-            ]
-            lines.append(
-                f"| {name} | **locomotion mean** | {hold:.2f} | " + " | ".join(cells) + " |"
-            )
+def _at30(result: dict, task: str, method: str) -> float:
+    return result["tasks"][task][method]["pMAE"]["30"]
+
+
+def _row(name: str, content: str, chosen: list[str], by_label: dict[str, dict]) -> str:
+    """One table row: the means over the content labels ``chosen``."""
+    labels = list(by_label)
+    first = by_label[labels[0]]
+    hold = np.mean([_at30(first, t, "hold") for t in chosen])
+    const = np.mean([_at30(first, t, "constant_velocity") for t in chosen])
+    cells = []
+    for label in labels:
+        value = np.mean([_at30(by_label[label], t, "pinkp") for t in chosen])
+        cells.append(f"{value:.2f} ({100 * (value / hold - 1):+.0f} %)")
+    ood = np.mean([by_label[labels[-1]]["ood"][t]["windows"] for t in chosen])
+    return (
+        f"| {name} | {content} | {hold:.2f} | {const:.2f} | "
+        + " | ".join(cells)
+        + f" | {ood:.0%} |"
+    )
+
+
+def transfer_table(results: dict[str, dict[str, dict]]) -> str:
+    """``results[recordings][label]`` -> the markdown table of pMAE at t = 30."""
+    labels = list(next(iter(results.values())))
+    head = "| recordings | content | hold | const. vel. | " + " | ".join(labels) + " | OOD |"
+    lines = [head, "|" + "---|" * (5 + len(labels))]
+    for name, by_label in results.items():
+        tasks = sorted(by_label[labels[0]]["tasks"])
+        lines += [_row(name, task, [task], by_label) for task in tasks]
+        for group, chosen in (
+            ("**walking mean**", [t for t in tasks if WALKING.match(t)]),
+            ("**all locomotion mean**", [t for t in tasks if not STANDING.match(t)]),
+            ("**standing mean**", [t for t in tasks if STANDING.match(t)]),
+        ):
+            if chosen:
+                lines.append(_row(name, group, chosen, by_label))
     return "\n".join(lines)
 
 
-def _cell(value: float, hold: float) -> str:
-    return f"{value:.2f} ({100 * (value / hold - 1):+.0f} %)"
+# ---------------------------------------------------------------------------------------------
+# Statistics of the synthetic person against real walking.
+
+
+def _sequence_statistics(folder: Path, record: dict, model: KinematicModel) -> dict[str, float]:
+    frame = pl.read_parquet(folder / record["file"])
+    s = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "s"))
+    constant = int((np.degrees(s.std(axis=0)) < 0.5).sum())
+    acc = schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])
+    base = schema.base_columns()
+    R = schema.read_block(frame, base["R"], (3, 3))
+    tilt = np.degrees(np.arcsin(np.clip(-R[:, 2, 0], -1, 1)))  # pitch of the pelvis x axis
+    obliquity = np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1)))  # roll of its y axis
+    pose = np.tile(np.eye(4), (len(frame), 1, 1))
+    pose[:, :3, 3] = schema.read_block(frame, base["p"])
+    pose[:, :3, :3] = R
+    v = model.link_twist(
+        ["LeftFoot", "RightFoot", "LeftToe", "RightToe"],
+        pose,
+        schema.read_block(frame, base["v"] + base["w"]),
+        schema.read_block(frame, schema.joint_columns(model.joint_names, "s")),
+        schema.read_block(frame, schema.joint_columns(model.joint_names, "sdot")),
+    )
+    speed = np.linalg.norm(v[..., :3], axis=-1).min(-1)  # the foot point on the ground
+    # Heading-frame horizontal acceleration: rotate by the pelvis yaw.
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    forward = c * acc[:, 0] + s_ * acc[:, 1]
+    lateral = -s_ * acc[:, 0] + c * acc[:, 1]
+    return {
+        "constant joints (of 31)": constant,
+        "pelvis acc RMS forward (m/s²)": float(np.sqrt(np.mean(forward**2))),
+        "pelvis acc RMS lateral (m/s²)": float(np.sqrt(np.mean(lateral**2))),
+        "pelvis acc RMS vertical (m/s²)": float(np.sqrt(np.mean(acc[:, 2] ** 2))),
+        "pelvis tilt std (deg)": float(tilt.std()),
+        "pelvis obliquity std (deg)": float(obliquity.std()),
+        "stance foot speed median (cm/s)": float(100 * np.median(speed)),
+    }
+
+
+def walking_statistics(folder: Path, task: re.Pattern) -> dict[str, float]:
+    """Medians over the walking sequences of ``folder`` whose task matches ``task``."""
+    manifest = schema.read_manifest(folder)
+    models = {s["name"]: KinematicModel.from_urdf(folder / s["urdf"]) for s in manifest["subjects"]}
+    rows = [
+        _sequence_statistics(folder, r, models[r["subject"]])
+        for r in manifest["sequences"]
+        if task.search(r["task"])
+    ]
+    return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+
+
+def statistics_table(folders: dict[str, Path]) -> str:
+    columns = {
+        "synthetic default (forward walking)": walking_statistics(
+            ensure_default_dataset(), re.compile(r"^forward_walking_normal$")
+        ),
+        "Bandai walk (real)": walking_statistics(folders["bandai1"], re.compile(r"^walk$")),
+        "GAMES-105 walk (real)": walking_statistics(folders["games105"], re.compile(r"^walk$")),
+    }
+    names = list(columns)
+    lines = ["| statistic (median over sequences) | " + " | ".join(names) + " |"]
+    lines.append("|" + "---|" * (1 + len(names)))
+    for key in next(iter(columns.values())):
+        lines.append(f"| {key} | " + " | ".join(f"{columns[n][key]:.2f}" for n in names) + " |")
+    return "\n".join(lines)
 
 
 def write_block(path: Path, text: str) -> None:
     readme = path.read_text()
-    block = f"{START}\n{text}\n{END}"
     pattern = re.compile(re.escape(START) + ".*?" + re.escape(END), re.S)
     if not pattern.search(readme):
         raise SystemExit(f"{path} has no {START} ... {END} block")
-    path.write_text(pattern.sub(lambda _: block, readme))
+    path.write_text(pattern.sub(lambda _: f"{START}\n{text}\n{END}", readme))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", action="append", required=True, metavar="LABEL=PATH",
         help="a checkpoint to evaluate, with its column label (repeatable)",
     )  # fmt: skip
-    parser.add_argument("--markdown", type=Path, help="write the table into this file's block")
+    parser.add_argument("--statistics", action="store_true", help="also compare the data")
+    parser.add_argument("--json", type=Path, help="write every metric as JSON")
+    parser.add_argument("--markdown", type=Path, help="write the tables into this file's block")
     args = parser.parse_args(argv)
     checkpoints = {}
     for item in args.checkpoint:
@@ -125,9 +217,21 @@ def main(argv: list[str] | None = None) -> int:
         if not path:
             parser.error(f"--checkpoint takes LABEL=PATH, got {item!r}")
         checkpoints[label] = Path(path)
-    text = table(checkpoints, ensure_imports())
-    print("pMAE (deg) at t = 30, test windows, truth buffer; in brackets: change vs hold")
+    folders = ensure_imports()
+    results = {
+        name: {label: evaluate_on(path, folder) for label, path in checkpoints.items()}
+        for name, folder in folders.items()
+    }
+    text = (
+        "pMAE (deg) at t = 30 on held-out real recordings (test windows, truth buffer); in "
+        "brackets the change against holding the last state; OOD: windows out of "
+        f"distribution for {list(checkpoints)[-1]}.\n\n" + transfer_table(results)
+    )
+    if args.statistics:
+        text += "\n\n" + statistics_table(folders)
     print(text)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1) + "\n")
     if args.markdown:
         write_block(args.markdown, text)
     return 0
