@@ -4,8 +4,8 @@
 
 The real recordings of ``../shared/mocap`` are imported once into ``runs/data/`` (the README's
 commands): all of Bandai Namco dataset 1, split by style (``--split-by subject``, seed 0), so
-the test styles (childish, chimpira, old) are never trained on by ``configs/mixed.toml``, whose
-walking clips are split the same way; and GAMES-105 (another lab, skeleton and person; all
+the test styles (childish, chimpira, old) are never trained on by ``configs/mixed.toml``, which
+trains on the training styles of this same import; and GAMES-105 (another lab, skeleton and person; all
 test). Each checkpoint is evaluated on their test windows with the truth buffer (as
 ``python -m pinkp.evaluate``): pMAE and vMAE at t = 1, 30, 60 per content label next to
 holding the last state and constant velocity, and the fraction of out-of-distribution
@@ -56,7 +56,7 @@ IMPORTS = {
         split="test",
     ),
 }
-#: Walking content (what configs/mixed.toml trains on, in its training styles).
+#: Walking content.
 WALKING = re.compile(r"^walk")
 #: Content labels of people standing or turning on the spot (the rest are locomotion).
 STANDING = re.compile(r"^(idle|bow|bye|byebye|guide|respond|call|punch|slash|kick|dance.*)$")
