@@ -5,8 +5,8 @@
 The real recordings of ``../shared/mocap`` are imported once into ``runs/data/`` (the README's
 commands): all of Bandai Namco dataset 1, split by style (``--split-by subject``, seed 0), so
 the test styles (childish, chimpira, old) are never trained on by ``configs/mixed.toml``, which
-trains on the training styles of this same import; and GAMES-105 (another lab, skeleton and person; all
-test). Each checkpoint is evaluated on their test windows with the truth buffer (as
+trains on the training styles of this same import; and GAMES-105 (another lab, skeleton and
+person; all test). Each checkpoint is evaluated on their test windows with the truth buffer (as
 ``python -m pinkp.evaluate``): pMAE and vMAE at t = 1, 30, 60 per content label next to
 holding the last state and constant velocity, and the fraction of out-of-distribution
 windows. The table shows pMAE at t = 30 and, per recording set, the mean over locomotion and
