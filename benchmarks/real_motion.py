@@ -138,12 +138,9 @@ def _sequence_statistics(folder: Path, record: dict, model: KinematicModel) -> d
     R = schema.read_block(frame, base["R"], (3, 3))
     tilt = np.degrees(np.arcsin(np.clip(-R[:, 2, 0], -1, 1)))  # pitch of the pelvis x axis
     obliquity = np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1)))  # roll of its y axis
-    pose = np.tile(np.eye(4), (len(frame), 1, 1))
-    pose[:, :3, 3] = schema.read_block(frame, base["p"])
-    pose[:, :3, :3] = R
     v = model.link_twist(
         ["LeftFoot", "RightFoot", "LeftToe", "RightToe"],
-        pose,
+        schema.read_base_pose(frame),
         schema.read_block(frame, base["v"] + base["w"]),
         schema.read_block(frame, schema.joint_columns(model.joint_names, "s")),
         schema.read_block(frame, schema.joint_columns(model.joint_names, "sdot")),

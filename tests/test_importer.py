@@ -442,12 +442,9 @@ def _stance_speed(folder: Path, record: dict) -> np.ndarray:
     model = KinematicModel.from_urdf(folder / subject["urdf"])
     frame = pl.read_parquet(folder / record["file"])
     base = schema.base_columns()
-    pose = np.tile(np.eye(4), (len(frame), 1, 1))
-    pose[:, :3, 3] = schema.read_block(frame, base["p"])
-    pose[:, :3, :3] = schema.read_block(frame, base["R"], (3, 3))
     v = model.link_twist(
         ["LeftFoot", "RightFoot", "LeftToe", "RightToe"],
-        pose,
+        schema.read_base_pose(frame),
         schema.read_block(frame, base["v"] + base["w"]),
         schema.read_block(frame, schema.joint_columns(model.joint_names, "s")),
         schema.read_block(frame, schema.joint_columns(model.joint_names, "sdot")),

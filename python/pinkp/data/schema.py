@@ -81,6 +81,15 @@ def read_block(
     return values.reshape(len(frame), *shape) if shape else values
 
 
+def read_base_pose(frame: pl.DataFrame) -> np.ndarray:
+    """The base poses ``(T, 4, 4)`` of a sequence, from its ``base/p`` and ``base/R`` columns."""
+    base = base_columns()
+    pose = np.tile(np.eye(4), (len(frame), 1, 1))
+    pose[:, :3, 3] = read_block(frame, base["p"])
+    pose[:, :3, :3] = read_block(frame, base["R"], (3, 3))
+    return pose
+
+
 def write_sequence(
     path: Path, columns: Mapping[str, np.ndarray], metadata: Mapping[str, str]
 ) -> None:

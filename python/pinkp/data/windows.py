@@ -457,10 +457,7 @@ class WindowDataset(torch.utils.data.Dataset):
             "link_v": [c for g in link for c in g["v"] + g["w"]],
         }
         frame = schema.read_sequence(path, _union(groups.values()))
-        count = len(frame)
-        pose = np.tile(np.eye(4), (count, 1, 1))
-        pose[:, :3, 3] = schema.read_block(frame, groups["base_p"])
-        pose[:, :3, :3] = schema.read_block(frame, groups["base_R"], (3, 3))
+        pose = schema.read_base_pose(frame)
         return {
             "acc": schema.read_block(frame, groups["acc"], (n_imu, 3)),
             "ori": schema.read_block(frame, groups["ori"], (n_imu, 9)),
