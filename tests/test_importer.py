@@ -531,3 +531,26 @@ def test_all_of_bandai1_imports_and_walks_like_people(tmp_path):
         stance[record["source"]] = float(np.median(_stance_speed(out, record)))
     assert np.median(list(stance.values())) < 0.10, stance
     assert max(v for k, v in stance.items() if "happy" not in k) < 0.15, stance
+
+
+def test_mvnx4_free_acceleration_is_stored_as_recorded(tmp_path):
+    """MVNX 4 records sensorFreeAcceleration: with the 5-IMU requirement lifted, the upper-body
+    session imports and its IMU columns are the file's values (orientation up to the one
+    constant mounting rotation)."""
+    path = MOCAP / "mvnx" / "test_mocap.mvnx"
+    recording = read_mvnx(path)
+    out, reports = import_recordings(
+        "mvnx", [path], tmp_path / "ds", require_imus=(), progress=False
+    )
+    assert reports[0].status == "ok"
+    frame = pl.read_parquet(next(out.glob("*.parquet")))
+    assert len(frame) == recording.frames  # 60 Hz in, 60 Hz out
+    for link in ("Pelvis", "T8", "LeftForeArm", "RightHand"):
+        i = recording.sensor_index(link)
+        columns = schema.imu_columns(link)
+        np.testing.assert_array_equal(
+            schema.read_block(frame, columns["acc"]), recording.sensor_free_acceleration[:, i]
+        )
+        stored = schema.read_block(frame, columns["R"], (3, 3))
+        M = np.swapaxes(recording.sensor_orientation[:, i], -1, -2) @ stored
+        np.testing.assert_allclose(M, np.broadcast_to(M[0], M.shape), atol=1e-12)
