@@ -466,7 +466,11 @@ fn mimic_tags_are_reported_as_warnings() {
 </robot>"#;
     let model = Model::from_urdf_str(urdf, None).unwrap();
     assert_eq!(model.dofs(), 2);
-    let mimic: Vec<_> = model.warnings().iter().filter(|w| w.contains("mimic")).collect();
+    let mimic: Vec<_> = model
+        .warnings()
+        .iter()
+        .filter(|w| w.contains("mimic"))
+        .collect();
     assert_eq!(mimic.len(), 1, "{:?}", model.warnings());
     assert!(mimic[0].contains("j2"), "{:?}", model.warnings());
     // Neither joint has a <limit>: both are reported as unbounded too.
