@@ -18,7 +18,7 @@ from pinkp.body import PAPER_JOINTS
 from pinkp.data import WindowDataset, schema
 from pinkp.data.columns import sequence_columns
 from pinkp.data.motion import GaitStyle
-from pinkp.data.synth import FPS, clap_azimuth, generate, synthesize_motion
+from pinkp.data.synth import FPS, clap_azimuth, synthesize_motion
 from pinkp.data.windows import compute_statistics
 from pinkp.errors import InputError
 from pinkp.humanmodel import human_urdf
@@ -37,10 +37,10 @@ MOVED = (
 NECK = ("jT1C7_rotx", "jT1C7_roty", "jC1Head_rotz")
 
 
-def moving_context_dataset(folder: Path, seconds: float = 2.0) -> Path:
-    """One subject, one sequence per task of :data:`TASKS`: the synthesiser's motion with the
-    :data:`MOVED` joints on smooth sinusoids, and every column (IMUs, links) computed from it
-    by the synthesiser's own column code."""
+def moving_context_dataset(folder: Path, moved=MOVED, seconds: float = 2.0) -> Path:
+    """One subject, one sequence per task of :data:`TASKS`: the synthesiser's motion with every
+    non-predicted joint at 0 except ``moved``, on smooth sinusoids, and every column (IMUs,
+    links) computed from it by the synthesiser's own column code."""
     text = human_urdf(1.8, 78.0, dofs=66, name="pinkp_moving")
     (folder / "urdf").mkdir(parents=True)
     (folder / "urdf" / "P1.urdf").write_text(text)
@@ -51,7 +51,10 @@ def moving_context_dataset(folder: Path, seconds: float = 2.0) -> Path:
         rng = np.random.default_rng([11, j])
         motion = synthesize_motion(model, task, GaitStyle(), seconds / 60, rng, clap_azimuth(model))
         s, sdot, sddot = motion.s.copy(), motion.sdot.copy(), motion.sddot.copy()
-        for k, name in enumerate(MOVED):
+        others = [i for name, i in index.items() if name not in PAPER_JOINTS]
+        for x in (s, sdot, sddot):
+            x[:, others] = 0.0
+        for k, name in enumerate(moved):
             a, w, phase = 0.08 + 0.01 * k, 2.0 + 0.3 * k, 0.7 * k + j
             s[:, index[name]] = a * np.sin(w * motion.t + phase)
             sdot[:, index[name]] = a * w * np.cos(w * motion.t + phase)
@@ -85,17 +88,8 @@ def moving(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def still(tmp_path_factory) -> Path:
-    """A synthetic person, whose non-predicted joints are all 0."""
-    return generate(
-        tmp_path_factory.mktemp("still") / "ds",
-        train_subjects=1,
-        minutes_per_task=0.03,
-        val_subjects=0,
-        test_subjects=0,
-        tasks=TASKS,
-        noise=None,
-        progress=False,
-    )
+    """A person whose non-predicted joints are all 0."""
+    return moving_context_dataset(tmp_path_factory.mktemp("still") / "ds", moved=())
 
 
 def truth(dataset: WindowDataset, windows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -147,7 +141,7 @@ def test_context_joints_are_the_moving_ancestors_of_the_loss_links(moving, still
     )
     with pytest.raises(InputError, match="predicted joints followed by context joints"):
         PhysicsLoss({0: full}, ds.links, ds.tasks, ds.joints, ds.context_joints)
-    # A synthetic person's context joints never move: the loss model holds them at 0.
+    # Context joints that never move are left out: the loss model holds them at 0.
     calm = WindowDataset(still, window=M, horizon=K)
     assert calm.context_joints == () and calm.loss_joints == (PAPER_JOINTS,)
 

@@ -9,6 +9,7 @@ import numpy as np
 import polars as pl
 import pytest
 
+from pinkp.body import PAPER_JOINTS
 from pinkp.data import schema
 from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
@@ -188,35 +189,85 @@ def test_heading_keeps_changing(clean_dataset):
         assert np.ptp(yaw) > np.radians(45)
 
 
+def _point_motion(frame, foot, offset):
+    """Height ``(T,)`` and speed ``(T,)`` of the point at ``offset`` (Foot frame) of ``foot``."""
+    names = schema.link_columns(foot)
+    p = schema.read_block(frame, names["p"])
+    R = schema.read_block(frame, names["R"], (3, 3))
+    v, w = schema.read_block(frame, names["v"]), schema.read_block(frame, names["w"])
+    r = R @ offset
+    return p[:, 2] + r[:, 2], np.linalg.norm(v + np.cross(w, r), axis=1)
+
+
+def _sole_motion(frame, model):
+    """Lowest height ``(T,)`` of heel, mid-foot and ball of both feet, and the speed ``(T,)``
+    of the slowest of the two ankles and two balls."""
+    T = model.forward_kinematics(["LeftFoot", "LeftToe"], np.eye(4), np.zeros(model.dofs))
+    ball = np.linalg.solve(T[0], T[1])[:3, 3]
+    heel = np.array([0.0, 0.0, ball[2]])
+    feet = ("LeftFoot", "RightFoot")
+    heights = [
+        _point_motion(frame, f, o)[0] for f in feet for o in (heel, contact_offset(model), ball)
+    ]
+    speeds = [_point_motion(frame, f, o)[1] for f in feet for o in (np.zeros(3), ball)]
+    return np.min(heights, axis=0), np.min(speeds, axis=0)
+
+
 def test_stance_foot_does_not_slide(clean_dataset):
-    """Mean horizontal speed of the stance foot's sole point over all walking frames of the
-    locomotion tasks (the bar: < 5 cm/s); the stance foot is the lower one, where the other is
-    clearly (1 cm) off the ground. The swing foot does not go through the floor."""
-    slides, per_task = [], {}
+    """The stance foot is still: per walking frame of the locomotion tasks, the slowest of the
+    two ankles and two balls of the feet (a real foot rolls over heel and ball, so one of them
+    is at rest) moves at a median below 5 cm/s. No sole point goes through the floor."""
+    slowest, per_task = [], {}
     for record, frame in _sequences(clean_dataset):
         if record["task"] not in LOCOMOTION_TASKS:
             continue
-        offset = contact_offset(_model(clean_dataset, record["subject"]))
+        heights, speeds = _sole_motion(frame, _model(clean_dataset, record["subject"]))
         walking, _ = _walking(frame)
-        heights, speeds = [], []
-        for foot in ("LeftFoot", "RightFoot"):
-            names = schema.link_columns(foot)
-            p = schema.read_block(frame, names["p"])
-            R = schema.read_block(frame, names["R"], (3, 3))
-            v = schema.read_block(frame, names["v"])
-            w = schema.read_block(frame, names["w"])
-            r = R @ offset
-            heights.append(p[:, 2] + r[:, 2])
-            speeds.append(np.linalg.norm((v + np.cross(w, r))[:, :2], axis=1))
-        heights = np.stack(heights)
-        stance = np.argmin(heights, axis=0)
-        single = np.abs(heights[0] - heights[1]) > 0.01
-        slide = np.stack(speeds)[stance, np.arange(len(stance))][walking & single]
-        slides.append(slide)
-        per_task[record["task"]] = slide.mean()
+        slow = speeds[walking]
+        slowest.append(slow)
+        per_task[record["task"]] = float(np.median(slow))
         assert heights.min() > -0.02, record["task"]
-    assert np.concatenate(slides).mean() < 0.05, per_task
+    assert np.median(np.concatenate(slowest)) < 0.05, per_task
     assert max(per_task.values()) < 0.08, per_task
+
+
+def test_every_predicted_joint_moves_in_every_sequence(clean_dataset):
+    """Real clips leave at most a couple of the 31 predicted joints still; here none is
+    (standard deviation above 0.5 deg in every task, side stepping included)."""
+    for record, frame in _sequences(clean_dataset):
+        s = np.degrees(frame.select([f"s/{j}" for j in PAPER_JOINTS]).to_numpy())
+        still = [j for j, sd in zip(PAPER_JOINTS, s.std(0), strict=True) if sd < 0.5]
+        assert not still, (record["task"], still)
+
+
+def _heading_frame(frame, vectors):
+    """World ``vectors (T, 3)`` in the pelvis's heading frame (forward, left, up)."""
+    R = schema.read_block(frame, schema.rotation_columns("base/R"), (3, 3))
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = vectors[:, 0], vectors[:, 1]
+    return np.stack([c * x + s * y, -s * x + c * y, vectors[:, 2]], 1), R
+
+
+def test_pelvis_moves_like_a_walking_person(clean_dataset):
+    """Steady walking (normal and fast, up to 1.5 m/s): the pelvis IMU's free acceleration
+    has an RMS of at most 4 m/s² per axis (real walking: 1.3–3.5 horizontal, 1.7–3.7
+    vertical), the pelvis bounces a few cm, and its tilt and list vary by 2–6 deg (std)."""
+    for record, frame in _sequences(clean_dataset):
+        acc, R = _heading_frame(
+            frame, schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])
+        )
+        tilt = np.degrees(np.arcsin(-R[:, 2, 0]))
+        obliquity = np.degrees(np.arctan2(R[:, 2, 1], R[:, 2, 2]))
+        assert 1.5 < tilt.std() < 6 and 2 < obliquity.std() < 6, (record["task"], tilt.std())
+        if record["task"] not in ("forward_walking_normal", "forward_walking_fast"):
+            continue
+        walking, speed = _walking(frame)
+        steady = walking & (speed < 1.5)
+        rms = np.sqrt(np.mean(acc[steady] ** 2, axis=0))
+        assert np.all(rms < 4.0) and rms[2] > 0.5, (record["task"], rms)
+        height = schema.read_block(frame, schema.vector_columns("base/p"))[steady, 2]
+        assert 0.02 < np.ptp(height) < 0.12, record["task"]
 
 
 def test_arm_tasks_look_like_the_activity(clean_dataset):

@@ -1,4 +1,6 @@
-"""Places the floating base so that the stance foot does not slide.
+"""Places the floating base so that the stance foot does not slide. This fixes where the
+feet go; the pelvis then follows a smoother, centre-of-mass-like path over them, to which the
+legs are adapted (:mod:`pinkp.data.legs`).
 
 Given joint trajectories, the pelvis orientation and smooth stance weights ``w_f`` of the feet
 (all with exact time derivatives), the base velocity is chosen so that the stance-weighted

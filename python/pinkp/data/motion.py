@@ -1,22 +1,33 @@
 """Synthetic whole-body motion for the paper's seven tasks (DESIGN.md §5).
 
 A sequence is a random *schedule* (standing periods, starts, stops and speed changes as C2
-smooth steps of a gait envelope ``e(t)``, and a heading that keeps turning), turned into joint
-angles by gait-cycle shapes of the textbooks (Winter, *Biomechanics and Motor Control of Human
-Movement*, 2009, ch. 4; Perry & Burnfield, *Gait Analysis*, 2010: hip flexion about +30/-10 deg,
-knee flexion about 15 deg in loading response and 60 deg in swing, ankle push-off about -20 deg).
-The gait phase advances at ``cadence * e(t)``, so the person stops when the envelope does.
+smooth steps of a gait envelope ``e(t)``, and a heading that keeps turning along curves of
+varying radius), turned into joint angles by gait-cycle shapes of the textbooks (Winter,
+*Biomechanics and Motor Control of Human Movement*, 2009, ch. 4; Perry & Burnfield, *Gait
+Analysis*, 2010: hip flexion about +30/-10 deg, knee flexion about 15 deg in loading response
+and 60 deg in swing, ankle push-off about -20 deg). The gait phase advances at
+``cadence * e(t)``, so the person stops when the envelope does. Every one of the 66 degrees of
+freedom moves: the out-of-plane leg rotations (Kadaba et al., J Orthop Res 8:383, 1990;
+Lafortune et al., J Biomech 25:347, 1992), the arm swing in three dimensions (Murray et al.,
+Phys Ther 47:272, 1967 and J Bone Joint Surg 52:1267, 1970), the trunk counter-rotation and
+sway (Stokes et al., J Biomech 22:43, 1989; Thorstensson et al., Acta Physiol Scand 121:9,
+1984), the head stabilised in space (Pozzo et al., Exp Brain Res 82:97, 1990). Strides vary
+smoothly in duration and amplitude by a few per cent (stride-time CV about 2 %: Hausdorff et
+al., J Appl Physiol 78:349, 1995), and a standing person sways (Winter, Gait Posture 3:193,
+1995; Prieto et al., IEEE TBME 43:956, 1996).
 
 Everything here is a torch function of time, so that joint velocities and accelerations are
-exact derivatives (forward-mode autodiff, :func:`pinkp.data.smooth.time_derivatives`).
-The floating base is placed afterwards by :mod:`pinkp.data.locomotion` so that the stance foot
-does not slide.
+exact derivatives (forward-mode autodiff, :func:`pinkp.data.smooth.time_derivatives`). The
+pelvis path and the legs under it are made by :mod:`pinkp.data.locomotion` and
+:mod:`pinkp.data.legs` from these nominal trajectories.
 
 Joint conventions of the Xsens-style model at its T-pose zero (x forward, y left, z up):
 hip flexion = -roty, knee flexion = +roty, ankle dorsiflexion = -roty, hip abduction = +rotx on
 the left and -rotx on the right; an arm with shoulder angles (rotx, roty, rotz) =
-(±90°, azimuth, ±elevation) hangs at ``elevation`` from vertical (0 = down, 90 = forward),
-turned ``azimuth`` towards the midline; elbow flexion = ±rotz (right +, left -).
+(±(90° - abduction), azimuth, ±elevation) hangs at ``elevation`` from vertical (0 = down,
+90 = forward), turned ``azimuth`` towards the midline; elbow flexion = ±rotz (right +, left -),
+forearm rotation = elbow roty; shoulder-girdle elevation = -rotx on the right, +rotx on the
+left.
 """
 
 from __future__ import annotations
@@ -31,6 +42,7 @@ from pinkp.data.smooth import TAU, bump, ramps, rot_x, rot_y, rot_z, smoothstep
 from pinkp.errors import InputError
 
 DEG = math.pi / 180
+CM = 0.01
 #: Gait-cycle phase of peak hip flexion (terminal swing).
 HIP_PEAK, HIP_AMPLITUDE = 0.95, 21.0
 KNEE_SWING = (0.75, 5.0)
@@ -38,7 +50,40 @@ KNEE_SWING = (0.75, 5.0)
 #: :func:`_stance_weights`, for walking and for side stepping. Chosen (by measuring foot skate
 #: and 60 Hz signal consistency on generated data) so the weight passes to the leading foot
 #: when the two feet move alike, and gradually enough for the base acceleration.
-STANCE_WALKING, STANCE_SIDE = (0.4, 2.0, 2), (0.3, 2.0, 2)
+STANCE_WALKING, STANCE_SIDE = (0.3, 2.0, 2), (0.3, 2.0, 2)
+#: Forward surge of the pelvis about its mean progression (m), twice a stride: the speed
+#: drops by about ±0.1 m/s at mid-stance as the body vaults over the stance leg (inverted
+#: pendulum: Saunders et al. 1953; Perry & Burnfield 2010).
+SURGE = 0.9 * CM
+#: How much lower (m) the pelvis travels in walking than the foot-pinned base's mean height
+#: (at the task's speed level), so the legs reach the footprints at heel strike with a
+#: nearly straight knee (measured on generated data: the swing foot overreached by up to
+#: 3 cm without it).
+WALKING_DROP = 0.0
+#: Share of the trunk's counter-rotation, lateral bending and flexion taken by each spinal
+#: joint, lumbar to thoracic (the thoracic spine rotates most: Stokes et al. 1989).
+SPINE = (("jL5S1", 0.15), ("jL4L3", 0.15), ("jL1T12", 0.3), ("jT9T8", 0.4))
+#: The (left, right) reach of one raise of the arm tasks: both arms, or one arm leading or
+#: alone, as in everyday bimanual and one-handed reaching.
+ARM_BOUTS = ((1.0, 1.0), (1.0, 0.15), (0.15, 1.0), (0.9, 0.7), (0.7, 0.9))
+#: Anterior pelvic tilt added in walking at the task's speed level (deg): the pelvis tilts
+#: forward with speed (Murray et al. 1964; Kadaba et al. 1990).
+WALKING_TILT = 1.5
+#: Share of the pelvis's tilt and list undone at the lumbosacral joint: the thorax moves far
+#: less than the pelvis in gait (Thorstensson et al. 1984; Stokes et al. 1989).
+PELVIS_COMPENSATION = 0.7
+#: The clapping posture (rad) in which :func:`pinkp.data.synth.clap_azimuth` solves where the
+#: palms meet: arms forward at shoulder height, elbows slightly bent, just off the URDF's
+#: adduction limit.
+CLAP_POSTURE = {
+    "elevation": 80 * DEG,
+    "elbow": 25 * DEG,
+    "abduction": 1 * DEG,
+    "pronation": 0.0,
+    "carrying": 0.0,
+}
+#: Slow random components (count) of the stride variability, gaze and postural sway.
+SLOW_TERMS = 3
 
 LOCOMOTION_TASKS = (
     "forward_walking_normal",
@@ -56,23 +101,67 @@ TASKS = LOCOMOTION_TASKS + ARM_TASKS
 
 @dataclass(frozen=True)
 class GaitStyle:
-    """A subject's way of moving."""
+    """A subject's way of moving and standing (angles in degrees, lengths in metres)."""
 
-    cadence: float = 0.92
-    """Strides per second at normal walking (about 110 steps/min)."""
+    cadence: float = 0.97
+    """Strides per second at normal walking (about 116 steps/min; adults' free cadence is
+    105–125 steps/min: Murray et al. 1964, Perry & Burnfield 2010)."""
     step_scale: float = 1.0
     """Scales the sagittal hip and knee amplitudes (step length)."""
     arm_swing: float = 1.0
     asymmetry: float = 0.0
     """Relative amplitude difference, left minus right."""
+    pelvis_rotation: float = 5.0
+    """Transverse pelvic rotation amplitude, ±4–8 deg (Kadaba et al. 1990; Murray 1964)."""
+    obliquity: float = 4.5
+    """Pelvic list amplitude, ±4–5 deg (Kadaba et al. 1990; Perry & Burnfield 2010)."""
+    tilt: float = 2.0
+    """Sagittal pelvic tilt amplitude, ±1.5–3 deg twice a stride (Kadaba et al. 1990)."""
+    hip_abduction: float = 6.0
+    """Hip ab/adduction amplitude, ±5–8 deg (Kadaba et al. 1990)."""
+    toe_out: float = 7.0
+    """Foot progression angle, 3–11 deg out (Murray et al. 1964: 6.7 ± 5 deg)."""
+    carrying: float = 7.0
+    """Elbow carrying (valgus) angle kept by the model's ±10 deg elbow rotx (anatomy: 10–15)."""
+    pronation: float = 20.0
+    """Forearm pronation of the hanging arm, palms towards the thighs."""
+    arm_abduction: float = 7.0
+    """Shoulder abduction of the hanging arm, clear of the hips (Murray et al. 1967)."""
+    trunk_lean: float = 3.0
+    """Forward trunk flexion of the upright posture, 0–6 deg."""
+    knee_flexion: float = 4.0
+    """Standing knee flexion, 2–6 deg, taken up equally by hip flexion and ankle
+    dorsiflexion so the feet stay flat (quiet stance is not locked straight: Perry & Burnfield
+    2010)."""
+    head_pitch: float = 0.0
+    """Head posture, flexion positive, ±5 deg."""
+    vertical: float = 2.0 * CM
+    """Pelvis (centre-of-mass) vertical excursion amplitude: 4–5 cm peak to peak at
+    free speed (Perry & Burnfield 2010; Saunders et al., J Bone Joint Surg 35:543, 1953)."""
+    lateral: float = 2.0 * CM
+    """Pelvis lateral excursion amplitude: about 4 cm peak to peak (Perry & Burnfield 2010)."""
 
     @staticmethod
     def random(rng: np.random.Generator) -> GaitStyle:
+        u = rng.uniform
         return GaitStyle(
-            cadence=float(rng.uniform(0.85, 1.0)),
-            step_scale=float(rng.uniform(0.9, 1.1)),
-            arm_swing=float(rng.uniform(0.6, 1.4)),
-            asymmetry=float(rng.uniform(-0.06, 0.06)),
+            cadence=float(u(0.9, 1.05)),
+            step_scale=float(u(0.9, 1.1)),
+            arm_swing=float(u(0.6, 1.4)),
+            asymmetry=float(u(-0.06, 0.06)),
+            pelvis_rotation=float(u(4.0, 8.0)),
+            obliquity=float(u(3.5, 5.5)),
+            tilt=float(u(1.5, 3.0)),
+            hip_abduction=float(u(5.0, 8.0)),
+            toe_out=float(u(3.0, 11.0)),
+            carrying=float(u(4.0, 9.5)),
+            pronation=float(u(10.0, 35.0)),
+            arm_abduction=float(u(4.0, 10.0)),
+            trunk_lean=float(u(0.0, 6.0)),
+            knee_flexion=float(u(2.0, 6.0)),
+            head_pitch=float(u(-5.0, 5.0)),
+            vertical=float(u(1.6, 2.5)) * CM,
+            lateral=float(u(1.5, 2.5)) * CM,
         )
 
 
@@ -96,6 +185,30 @@ PROFILES = {
 
 
 @dataclass(frozen=True)
+class SlowNoise:
+    """A smooth random signal: a few sinusoids of random low frequency and phase."""
+
+    amplitudes: tuple[float, ...]
+    frequencies: tuple[float, ...]
+    phases: tuple[float, ...]
+
+    @staticmethod
+    def random(rng: np.random.Generator, amplitude: tuple[float, float], band: tuple[float, float]):
+        """Each term's amplitude uniform in ``amplitude``, frequency (Hz) in ``band``."""
+        return SlowNoise(
+            tuple(rng.uniform(*amplitude, SLOW_TERMS)),
+            tuple(rng.uniform(*band, SLOW_TERMS)),
+            tuple(rng.uniform(0, TAU, SLOW_TERMS)),
+        )
+
+    def __call__(self, t: torch.Tensor) -> torch.Tensor:
+        out = torch.zeros_like(t)
+        for a, f, p in zip(self.amplitudes, self.frequencies, self.phases, strict=True):
+            out = out + a * torch.sin(TAU * f * t + p)
+        return out
+
+
+@dataclass(frozen=True)
 class Schedule:
     """The random timeline of one sequence."""
 
@@ -104,12 +217,22 @@ class Schedule:
     ramp_durations: tuple[float, ...]
     ramp_steps: tuple[float, ...]
     side_sign: tuple[float, ...]  # per ramp, for side stepping: +1 left, -1 right
-    heading_amplitudes: tuple[float, ...]
-    heading_frequencies: tuple[float, ...]
-    heading_phases: tuple[float, ...]
+    heading: SlowNoise
     heading0: float
     arm_period: float
     arm_phase: float
+    arm_bouts: tuple[tuple[float, float], ...]
+    """Per arm-task cycle, the (left, right) reach of the raise: one-handed or both."""
+    stride_drift: SlowNoise
+    """Phase wander (cycles): stride-time variability of a few per cent."""
+    amplitude_drift: SlowNoise
+    """Relative stride amplitude variability."""
+    gaze: tuple[SlowNoise, SlowNoise]
+    """Head yaw and pitch (rad): looking around."""
+    sway: tuple[SlowNoise, SlowNoise]
+    """Standing postural sway of the pelvis (m), forward and lateral."""
+    posture: tuple[SlowNoise, SlowNoise]
+    """Slow changes of pelvic tilt and list (rad): leaning, shifting the weight."""
 
     @staticmethod
     def random(rng: np.random.Generator, duration: float, speed: float) -> Schedule:
@@ -132,19 +255,39 @@ class Schedule:
             level = target
             hold = rng.uniform(1.5, 4.0) if level == 0.0 else rng.uniform(5.0, 15.0)
             t += ramp + float(hold)
-        k = 3
+        arm_period = float(rng.uniform(3.0, 5.0))
+        bouts = rng.choice(ARM_BOUTS, size=int(duration / arm_period) + 2)
         return Schedule(
             duration=duration,
             ramp_starts=tuple(starts),
             ramp_durations=tuple(durations),
             ramp_steps=tuple(steps),
             side_sign=tuple(signs),
-            heading_amplitudes=tuple(rng.uniform(0.4, 1.4, k)),
-            heading_frequencies=tuple(rng.uniform(1 / 40, 1 / 12, k)),
-            heading_phases=tuple(rng.uniform(0, TAU, k)),
+            heading=SlowNoise.random(rng, (0.4, 1.4), (1 / 40, 1 / 12)),
             heading0=float(rng.uniform(-math.pi, math.pi)),
-            arm_period=float(rng.uniform(3.0, 5.0)),
+            arm_period=arm_period,
             arm_phase=float(rng.uniform(0, 1)),
+            arm_bouts=tuple((float(a), float(b)) for a, b in bouts),
+            # Hausdorff et al. 1995: stride-time CV ≈ 2 %; a phase wander of a few hundredths
+            # of a cycle at 0.03–0.15 Hz changes the cadence by about that.
+            stride_drift=SlowNoise.random(rng, (0.03, 0.06), (0.03, 0.15)),
+            amplitude_drift=SlowNoise.random(rng, (0.005, 0.015), (0.03, 0.2)),
+            gaze=(
+                SlowNoise.random(rng, (3 * DEG, 8 * DEG), (0.03, 0.2)),
+                SlowNoise.random(rng, (1 * DEG, 3 * DEG), (0.03, 0.2)),
+            ),
+            # Prieto et al. 1996 / Winter 1995: quiet-standing sway of a few mm RMS, mostly below
+            # 0.5 Hz.
+            sway=(
+                SlowNoise.random(rng, (0.15 * CM, 0.3 * CM), (0.05, 0.3)),
+                SlowNoise.random(rng, (0.1 * CM, 0.2 * CM), (0.05, 0.3)),
+            ),
+            # Slow posture changes of a few degrees (Kadaba et al. 1990: the mean pelvic
+            # tilt differs by ±4 deg between people and trials).
+            posture=(
+                SlowNoise.random(rng, (1.5 * DEG, 2.5 * DEG), (0.02, 0.1)),
+                SlowNoise.random(rng, (0.5 * DEG, 1.0 * DEG), (0.02, 0.1)),
+            ),
         )
 
 
@@ -160,12 +303,24 @@ def _side_envelope(t: torch.Tensor, schedule: Schedule) -> torch.Tensor:
     return level
 
 
-class MotionModel:
-    """Joint angles and pelvis orientation of one subject performing one task.
+def _wave(p: torch.Tensor, amplitude, peak: float, harmonic: int = 1) -> torch.Tensor:
+    """``amplitude · cos(2π h (p - peak))``: a gait-cycle oscillation peaking at ``peak``."""
+    return amplitude * torch.cos(TAU * harmonic * (p - peak))
 
-    Call :meth:`trajectories` with times ``(T,)``; it returns ``(s, R_B, weights)``: joint
-    positions in ``joint_names`` order, the pelvis rotation, and the stance weights of the
-    left and right foot ``(T, 2)``, which sum to one. All are smooth torch functions of time.
+
+def _mirror(side: str) -> float:
+    return 1.0 if side == "Left" else -1.0
+
+
+class MotionModel:
+    """Joint angles, pelvis orientation and pelvis excursion of one subject performing one task.
+
+    Call :meth:`trajectories` with times ``(T,)``; it returns ``(s, R_B, weights, excursion)``:
+    joint positions in ``joint_names`` order, the pelvis rotation, the stance weights of the
+    left and right foot ``(T, 2)``, which sum to one, and the centre-of-mass-like excursion of
+    the pelvis ``(T, 3)`` in the world (vertical bounce, lateral sway, forward surge, and
+    postural sway while standing) that :mod:`pinkp.data.locomotion` adds to the smooth
+    progression. All are smooth torch functions of time.
     """
 
     def __init__(
@@ -187,28 +342,44 @@ class MotionModel:
         sch = self.schedule
         return ramps(t, sch.ramp_starts, sch.ramp_durations, sch.ramp_steps)
 
-    def trajectories(self, t: torch.Tensor):
+    def gait(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(phase, amplitude, ∫e)``. At the task's speed level the gait runs at the subject's
+        cadence, wandering by a few per cent; amplitudes scale with the level (a faster task
+        also takes longer steps) and vary slowly from stride to stride."""
         e, e_integral = self.envelope(t)
+        sch, level = self.schedule, self.profile.speed
         cadence = self.style.cadence * self.profile.cadence
         sign = -1.0 if self.profile.direction == "backward" else 1.0
-        # At the task's speed level the gait runs at the subject's cadence; amplitudes scale
-        # with the level, so a faster task also takes longer steps.
-        phase = sign * cadence * e_integral / self.profile.speed
-        amp = e
+        phase = sign * (cadence * e_integral + e * sch.stride_drift(t)) / level
+        amp = e * (1 + sch.amplitude_drift(t))
+        return phase, amp, e_integral
+
+    def trajectories(self, t: torch.Tensor):
+        phase, amp, e_integral = self.gait(t)
+        pelvis = self.pelvis_angles(t, phase, amp)
         joints: dict[str, torch.Tensor] = {}
         if self.profile.direction == "side":
             self._side_step(joints, phase, amp, _side_envelope(t, self.schedule))
         else:
             self._walk(joints, phase, amp)
+        self._feet(joints, phase, amp, pelvis)
+        self._posture(joints)
         self._arms(joints, t, phase, amp)
+        self._trunk(joints, t, phase, amp, pelvis)
         s = torch.zeros(*t.shape, self.n, dtype=t.dtype)
         columns = [s[..., i] for i in range(self.n)]
         for name, value in joints.items():
             if name in self.index:
-                columns[self.index[name]] = value
+                columns[self.index[name]] = value + torch.zeros_like(t)
         s = torch.stack(columns, -1)
         weights = _stance_weights(phase, self.profile.direction == "side")
-        return s, self._pelvis(t, phase, amp, e_integral), weights
+        heading = self.heading(t, e_integral)
+        return (
+            s,
+            self._pelvis(heading, pelvis),
+            weights,
+            self._excursion(t, heading, phase, amp),
+        )
 
     # -- legs -------------------------------------------------------------------------------
 
@@ -220,26 +391,23 @@ class MotionModel:
         ):
             p = phase + offset
             a = amp * gain * style.step_scale
+            mirror = _mirror(side)
             hip_flexion = 10 + HIP_AMPLITUDE * torch.cos(TAU * (p - HIP_PEAK))
             knee_flexion = 4 + 13 * bump(p, 0.13, 10) + 56 * bump(p, KNEE_SWING[0], KNEE_SWING[1])
             dorsiflexion = -5 * bump(p, 0.05, 10) + 10 * bump(p, 0.42, 6) - 20 * bump(p, 0.63, 12)
-            abduction = -4 * torch.cos(TAU * (p - 0.2))
-            rotation = 4 * torch.cos(TAU * (p - 0.1))
-            mirror = 1.0 if side == "Left" else -1.0
+            # Kadaba et al. 1990: adduction peaks in loading response, abduction in swing;
+            # internal rotation in early stance.
+            abduction = -_wave(p, style.hip_abduction, 0.2)
             joints[f"j{side}Hip_roty"] = -a * hip_flexion * DEG
             joints[f"j{side}Knee_roty"] = (amp * 4 + a * (knee_flexion - 4)) * DEG
             joints[f"j{side}Ankle_roty"] = -amp * dorsiflexion * DEG
             joints[f"j{side}Hip_rotx"] = mirror * amp * abduction * DEG
-            joints[f"j{side}Hip_rotz"] = mirror * amp * rotation * DEG
-            joints[f"j{side}BallFoot_roty"] = -amp * 8 * bump(p, 0.6, 6) * DEG
-            joints[f"j{side}Knee_rotz"] = mirror * amp * 3 * bump(p, 0.72, 4) * DEG
-            joints[f"j{side}Ankle_rotx"] = mirror * amp * 3 * torch.cos(TAU * (p - 0.3)) * DEG
 
     def _side_step(self, joints: dict, phase: torch.Tensor, amp: torch.Tensor, direction) -> None:
         """Lateral steps: the leading leg abducts in its swing, the trailing one closes in."""
         for side, offset in (("Left", 0.0), ("Right", 0.5)):
             p = phase + offset
-            mirror = 1.0 if side == "Left" else -1.0
+            mirror = _mirror(side)
             # Lateral foot displacement relative to the pelvis, the same world direction for
             # both legs: out in swing (0.6 -> 1.0), back in during stance.
             lateral = 0.5 - 0.5 * torch.cos(TAU * (p - 0.8) / 2) ** 2
@@ -251,73 +419,219 @@ class MotionModel:
             joints[f"j{side}Knee_roty"] = amp * (8 + 35 * lift) * DEG
             joints[f"j{side}Ankle_roty"] = -amp * (4 + 8 * lift) * DEG
 
+    def _feet(self, joints: dict, phase: torch.Tensor, amp: torch.Tensor, pelvis) -> None:
+        """The small rotations below the hip, in every task: tibial rotation (internal in
+        stance, about ±4 deg) and knee varus/valgus (±2 deg in swing) (Lafortune et al. 1992);
+        subtalar eversion in loading and inversion at push-off (±4 deg) and the foot's toe-out
+        with ±2 deg of abduction oscillation (Perry & Burnfield 2010); toe extension at
+        push-off (Perry & Burnfield 2010, metatarsophalangeal joint). The hip rotation and the
+        ankle's inversion take up the pelvis's rotation and list and the leg's frontal tilt, so
+        a foot on the ground keeps its heading and stays flat: the hip rotates about ±5 deg
+        against the pelvis, as measured (Kadaba et al. 1990)."""
+        toe_out = self.style.toe_out
+        rotation, obliquity, _ = pelvis
+        for side, offset in (("Left", 0.0), ("Right", 0.5)):
+            p = phase + offset
+            mirror = _mirror(side)
+            knee_rotation = mirror * amp * _wave(p, 4.0, 0.3) * DEG
+            foot_abduction = mirror * amp * _wave(p, 2.0, 0.6) * DEG
+            knee_varus = mirror * amp * 2 * bump(p, 0.72, 4) * DEG
+            joints[f"j{side}Knee_rotz"] = knee_rotation
+            joints[f"j{side}Knee_rotx"] = knee_varus
+            joints[f"j{side}Hip_rotz"] = -(rotation + knee_rotation + foot_abduction)
+            joints[f"j{side}Ankle_rotz"] = mirror * toe_out * DEG + foot_abduction
+            tilt = obliquity + joints[f"j{side}Hip_rotx"] + knee_varus
+            joints[f"j{side}Ankle_rotx"] = mirror * amp * _wave(p, 4.0, 0.6) * DEG - tilt
+            joints[f"j{side}BallFoot_roty"] = -amp * 8 * bump(p, 0.6, 6) * DEG
+            joints[f"j{side}BallFoot_rotx"] = mirror * amp * 2 * bump(p, 0.55, 6) * DEG
+            joints[f"j{side}BallFoot_rotz"] = mirror * amp * 1.5 * bump(p, 0.6, 6) * DEG
+
+    def _posture(self, joints: dict) -> None:
+        """Adds the standing knee flexion, with half of it at the hip and half at the ankle."""
+        knee = self.style.knee_flexion * DEG
+        for side in ("Left", "Right"):
+            joints[f"j{side}Knee_roty"] = joints[f"j{side}Knee_roty"] + knee
+            joints[f"j{side}Hip_roty"] = joints[f"j{side}Hip_roty"] - knee / 2
+            joints[f"j{side}Ankle_roty"] = joints[f"j{side}Ankle_roty"] - knee / 2
+
     # -- arms -------------------------------------------------------------------------------
 
-    def _set_arm(self, joints: dict, side: str, elevation, azimuth, elbow) -> None:
-        mirror = 1.0 if side == "Right" else -1.0
-        joints[f"j{side}Shoulder_rotx"] = mirror * torch.full_like(elevation, 90 * DEG)
-        joints[f"j{side}Shoulder_roty"] = azimuth
-        joints[f"j{side}Shoulder_rotz"] = mirror * elevation
-        joints[f"j{side}Elbow_rotz"] = mirror * elbow
+    def _set_arm(self, joints: dict, side: str, pose: dict) -> None:
+        """Writes an arm ``pose`` (elevation, azimuth, abduction, elbow, pronation, wrist,
+        girdle) in radians; left and right are mirror images."""
+        mirror = -_mirror(side)  # +1 right
+        joints[f"j{side}Shoulder_rotx"] = mirror * (90 * DEG - pose["abduction"])
+        joints[f"j{side}Shoulder_roty"] = pose["azimuth"]
+        joints[f"j{side}Shoulder_rotz"] = mirror * pose["elevation"]
+        joints[f"j{side}Elbow_rotz"] = mirror * pose["elbow"]
+        joints[f"j{side}Elbow_roty"] = mirror * pose["pronation"]
+        joints[f"j{side}Elbow_rotx"] = mirror * pose["carrying"]
+        flexion, deviation, twist = pose["wrist"]
+        joints[f"j{side}Wrist_rotx"] = flexion
+        joints[f"j{side}Wrist_roty"] = mirror * twist
+        joints[f"j{side}Wrist_rotz"] = mirror * deviation
+        elevation, protraction, tilt = pose["girdle"]
+        joints[f"j{side}C7Shoulder_rotx"] = -mirror * elevation
+        joints[f"j{side}C7Shoulder_roty"] = protraction
+        joints[f"j{side}C7Shoulder_rotz"] = mirror * tilt
+
+    def _swing(self, p: torch.Tensor, amp: torch.Tensor) -> dict:
+        """Walking arm swing (Murray et al. 1967, 1970): shoulder flexion ±15 deg, elbow 15 ±8
+        deg, with a little abduction (about ±2 deg) and humeral rotation (±3 deg), the forearm
+        and wrist following passively (±4 deg), the shoulder girdle bobbing (±1.5 deg) twice a
+        stride. Side stepping swings the arms sideways instead (abduction about ±4 deg). The
+        abduction oscillates about the subject's offset and never crosses zero (the URDF's
+        limit)."""
+        style = self.style
+        a = amp * style.arm_swing
+        side = self.profile.direction == "side"
+        sagittal = 0.3 if side else 1.0
+        return {
+            "elevation": sagittal * a * 15 * torch.cos(TAU * p) * DEG,
+            "azimuth": a * _wave(p, 3.0, 0.1) * DEG,
+            "abduction": style.arm_abduction
+            * DEG
+            * (1 + a * _wave(p, 0.55 if side else 0.25, 0.25)),
+            "elbow": (15 + a * 8 * torch.cos(TAU * p)) * DEG,
+            "pronation": (style.pronation + a * _wave(p, 4.0, 0.1)) * DEG,
+            "carrying": torch.full_like(p, style.carrying * DEG),
+            "wrist": (
+                (5 + a * _wave(p, 4.0, 0.15)) * DEG,
+                (-3 + a * _wave(p, 2.0, 0.2)) * DEG,
+                a * _wave(p, 2.0, 0.1) * DEG,
+            ),
+            "girdle": (
+                (1.5 + amp * _wave(p, 1.5, 0.3, 2)) * DEG,
+                a * _wave(p, 2.0, 0.5) * DEG,
+                amp * _wave(p, 1.5, 0.0) * DEG,
+            ),
+        }
+
+    def _bout(self, t: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Activity of the arm task: on for most of each arm cycle, easing in and out (C2),
+        times each arm's reach for this cycle (:data:`ARM_BOUTS`). The reach changes only
+        between bouts, where the activity and its derivatives vanish."""
+        sch = self.schedule
+        clock = t / sch.arm_period + sch.arm_phase
+        cycle = clock % 1.0
+        active = smoothstep((cycle - 0.05) / 0.15) * (1 - smoothstep((cycle - 0.8) / 0.15))
+        index = torch.floor(clock).long().clamp(0, len(sch.arm_bouts) - 1)
+        reach = torch.as_tensor(sch.arm_bouts, dtype=t.dtype)[index]
+        return active, {"Left": reach[..., 0], "Right": reach[..., 1]}
+
+    def _arm_task(self, pose: dict, side: str, t, active, reach) -> dict:
+        """Blends the swing ``pose`` of one arm towards the task posture by ``active``."""
+        arms = self.profile.arms
+
+        def towards(key, target):
+            pose[key] = pose[key] + active * (target - pose[key])
+
+        if arms == "lifting":
+            # Raised forward to 120–160 deg by the arm's reach, elbow straight; the girdle
+            # elevates about a third of the humerus above 90 deg (Inman et al., J Bone Joint
+            # Surg 26:1, 1944, scapulohumeral rhythm).
+            lift = active * reach[side]
+            pose["elevation"] = pose["elevation"] + lift * (160 * DEG - pose["elevation"])
+            pose["elbow"] = pose["elbow"] * (1 - lift)
+            girdle = pose["girdle"]
+            pose["girdle"] = (girdle[0] + lift * 20 * DEG, girdle[1], girdle[2])
+        elif arms == "waving" and side == "Right":
+            wave = torch.sin(TAU * 2.0 * t)
+            towards("elevation", torch.full_like(t, 150 * DEG))
+            towards("azimuth", torch.full_like(t, -80 * DEG))  # raised sideways
+            towards("elbow", (55 + 30 * wave) * DEG)
+            towards("pronation", torch.full_like(t, -20 * DEG))  # palm forward
+            flexion, deviation, twist = pose["wrist"]
+            pose["wrist"] = (flexion + active * 15 * DEG * wave, deviation, twist)
+        elif arms == "clapping":
+            # Arms forward at shoulder height (:data:`CLAP_POSTURE`); the azimuth closes to the
+            # clap angle at which the hands meet (solved per subject), twice a second.
+            clap = 0.5 - 0.5 * torch.cos(TAU * 2.0 * t)
+            for key, value in CLAP_POSTURE.items():
+                towards(key, torch.full_like(t, value))
+            towards("azimuth", -0.3 + clap * (self.clap_azimuth + 0.3))
+        return pose
 
     def _arms(self, joints: dict, t: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor) -> None:
-        style, arms = self.style, self.profile.arms
-        swing = {}
+        active, reach = self._bout(t)
         for side, offset in (("Left", 0.45), ("Right", 0.95)):
-            p = phase + offset
-            a = amp * style.arm_swing
-            swing[side] = (
-                a * 15 * torch.cos(TAU * p) * DEG,
-                (15 + a * 8 * torch.cos(TAU * p)) * DEG,
-            )
-        zero = torch.zeros_like(t)
-        cycle = (t / self.schedule.arm_period + self.schedule.arm_phase) % 1.0
-        # Activity bouts: on for most of each arm cycle, easing in and out (C2).
-        active = smoothstep((cycle - 0.05) / 0.15) * (1 - smoothstep((cycle - 0.8) / 0.15))
-        for side in ("Left", "Right"):
-            elevation, elbow = swing[side]
-            azimuth = zero
-            if arms == "lifting":
-                # Both arms raised forward to about 150 deg and lowered again.
-                elevation = elevation + active * (150 * DEG - elevation)
-                elbow = elbow * (1 - active)
-            elif arms == "waving" and side == "Right":
-                wave = torch.sin(TAU * 2.0 * t)
-                elevation = elevation + active * (150 * DEG - elevation)
-                azimuth = active * (-80 * DEG)  # raised sideways
-                elbow = elbow + active * ((55 + 30 * wave) * DEG - elbow)
-            elif arms == "clapping":
-                # Arms forward at shoulder height; the azimuth closes to the clap angle at which
-                # the hands meet (solved per subject), twice a second.
-                clap = 0.5 - 0.5 * torch.cos(TAU * 2.0 * t)
-                elevation = elevation + active * (80 * DEG - elevation)
-                azimuth = active * (-0.3 + clap * (self.clap_azimuth + 0.3))
-                elbow = elbow + active * (25 * DEG - elbow)
-            self._set_arm(joints, side, elevation, azimuth, elbow)
-        joints["jT9T8_rotx"] = 2 * DEG * amp * torch.sin(TAU * phase)
-        joints["jT9T8_rotz"] = -4 * DEG * amp * torch.cos(TAU * (phase - 0.1))
-        joints["jL5S1_roty"] = (2 + 2 * torch.cos(2 * TAU * phase)) * DEG * amp
+            pose = self._swing(phase + offset, amp)
+            if self.profile.arms:
+                pose = self._arm_task(pose, side, t, active, reach)
+            self._set_arm(joints, side, pose)
+
+    # -- trunk and head ---------------------------------------------------------------------
+
+    def _trunk(self, joints: dict, t, phase, amp, pelvis) -> None:
+        """Spine and head. The thorax counter-rotates against the pelvis (±7 deg relative:
+        Stokes et al. 1989), bends laterally against the pelvic list (±3 deg: Thorstensson
+        et al. 1984) and flexes twice a stride (±1.5 deg) about a forward lean that grows
+        with speed; the head is held steady in space, pitching ±2 deg twice a stride
+        (Pozzo et al. 1990), and looks around slowly. Standing, the trunk sways by about
+        0.5 deg (Winter 1995). The lumbosacral joint takes up most of the pelvis's tilt and list
+        (:data:`PELVIS_COMPENSATION`), so the trunk stays upright over a rocking pelvis."""
+        style, sch = self.style, self.schedule
+        sway_pitch, sway_roll = (s(t) * 1.5 for s in sch.sway)  # m -> ~rad: 0.5 deg per 6 mm
+        rotation = -amp * _wave(phase, 7.0, 0.1) * DEG
+        bending = -amp * _wave(phase, 3.0, 0.35) * DEG + sway_roll
+        flexion = (style.trunk_lean + amp * (2 + _wave(phase, 1.5, 0.3, 2))) * DEG + sway_pitch
+        for joint, share in SPINE:
+            joints[f"{joint}_rotz"] = share * rotation
+            joints[f"{joint}_rotx"] = share * bending
+            joints[f"{joint}_roty"] = share * flexion
+        _, obliquity, tilt = pelvis
+        joints["jL5S1_rotx"] = joints["jL5S1_rotx"] - PELVIS_COMPENSATION * obliquity
+        joints["jL5S1_roty"] = joints["jL5S1_roty"] - PELVIS_COMPENSATION * tilt
+        yaw, pitch = sch.gaze[0](t), sch.gaze[1](t)
+        head_pitch = style.head_pitch * DEG + pitch - amp * _wave(phase, 2.0, 0.3, 2) * DEG
+        # The head undoes the trunk's counter-rotation and bending (held in space).
+        for joint, share in (("jT1C7", 0.6), ("jC1Head", 0.4)):
+            joints[f"{joint}_rotz"] = share * (yaw - rotation)
+            joints[f"{joint}_rotx"] = -share * bending
+            joints[f"{joint}_roty"] = share * (head_pitch - flexion)
 
     # -- pelvis -----------------------------------------------------------------------------
 
     def heading(self, t: torch.Tensor, e_integral: torch.Tensor) -> torch.Tensor:
-        """Keeps turning, faster while walking: driven by ``0.3 t + 0.7 ∫e``."""
-        sch = self.schedule
-        clock = 0.3 * t + 0.7 * e_integral
-        psi = torch.full_like(t, sch.heading0)
-        for a, f, p in zip(
-            sch.heading_amplitudes, sch.heading_frequencies, sch.heading_phases, strict=True
-        ):
-            psi = psi + a * torch.sin(TAU * f * clock + p)
-        return psi
+        """Keeps turning while walking, driven by ``∫e``: the random sinusoids make curves of
+        varying radius. A standing person keeps the heading (turning on the spot would need
+        steps, and the feet are planted)."""
+        del t
+        return self.schedule.heading0 + self.schedule.heading(e_integral)
 
-    def _pelvis(self, t, phase, amp, e_integral) -> torch.Tensor:
-        yaw = self.heading(t, e_integral) + amp * 4 * DEG * torch.cos(TAU * (phase - 0.1))
-        if self.profile.direction == "side":
-            yaw = self.heading(t, e_integral)
-        obliquity = amp * 4 * DEG * torch.sin(2 * TAU * phase)
-        tilt = amp * (2 + 1.5 * torch.cos(2 * TAU * phase)) * DEG
-        return rot_z(yaw) @ rot_y(tilt) @ rot_x(obliquity)
+    def pelvis_angles(self, t, phase, amp) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(rotation, obliquity, tilt)`` of the pelvis (rad): the rotation forward with the
+        swinging leg, the list (the swing side drops after loading, once a stride) and the
+        tilt (twice a stride) of Kadaba et al. 1990, with the anterior tilt that grows with
+        walking speed (Murray 1964), and slow posture changes. Side stepping does not rotate
+        the pelvis."""
+        style, posture = self.style, self.schedule.posture
+        side = self.profile.direction == "side"
+        rotation = amp * _wave(phase, 0.0 if side else style.pelvis_rotation, 0.1) * DEG
+        obliquity = amp * _wave(phase, style.obliquity, 0.15) * DEG + posture[1](t)
+        tilt = amp * (WALKING_TILT + _wave(phase, style.tilt, 0.05, 2)) * DEG + posture[0](t)
+        return rotation, obliquity, tilt
+
+    def _pelvis(self, heading, angles) -> torch.Tensor:
+        rotation, obliquity, tilt = angles
+        return rot_z(heading + rotation) @ rot_y(tilt) @ rot_x(obliquity)
+
+    def _excursion(self, t, heading, phase, amp) -> torch.Tensor:
+        """The pelvis's centre-of-mass-like oscillation in the world: an inverted pendulum,
+        lowest in double support and highest in mid-stance (twice a stride), swaying
+        towards the stance leg (once a stride) and surging fastest in double support (Perry
+        & Burnfield 2010; Saunders et al. 1953), plus quiet-standing sway (Prieto 1996)."""
+        style, sch = self.style, self.schedule
+        side = self.profile.direction == "side"
+        bounce = _wave(phase, style.vertical * (0.5 if side else 1.0), 0.05, 2)
+        vertical = -amp * (WALKING_DROP + bounce)
+        lateral = amp * _wave(phase, 0.3 * style.lateral if side else style.lateral, 0.3)
+        surge = amp * _wave(phase, SURGE, 0.175, 2)
+        forward, left = surge + sch.sway[0](t), lateral + sch.sway[1](t)
+        if side:  # the surge runs along the direction of travel
+            forward, left = lateral + sch.sway[0](t), surge + sch.sway[1](t)
+        c, s = torch.cos(heading), torch.sin(heading)
+        return torch.stack([c * forward - s * left, s * forward + c * left, vertical], -1)
 
 
 def _stance_weights(phase: torch.Tensor, side_stepping: bool) -> torch.Tensor:

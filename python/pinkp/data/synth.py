@@ -32,9 +32,19 @@ from pinkp.data import schema
 from pinkp.data.columns import STORED_LINKS, sequence_columns
 from pinkp.data.folders import output_folder
 from pinkp.data.imu import ImuNoise
+from pinkp.data.legs import adapt_legs, fit_limits, pelvis_path, within_limits
 from pinkp.data.locomotion import BaseMotion, place_base
-from pinkp.data.motion import DEG, PROFILES, TASKS, GaitStyle, MotionModel, Schedule
+from pinkp.data.motion import (
+    CLAP_POSTURE,
+    DEG,
+    PROFILES,
+    TASKS,
+    GaitStyle,
+    MotionModel,
+    Schedule,
+)
 from pinkp.data.smooth import time_derivatives
+from pinkp.data.trajectory import lowpass, resample
 from pinkp.data.windows import compute_statistics
 from pinkp.errors import DatasetError, DatasetNotFoundError, InputError, PinkpError
 from pinkp.humanmodel import human_urdf
@@ -45,7 +55,13 @@ FPS = 60
 DEFAULT_NOISE = ImuNoise()
 GENERATOR = "pinkp.data.synth"
 #: Bumped whenever the synthesis changes, so a cached default dataset is regenerated.
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
+#: Low-pass cutoff (Hz) applied to the joint trajectories after the leg IK: the feet's
+#: hand-over between swing and footprint takes about 50 ms; this keeps it out of the
+#: 60 Hz signals' differences (Winter 2009, §3.4, recommends 6 Hz for gait kinematics).
+SMOOTHING_CUTOFF = 8.0
+#: Seconds synthesised before and after each sequence and cropped away (filter transients).
+MARGIN_SECONDS = 4.0
 
 
 def default_dataset_dir() -> Path:
@@ -86,11 +102,10 @@ def make_subjects(
     return subjects
 
 
-def clap_azimuth(
-    model: KinematicModel, elevation: float = 80 * DEG, elbow: float = 25 * DEG
-) -> float:
+def clap_azimuth(model: KinematicModel, posture: dict[str, float] = CLAP_POSTURE) -> float:
     """The shoulder azimuth at which the palms meet (hand centres 3 cm apart across the
-    midline), by bisection on the signed lateral gap."""
+    midline) in the clapping ``posture`` of :data:`pinkp.data.motion.CLAP_POSTURE`, by
+    bisection on the signed lateral gap."""
     index = {n: i for i, n in enumerate(model.joint_names)}
     hands = (
         ["RightHandCOM", "LeftHandCOM"]
@@ -101,10 +116,12 @@ def clap_azimuth(
     def gap(azimuth: float) -> float:
         s = np.zeros(model.dofs)
         for side, mirror in (("Right", 1.0), ("Left", -1.0)):
-            s[index[f"j{side}Shoulder_rotx"]] = mirror * 90 * DEG
+            s[index[f"j{side}Shoulder_rotx"]] = mirror * (90 * DEG - posture["abduction"])
             s[index[f"j{side}Shoulder_roty"]] = azimuth
-            s[index[f"j{side}Shoulder_rotz"]] = mirror * elevation
-            s[index[f"j{side}Elbow_rotz"]] = mirror * elbow
+            s[index[f"j{side}Shoulder_rotz"]] = mirror * posture["elevation"]
+            s[index[f"j{side}Elbow_rotz"]] = mirror * posture["elbow"]
+            s[index[f"j{side}Elbow_roty"]] = mirror * posture["pronation"]
+            s[index[f"j{side}Elbow_rotx"]] = mirror * posture["carrying"]
         T = model.forward_kinematics(hands, np.eye(4), s)
         return float(T[1, 1, 3] - T[0, 1, 3]) - 0.03  # left minus right hand, along y
 
@@ -136,18 +153,37 @@ def synthesize_motion(
     rng: np.random.Generator,
     clap: float,
 ) -> Motion:
-    """The joint trajectories of one sequence of ``task`` and the base placed under them."""
+    """The joint trajectories of one sequence of ``task`` and the base under them.
+
+    The nominal motion (exact derivatives) first places a base that pins the stance foot;
+    that fixes the feet's world trajectories. The pelvis then follows a centre-of-mass-like
+    path over them and the legs are re-solved by IK to keep the feet where they were
+    (:mod:`pinkp.data.legs`). The samples are made smooth again by
+    :func:`pinkp.data.trajectory.resample` (low-pass, cubic spline), so the stored velocities
+    and accelerations are derivatives of the stored positions.
+    """
     count = round(minutes * 60 * FPS)
     dt = 1.0 / FPS
-    t = torch.arange(count, dtype=torch.float64) * dt
+    # Synthesised with a margin on both sides, then cropped: the low-pass filters of the
+    # pelvis path and of the resampling are not exact within a few seconds of an end.
+    margin = round(MARGIN_SECONDS * FPS)
+    t = (torch.arange(count + 2 * margin, dtype=torch.float64) - margin) * dt
     schedule = Schedule.random(rng, count * dt, PROFILES[task].speed)
     motion = MotionModel(model.joint_names, task, style, schedule, clap_azimuth=clap)
     values, rates, accels = time_derivatives(motion.trajectories, t)
-    (s, R, w), (sd, Rd, wd), (sdd, Rdd, wdd) = (
+    (s, R, w, excursion), (sd, Rd, wd, _), (sdd, Rdd, wdd, _) = (
         tuple(x.numpy() for x in triple) for triple in (values, rates, accels)
     )
-    base = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd))
-    return Motion(t.numpy(), s, sd, sdd, base)
+    pinned = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd)).pose
+    pose = pelvis_path(pinned, excursion, FPS)
+    s, _ = adapt_legs(model, s, pinned, pose, w)
+    limits = model.joint_limits
+    s = fit_limits(lowpass(within_limits(s, limits), FPS, SMOOTHING_CUTOFF), limits)
+    # Already smooth: the resampling only fits the splines (its cutoff is at Nyquist).
+    times, (s, sd, sdd), base = resample(t.numpy(), s, pose[:, :3, 3], pose[:, :3, :3], FPS, FPS)
+    keep = slice(margin, margin + count)
+    base = BaseMotion(base.pose[keep], base.twist[keep], base.acceleration[keep])
+    return Motion(times[keep] - times[margin], s[keep], sd[keep], sdd[keep], base)
 
 
 def synthesize(
