@@ -38,6 +38,7 @@ from pinkp.data.synth import ensure_default_dataset
 from pinkp.data.windows import WindowDataset
 from pinkp.evaluate import evaluate, load_checkpoint
 from pinkp.kinematics import KinematicModel
+from pinkp.markdown import write_block
 
 ROOT = Path(__file__).resolve().parents[1]
 MOCAP = ROOT.parent / "shared" / "mocap"
@@ -60,7 +61,6 @@ IMPORTS = {
 WALKING = re.compile(r"^walk")
 #: Content labels of people standing or turning on the spot (the rest are locomotion).
 STANDING = re.compile(r"^(idle|bow|bye|byebye|guide|respond|call|punch|slash|kick|dance.*)$")
-START, END = "<!-- real_motion:start -->", "<!-- real_motion:end -->"
 
 
 def ensure_imports() -> dict[str, Path]:
@@ -190,14 +190,6 @@ def statistics_table(folders: dict[str, Path]) -> str:
     return "\n".join(lines)
 
 
-def write_block(path: Path, text: str) -> None:
-    readme = path.read_text()
-    pattern = re.compile(re.escape(START) + ".*?" + re.escape(END), re.S)
-    if not pattern.search(readme):
-        raise SystemExit(f"{path} has no {START} ... {END} block")
-    path.write_text(pattern.sub(lambda _: f"{START}\n{text}\n{END}", readme))
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -230,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(results, indent=1) + "\n")
     if args.markdown:
-        write_block(args.markdown, text)
+        write_block(args.markdown, "real_motion", text)
     return 0
 
 

@@ -27,6 +27,7 @@ from pinkp.config import Config
 from pinkp.data import Normalization, WindowDataset
 from pinkp.data.synth import FPS
 from pinkp.errors import DatasetError, InputError, PinkpError
+from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
 from pinkp.train import CHECKPOINT_FORMAT, build_network, pick_device
 
@@ -132,6 +133,22 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def markdown_table(result: dict) -> str:
+    """pMAE at t = 30 per task against the baselines, as a Markdown table."""
+    lines = [
+        "| task | PINKP | hold | constant velocity | vs hold | vs const. vel. | OOD windows |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for task, methods in result["tasks"].items():
+        ours, hold, const = (methods[m]["pMAE"]["30"] for m in METHODS)
+        ood = result.get("ood", {}).get(task, {}).get("windows", 0.0)
+        lines.append(
+            f"| {task.replace('_', ' ')} | {ours:.2f} | {hold:.2f} | {const:.2f} | "
+            f"{100 * (ours / hold - 1):+.0f} % | {100 * (ours / const - 1):+.0f} % | {ood:.0%} |"
+        )
+    return "\n".join(lines)
+
+
 def checkpoint_folders(state: dict) -> list[Path]:
     """The dataset folders a checkpoint was trained on."""
     if "datasets" in state:
@@ -217,6 +234,12 @@ def main(argv: list[str] | None = None) -> int:
         "--stride", type=int, default=None, help="window stride (default: the config's eval_stride)"
     )
     parser.add_argument("--device", default="auto")
+    parser.add_argument(
+        "--markdown",
+        type=Path,
+        default=None,
+        help="write the pMAE@30 table into this Markdown file's <!-- evaluate --> block",
+    )
     args = parser.parse_args(argv)
     try:
         device = pick_device(args.device)
@@ -232,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
         result["checkpoint"], result["datasets"] = str(args.checkpoint), list(map(str, folders))
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
         print(format_table(result))
+        if args.markdown:
+            write_block(args.markdown, "evaluate", markdown_table(result))
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=2) + "\n")
