@@ -55,7 +55,7 @@ FPS = 60
 DEFAULT_NOISE = ImuNoise()
 GENERATOR = "pinkp.data.synth"
 #: Bumped whenever the synthesis changes, so a cached default dataset is regenerated.
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 #: Low-pass cutoff (Hz) applied to the joint trajectories after the leg IK: the feet's
 #: hand-over between swing and footprint takes about 50 ms; this keeps it out of the
 #: 60 Hz signals' differences (Winter 2009, §3.4, recommends 6 Hz for gait kinematics).
