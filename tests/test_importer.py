@@ -408,6 +408,9 @@ def test_cli_prints_the_summary_and_splits_by_subject(tmp_path, capsys):
     splits = {r["subject"]: r["split"] for r in manifest["sequences"]}
     assert len(splits) == 6 and "test" in splits.values() and "train" in splits.values()
     assert main(["bvh", str(tmp_path / "nothing.bvh"), "--out", str(tmp_path / "x")]) == 2
+    assert main(["bvh", files[0], "--out", str(tmp_path / "y"), "--urdf", "missing.urdf"]) == 2
+    assert "--urdf missing.urdf: no such file" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
 
 
 def test_physics_losses_vanish_at_the_ground_truth_of_a_real_recording(bandai_dataset):

@@ -340,6 +340,8 @@ def import_recordings(
         raise InputError(f"split must be one of {', '.join(SPLITS)} or 'subject', got {split!r}")
     if fps <= 0 or cutoff <= 0:
         raise InputError("--fps and --cutoff must be positive")
+    if urdf is not None and not Path(urdf).is_file():
+        raise InputError(f"--urdf {urdf}: no such file")
     task_re = re.compile(task_from_name) if task_from_name else None
     subject_re = re.compile(subject_from_name) if subject_from_name else None
     out = check_output(out)
