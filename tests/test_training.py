@@ -79,11 +79,19 @@ def test_fused_physics_loss_equals_the_composite_and_its_gradient(train_set):
     weight = mask / mask.sum(-1, keepdim=True)
     B, K = s.shape[:2]
     ref_fk = ref_dk = 0.0
+    # The loss models hold the predicted joints, then the recorded context joints.
+    s_full = torch.cat([s, batch["s_context"]], -1)
+    sdot_full = torch.cat([sdot, batch["sdot_context"]], -1)
     for i in range(B):
         model = models[int(batch["subject"][i])]
-        p, R = link_poses(model, LOSS_LINKS, batch["base_pose"][i], s[i])
+        p, R = link_poses(model, LOSS_LINKS, batch["base_pose"][i], s_full[i])
         v = link_twists(
-            model, LOSS_LINKS, batch["base_pose"][i], batch["base_twist"][i], s[i], sdot[i]
+            model,
+            LOSS_LINKS,
+            batch["base_pose"][i],
+            batch["base_twist"][i],
+            s_full[i],
+            sdot_full[i],
         )
         e = (p - batch["link_p"][i]).square().sum(-1) + (R - batch["link_R"][i]).square().sum(
             (-1, -2)
@@ -107,6 +115,8 @@ def test_physics_loss_gradcheck(train_set):
 
     def fn(q, qd):
         targets = w["link_p"][:, :3], w["link_R"][:, :3], w["link_v"][:, :3]
+        q = torch.cat([q, w["s_context"][:, :3]], -1)  # the context joints, as recorded
+        qd = torch.cat([qd, w["sdot_context"][:, :3]], -1)
         return physics_loss(model, LOSS_LINKS, H, vb, q, qd, *targets, weight, weight)
 
     assert torch.autograd.gradcheck(fn, (s, sdot))
