@@ -34,6 +34,7 @@ from pinkp.body import PAPER_JOINTS
 from pinkp.config import Config
 from pinkp.data import schema
 from pinkp.data.importer import import_recordings
+from pinkp.data.legs import stance_speed
 from pinkp.data.synth import ensure_default_dataset
 from pinkp.data.windows import WindowDataset
 from pinkp.evaluate import evaluate, load_checkpoint
@@ -138,14 +139,7 @@ def _sequence_statistics(folder: Path, record: dict, model: KinematicModel) -> d
     R = schema.read_block(frame, base["R"], (3, 3))
     tilt = np.degrees(np.arcsin(np.clip(-R[:, 2, 0], -1, 1)))  # pitch of the pelvis x axis
     obliquity = np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1)))  # roll of its y axis
-    v = model.link_twist(
-        ["LeftFoot", "RightFoot", "LeftToe", "RightToe"],
-        schema.read_base_pose(frame),
-        schema.read_block(frame, base["v"] + base["w"]),
-        schema.read_block(frame, schema.joint_columns(model.joint_names, "s")),
-        schema.read_block(frame, schema.joint_columns(model.joint_names, "sdot")),
-    )
-    speed = np.linalg.norm(v[..., :3], axis=-1).min(-1)  # the foot point on the ground
+    speed = stance_speed(model, frame)
     # Heading-frame horizontal acceleration: rotate by the pelvis yaw.
     yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
     c, s_ = np.cos(yaw), np.sin(yaw)

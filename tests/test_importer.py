@@ -15,6 +15,7 @@ from pinkp.body import PAPER_JOINTS
 from pinkp.data import schema
 from pinkp.data.bvh import Bvh, read_bvh, write_bvh
 from pinkp.data.importer import bvh_motion, import_recordings, main
+from pinkp.data.legs import stance_speed
 from pinkp.data.mvnx import read_mvnx
 from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, detect
 from pinkp.data.windows import WindowDataset
@@ -438,21 +439,11 @@ def test_physics_losses_vanish_at_the_ground_truth_of_a_real_recording(bandai_da
 
 
 def _stance_speed(folder: Path, record: dict) -> np.ndarray:
-    """Per frame, the slowest of both ankles and both balls of the feet (m/s): the point of
-    the foot on the ground, whether the heel or the forefoot carries the body."""
+    """:func:`pinkp.data.legs.stance_speed` of one imported sequence."""
     manifest = schema.read_manifest(folder)
     subject = next(s for s in manifest["subjects"] if s["name"] == record["subject"])
     model = KinematicModel.from_urdf(folder / subject["urdf"])
-    frame = pl.read_parquet(folder / record["file"])
-    base = schema.base_columns()
-    v = model.link_twist(
-        ["LeftFoot", "RightFoot", "LeftToe", "RightToe"],
-        schema.read_base_pose(frame),
-        schema.read_block(frame, base["v"] + base["w"]),
-        schema.read_block(frame, schema.joint_columns(model.joint_names, "s")),
-        schema.read_block(frame, schema.joint_columns(model.joint_names, "sdot")),
-    )
-    return np.linalg.norm(v[..., :3], axis=-1).min(axis=-1)
+    return stance_speed(model, pl.read_parquet(folder / record["file"]))
 
 
 def _geometric_flexion(path: Path, side: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from pinkp.data import schema
 from pinkp.data.smooth import smoothstep
 from pinkp.data.trajectory import lowpass
 from pinkp.kinematics import KinematicModel
@@ -210,3 +211,19 @@ def adapt_legs(
     out = s.copy()
     out[:, legs] = result.s[:, legs]
     return out, result.position_residual[:, : len(FEET)]
+
+
+def stance_speed(model: KinematicModel, frame) -> np.ndarray:
+    """``(T,)`` m/s: per frame of a stored sequence (a polars frame with the DESIGN §4 columns),
+    the slowest of the two ankles and two balls of the feet — the point of the foot on the
+    ground, whether the heel or the forefoot carries the body. The foot-contact quality measure
+    of the synthetic and the imported data alike."""
+    base = schema.base_columns()
+    v = model.link_twist(
+        ["LeftFoot", "RightFoot", "LeftToe", "RightToe"],
+        schema.read_base_pose(frame),
+        schema.read_block(frame, base["v"] + base["w"]),
+        schema.read_block(frame, schema.joint_columns(model.joint_names, "s")),
+        schema.read_block(frame, schema.joint_columns(model.joint_names, "sdot")),
+    )
+    return np.linalg.norm(v[..., :3], axis=-1).min(axis=-1)
