@@ -28,7 +28,7 @@ import re
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -90,7 +90,6 @@ class FileReport:
     height: float = 0.0
     position_cm: tuple[float, float] = (0.0, 0.0)  # mean, 95th percentile
     orientation_deg: tuple[float, float] = (0.0, 0.0)
-    notes: list[str] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -149,9 +148,15 @@ def mvnx_motion(mvnx: Mvnx) -> SourceMotion:
 
 
 def recorded_imus(
-    mvnx: Mvnx, model: KinematicModel, t: np.ndarray, base_pose: np.ndarray, s: np.ndarray
+    mvnx: Mvnx,
+    model: KinematicModel,
+    t: np.ndarray,
+    fps: float,
+    base_pose: np.ndarray,
+    s: np.ndarray,
 ) -> dict[str, ImuSignals]:
-    """The recorded IMU signals of every sensor whose label is a model link, at times ``t``.
+    """The recorded IMU signals of every sensor whose label is a model link, at times ``t``
+    (rate ``fps``).
 
     Frame mapping (documented contract): MVN's global frame is the pinkp world (z up), so
     ``acc`` is ``sensorFreeAcceleration`` as recorded (MVNX 3 files without it: their
@@ -175,6 +180,7 @@ def recorded_imus(
     links = [label for label in mvnx.sensors if label in model.link_names]
     frames = [sensor_frame(model, link) for link in links]
     T = model.forward_kinematics(frames, base_pose, s)
+    resampled = len(t) != len(mvnx.time) or not np.allclose(t, mvnx.time)
     out = {}
     for k, link in enumerate(links):
         i = mvnx.sensor_index(link)
@@ -183,8 +189,8 @@ def recorded_imus(
             gyro = mvnx.sensor_angular_velocity[:, i]
         else:
             gyro = _gyro_from_orientation(R_file, mvnx.frame_rate)
-        if len(mvnx.time) > 1 and not np.allclose(mvnx.time[: len(t)], t[: len(mvnx.time)]):
-            acc, R_file, gyro = _resample_imu(mvnx.time, t, acc, R_file, gyro)
+        if resampled:
+            acc, R_file, gyro = _resample_imu(mvnx.time, t, fps, acc, R_file, gyro)
         mount = chordal_median(np.swapaxes(R_file, -1, -2) @ T[:, k, :3, :3])
         out[link] = ImuSignals(R=R_file @ mount, acc=acc, gyro=gyro @ mount, p=T[:, k, :3, 3])
     return out
@@ -202,15 +208,17 @@ def _gyro_from_orientation(R: np.ndarray, fps: float) -> np.ndarray:
     return out
 
 
-def _resample_imu(times, t, acc, R, gyro):
+def _resample_imu(times, t, fps: float, acc, R, gyro):
+    """Recorded signals at ``times`` -> at ``t`` (rate ``fps``): low-passed below both rates'
+    Nyquist frequencies, then linear interpolation (slerp for orientations)."""
     rate = (len(times) - 1) / (times[-1] - times[0])
-    cutoff = 0.4 * min(rate, (len(t) - 1) / max(t[-1] - t[0], 1e-9) if len(t) > 1 else rate)
-    acc_f, gyro_f = lowpass(acc, rate, cutoff), lowpass(gyro, rate, cutoff)
-    interp = [
-        np.stack([np.interp(t, times, x[:, j]) for j in range(3)], -1) for x in (acc_f, gyro_f)
-    ]
+    cutoff = 0.4 * min(rate, fps)
+    acc, gyro = (
+        np.stack([np.interp(t, times, x[:, j]) for j in range(3)], -1)
+        for x in (lowpass(acc, rate, cutoff), lowpass(gyro, rate, cutoff))
+    )
     R_t = Slerp(times, Rotation.from_matrix(R))(np.clip(t, times[0], times[-1])).as_matrix()
-    return interp[0], R_t, interp[1]
+    return acc, R_t, gyro
 
 
 # ---------------------------------------------------------------------------------------------
@@ -272,7 +280,7 @@ def _sequence(
     )
     recorded = None
     if rec.mvnx is not None:
-        recorded = recorded_imus(rec.mvnx, model, t, base.pose, s)
+        recorded = recorded_imus(rec.mvnx, model, t, fps, base.pose, s)
     columns = sequence_columns(model, t, s, sd, sdd, base, rng, noise, recorded_imus=recorded)
     return columns, result
 
