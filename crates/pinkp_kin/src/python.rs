@@ -40,7 +40,7 @@ fn to_py_err(err: KinError) -> PyErr {
     })
 }
 
-trait IntoPy<T> {
+pub(crate) trait IntoPy<T> {
     fn py_err(self) -> PyResult<T>;
 }
 
@@ -50,7 +50,7 @@ impl<T> IntoPy<T> for Result<T, KinError> {
     }
 }
 
-fn slice<'a>(name: &str, a: &'a PyReadonlyArrayDyn<'_, f64>) -> PyResult<&'a [f64]> {
+pub(crate) fn slice<'a>(name: &str, a: &'a PyReadonlyArrayDyn<'_, f64>) -> PyResult<&'a [f64]> {
     a.as_slice()
         .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous float64 array")))
 }
@@ -75,11 +75,11 @@ fn states<'a>(
 
 /// The Rust kinematic model; use it through `pinkp.kinematics.KinematicModel`.
 #[pyclass(name = "Model", module = "pinkp._pinkp_kin", frozen)]
-struct PyModel {
-    inner: Model,
+pub(crate) struct PyModel {
+    pub(crate) inner: Model,
 }
 
-type Array<'py> = PyReadonlyArrayDyn<'py, f64>;
+pub(crate) type Array<'py> = PyReadonlyArrayDyn<'py, f64>;
 type Out<'py> = PyResult<Bound<'py, PyArray1<f64>>>;
 type Out2<'py> = PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)>;
 /// `(s, base_pose, position_residual, orientation_residual, iterations, converged)`, flat.
@@ -112,7 +112,7 @@ fn optional<'a>(name: &str, a: &'a Option<Array<'_>>) -> PyResult<Option<&'a [f6
     a.as_ref().map(|a| slice(name, a)).transpose()
 }
 
-fn out<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
+pub(crate) fn out<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_vec(py, v)
 }
 
@@ -438,5 +438,5 @@ fn physics_loss<'py>(
 fn pinkp_kin_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyModel>()?;
     m.add_function(wrap_pyfunction!(physics_loss, m)?)?;
-    Ok(())
+    crate::python_runtime::register(m)
 }

@@ -1,0 +1,389 @@
+//! The trained PINKP network (python/pinkp/nets.py) evaluated for one window at a time, for the
+//! run-time loop.
+//!
+//! Why not torch: at batch 1 the network is a chain of matrix-vector products over 3.5 M
+//! float32 weights; torch eager spends a large part of each step in per-module dispatch and
+//! still streams the weights like this code does. Here the weights are packed once, input-major
+//! (`W[j, :]` contiguous), so that `y = b + Σ_j x_j W[j, :]` reads every weight exactly once in
+//! memory order, with the accumulator in L1; the kernel is compiled for AVX-512 and AVX2 and
+//! picked at run time (plain SIMD-friendly loops otherwise). Results equal torch's float32
+//! forward pass up to summation order (about 1e-6 relative; the tests compare).
+//!
+//! The graph is the one of `PINKP.forward`: standard scores of the four inputs (acc, ori and,
+//! with the buffer, s and ṡ; time flattened) clipped to `±clip`, one dense + ELU block each,
+//! concatenated, the two-layer trunk, the upper- and lower-body blocks with their linear heads,
+//! scattered into `(K, 2, n)`; `s = origin + out_s · s_std` (origin the last buffered state,
+//! or the training mean without the buffer) and `ṡ = ṡ_mean + out_ṡ · ṡ_std`.
+
+use crate::error::{KinError, Result};
+
+/// A dense layer `y = b + Wx` (optionally followed by ELU), weights input-major.
+#[derive(Debug, Clone)]
+pub struct Dense {
+    inputs: usize,
+    outputs: usize,
+    /// `inputs x outputs`: row `j` holds the weights of input `j` (torch's `weight.T`).
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+    elu: bool,
+}
+
+impl Dense {
+    /// From torch's layout: `weight` is `outputs x inputs` row-major (`nn.Linear.weight`).
+    pub fn from_torch(
+        name: &str,
+        weight: &[f32],
+        bias: &[f32],
+        inputs: usize,
+        elu: bool,
+    ) -> Result<Dense> {
+        let outputs = bias.len();
+        if weight.len() != inputs * outputs || outputs == 0 {
+            return Err(KinError::InvalidValue {
+                name: "network",
+                at: name.to_string(),
+                reason: format!(
+                    "weight has {} numbers, expected {outputs} x {inputs}",
+                    weight.len()
+                ),
+            });
+        }
+        let mut packed = vec![0.0; weight.len()];
+        for o in 0..outputs {
+            for j in 0..inputs {
+                packed[j * outputs + o] = weight[o * inputs + j];
+            }
+        }
+        Ok(Dense {
+            inputs,
+            outputs,
+            weight: packed,
+            bias: bias.to_vec(),
+            elu,
+        })
+    }
+
+    pub fn inputs(&self) -> usize {
+        self.inputs
+    }
+
+    pub fn outputs(&self) -> usize {
+        self.outputs
+    }
+
+    fn apply(&self, x: &[f32], y: &mut [f32]) {
+        y.copy_from_slice(&self.bias);
+        accumulate(&self.weight, x, y);
+        if self.elu {
+            for v in y.iter_mut() {
+                if *v <= 0.0 {
+                    *v = v.exp_m1();
+                }
+            }
+        }
+    }
+}
+
+/// `y += Σ_j x_j W[j, :]`, with the widest SIMD the CPU has.
+fn accumulate(weight: &[f32], x: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the feature the function is compiled for.
+            return unsafe { accumulate_avx512(weight, x, y) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: as above.
+            return unsafe { accumulate_avx2(weight, x, y) };
+        }
+    }
+    accumulate_portable(weight, x, y)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_avx512(weight: &[f32], x: &[f32], y: &mut [f32]) {
+    accumulate_portable(weight, x, y)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn accumulate_avx2(weight: &[f32], x: &[f32], y: &mut [f32]) {
+    accumulate_portable(weight, x, y)
+}
+
+/// Four input rows per pass over `y`, so the accumulator is loaded and stored a quarter as
+/// often as the weights stream by; inlined into the feature-specific copies above, where the
+/// compiler vectorises it at their width.
+#[inline(always)]
+fn accumulate_portable(weight: &[f32], x: &[f32], y: &mut [f32]) {
+    let m = y.len();
+    let mut rows = weight.chunks_exact(4 * m).zip(x.chunks_exact(4));
+    for (w, x4) in &mut rows {
+        let (w0, rest) = w.split_at(m);
+        let (w1, rest) = rest.split_at(m);
+        let (w2, w3) = rest.split_at(m);
+        for o in 0..m {
+            y[o] += x4[0] * w0[o] + x4[1] * w1[o] + x4[2] * w2[o] + x4[3] * w3[o];
+        }
+    }
+    let done = 4 * (x.len() / 4);
+    for (j, &xj) in x.iter().enumerate().skip(done) {
+        let w = &weight[j * m..(j + 1) * m];
+        for o in 0..m {
+            y[o] += xj * w[o];
+        }
+    }
+}
+
+/// Mean and standard deviation of one input, per feature of one time step.
+#[derive(Debug, Clone)]
+pub struct Standardize {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+/// One body part's block, head and the joints (indices into the predicted set) it predicts.
+#[derive(Debug, Clone)]
+pub struct Part {
+    pub block: Dense,
+    pub head: Dense,
+    pub joints: Vec<usize>,
+}
+
+/// The network's shape and weights (see the module documentation).
+#[derive(Debug, Clone)]
+pub struct Network {
+    pub window: usize,
+    pub imus: usize,
+    pub joints: usize,
+    pub horizon: usize,
+    pub use_buffer: bool,
+    pub clip: f32,
+    /// acc, ori, s, ṡ.
+    pub standardize: [Standardize; 4],
+    /// acc, ori and, with the buffer, s and ṡ.
+    pub inputs: Vec<Dense>,
+    pub trunk: Vec<Dense>,
+    pub parts: Vec<Part>,
+}
+
+/// Per-evaluation buffers, allocated once per stream.
+#[derive(Debug, Clone)]
+pub struct Workspace {
+    scores: Vec<f32>,
+    features: Vec<f32>,
+    hidden: [Vec<f32>; 2],
+    part: Vec<f32>,
+    head: Vec<f32>,
+}
+
+fn shape_error(at: &str, reason: String) -> KinError {
+    KinError::InvalidValue {
+        name: "network",
+        at: at.to_string(),
+        reason,
+    }
+}
+
+impl Network {
+    /// Checks that the layers chain (each layer's inputs are what feeds it) and that the
+    /// heads and statistics fit the joints, horizon, IMUs and window.
+    pub fn validate(&self) -> Result<()> {
+        let n = self.joints;
+        let (m, i) = (self.window, self.imus);
+        let widths = [m * i * 3, m * i * 9, (m - 1) * n, (m - 1) * n];
+        let stats = [i * 3, i * 9, n, n];
+        if m < 2 || self.horizon == 0 || n == 0 {
+            return Err(shape_error(
+                "shape",
+                "need window >= 2, horizon and joints >= 1".into(),
+            ));
+        }
+        for (k, s) in self.standardize.iter().enumerate() {
+            if s.mean.len() != stats[k] || s.std.len() != stats[k] {
+                return Err(shape_error(
+                    "statistics",
+                    format!("input {k} needs {}", stats[k]),
+                ));
+            }
+            if s.std.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(shape_error(
+                    "statistics",
+                    "std must be finite and > 0".into(),
+                ));
+            }
+        }
+        let count = if self.use_buffer { 4 } else { 2 };
+        if self.inputs.len() != count {
+            return Err(shape_error("inputs", format!("need {count} input layers")));
+        }
+        for (k, layer) in self.inputs.iter().enumerate() {
+            if layer.inputs != widths[k] {
+                return Err(shape_error(
+                    "inputs",
+                    format!("layer {k} must read {}", widths[k]),
+                ));
+            }
+        }
+        let mut width: usize = self.inputs.iter().map(|l| l.outputs).sum();
+        for layer in &self.trunk {
+            if layer.inputs != width {
+                return Err(shape_error("trunk", format!("a layer must read {width}")));
+            }
+            width = layer.outputs;
+        }
+        let mut covered = vec![false; n];
+        for part in &self.parts {
+            if part.block.inputs != width || part.head.inputs != part.block.outputs {
+                return Err(shape_error(
+                    "parts",
+                    "a block or head does not chain".into(),
+                ));
+            }
+            if part.head.outputs != self.horizon * 2 * part.joints.len() {
+                return Err(shape_error(
+                    "parts",
+                    "a head must give K x 2 x its joints".into(),
+                ));
+            }
+            for &j in &part.joints {
+                if j >= n || covered[j] {
+                    return Err(shape_error(
+                        "parts",
+                        format!("joint {j} is out of range or twice"),
+                    ));
+                }
+                covered[j] = true;
+            }
+        }
+        if covered.contains(&false) {
+            return Err(shape_error("parts", "every joint needs a part".into()));
+        }
+        Ok(())
+    }
+
+    pub fn workspace(&self) -> Workspace {
+        let scores = self.inputs.iter().map(|l| l.inputs).max().unwrap_or(0);
+        let features: usize = self.inputs.iter().map(|l| l.outputs).sum();
+        let widest = self
+            .trunk
+            .iter()
+            .map(|l| l.outputs)
+            .fold(features, usize::max);
+        let part = self
+            .parts
+            .iter()
+            .map(|p| p.block.outputs)
+            .max()
+            .unwrap_or(0);
+        let head = self.parts.iter().map(|p| p.head.outputs).max().unwrap_or(0);
+        Workspace {
+            scores: vec![0.0; scores],
+            features: vec![0.0; features],
+            hidden: [vec![0.0; widest], vec![0.0; widest]],
+            part: vec![0.0; part],
+            head: vec![0.0; head],
+        }
+    }
+
+    /// [`Network::forward`] after checking the window's sizes and values (acc, ori, s and ṡ
+    /// buffers, flat) and the outputs' sizes.
+    pub fn predict(
+        &self,
+        ws: &mut Workspace,
+        window: [&[f64]; 4],
+        s: &mut [f64],
+        sdot: &mut [f64],
+    ) -> Result<()> {
+        let (m, i, n) = (self.window, self.imus, self.joints);
+        let names = ["acc", "ori", "s_buffer", "sdot_buffer"];
+        let sizes = [m * i * 3, m * i * 9, (m - 1) * n, (m - 1) * n];
+        for ((name, size), values) in names.into_iter().zip(sizes).zip(window) {
+            if values.len() != size {
+                return Err(KinError::Shape {
+                    name,
+                    expected: size,
+                    got: values.len(),
+                    detail: "one window".into(),
+                });
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(KinError::NonFinite { name, state: 0 });
+            }
+        }
+        for (name, values) in [("s", &*s), ("sdot", &*sdot)] {
+            if values.len() != self.horizon * n {
+                return Err(KinError::Shape {
+                    name,
+                    expected: self.horizon * n,
+                    got: values.len(),
+                    detail: "horizon x n".into(),
+                });
+            }
+        }
+        let [acc, ori, s_buffer, sdot_buffer] = window;
+        self.forward(ws, acc, ori, s_buffer, sdot_buffer, s, sdot);
+        Ok(())
+    }
+
+    /// The K-step prediction of one window: `acc` M x I x 3, `ori` M x I x 9, `s_buffer` and
+    /// `sdot_buffer` (M-1) x n (float64, as the stream stores them); `s`, `sdot` K x n.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward(
+        &self,
+        ws: &mut Workspace,
+        acc: &[f64],
+        ori: &[f64],
+        s_buffer: &[f64],
+        sdot_buffer: &[f64],
+        s: &mut [f64],
+        sdot: &mut [f64],
+    ) {
+        let inputs: [&[f64]; 4] = [acc, ori, s_buffer, sdot_buffer];
+        let mut offset = 0;
+        for (k, layer) in self.inputs.iter().enumerate() {
+            let stats = &self.standardize[k];
+            let width = stats.mean.len();
+            let x = &mut ws.scores[..layer.inputs];
+            for (t, (z, &v)) in x.iter_mut().zip(inputs[k]).enumerate() {
+                let f = t % width;
+                *z = ((v as f32 - stats.mean[f]) / stats.std[f]).clamp(-self.clip, self.clip);
+            }
+            layer.apply(x, &mut ws.features[offset..offset + layer.outputs]);
+            offset += layer.outputs;
+        }
+        let [a, b] = &mut ws.hidden;
+        let (mut x, mut y): (&mut Vec<f32>, &mut Vec<f32>) = (a, b);
+        let mut width = offset;
+        x[..width].copy_from_slice(&ws.features[..width]);
+        for layer in &self.trunk {
+            layer.apply(&x[..width], &mut y[..layer.outputs]);
+            width = layer.outputs;
+            std::mem::swap(&mut x, &mut y);
+        }
+        let n = self.joints;
+        let s_std = &self.standardize[2].std;
+        let (sdot_mean, sdot_std) = (&self.standardize[3].mean, &self.standardize[3].std);
+        for part in &self.parts {
+            let hidden = &mut ws.part[..part.block.outputs];
+            part.block.apply(&x[..width], hidden);
+            let out = &mut ws.head[..part.head.outputs];
+            part.head.apply(hidden, out);
+            let count = part.joints.len();
+            for k in 0..self.horizon {
+                for (c, &j) in part.joints.iter().enumerate() {
+                    let origin = if self.use_buffer {
+                        s_buffer[s_buffer.len() - n + j]
+                    } else {
+                        f64::from(self.standardize[2].mean[j])
+                    };
+                    let row = 2 * count * k;
+                    s[k * n + j] = origin + f64::from(out[row + c] * s_std[j]);
+                    sdot[k * n + j] = f64::from(sdot_mean[j] + out[row + count + c] * sdot_std[j]);
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,510 @@
+//! Python bindings of the run-time half (feature `python`): the refiner, the packed network and
+//! the stream state, thin over [`crate::refine`], [`crate::network`] and [`crate::stream`]. The
+//! Python package `pinkp.runtime` validates and shapes the arrays; errors map to `pinkp.errors`
+//! exceptions through [`crate::python`]'s single mapping.
+
+use numpy::{PyArray1, PyReadonlyArrayDyn};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+use crate::error::KinError;
+use crate::model::Model;
+use crate::network::{Dense, Network, Part, Standardize};
+use crate::pose::{check_homogeneous, Pose};
+use crate::python::{out, slice, Array, IntoPy, PyModel};
+use crate::refine::{refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner};
+use crate::stream::{closed_loop, Measurement, Sequence, StepStatus, Stream};
+
+type Array32<'py> = PyReadonlyArrayDyn<'py, f32>;
+/// A dense layer as torch stores it: `(weight (outputs x inputs), bias (outputs))`.
+type Layer<'py> = (Array32<'py>, Array32<'py>);
+type Vector<'py> = Bound<'py, PyArray1<f64>>;
+type Pair<'py> = (Vector<'py>, Vector<'py>);
+/// `(s, sdot, status)`.
+type Refined<'py> = PyResult<(Vector<'py>, Vector<'py>, String)>;
+
+fn slice32<'a>(name: &str, a: &'a Array32<'_>) -> PyResult<&'a [f32]> {
+    a.as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous float32 array")))
+}
+
+fn status_text(status: StepStatus) -> String {
+    match status {
+        StepStatus::Predicted => "predicted".into(),
+        StepStatus::Refined(RefineStatus::Solved) => "solved".into(),
+        StepStatus::Refined(RefineStatus::Fallback(s)) => format!("fallback: {s:?}"),
+    }
+}
+
+/// The refinement frames by name and the options; weights default to 1 (DESIGN §5).
+fn refine_setup(
+    model: &Model,
+    frames: &[String],
+    epsilon: Vec<f64>,
+    position_weight: Option<Vec<f64>>,
+    velocity_weight: Option<Vec<f64>>,
+    relinearizations: usize,
+) -> PyResult<(Vec<usize>, RefineOptions)> {
+    let indices = model.frame_indices(frames).py_err()?;
+    let n = model.dofs();
+    let options = RefineOptions {
+        position_weight: position_weight.unwrap_or_else(|| vec![1.0; n]),
+        velocity_weight: velocity_weight.unwrap_or_else(|| vec![1.0; n]),
+        epsilon,
+        relinearizations,
+    };
+    Ok((indices, options))
+}
+
+fn base_pose(a: &[f64]) -> PyResult<Pose> {
+    if a.len() != 16 {
+        return Err(KinError::Shape {
+            name: "base_pose",
+            expected: 16,
+            got: a.len(),
+            detail: "4 x 4".into(),
+        })
+        .py_err();
+    }
+    check_homogeneous(a)
+        .map_err(|reason| KinError::InvalidBasePose { state: 0, reason })
+        .py_err()?;
+    Ok(Pose::from_homogeneous(a))
+}
+
+/// One refinement problem per step, built once; see `pinkp_kin::refine`.
+#[pyclass(name = "Refiner", module = "pinkp._pinkp_kin")]
+struct PyRefiner {
+    model: Model,
+    inner: Refiner,
+}
+
+#[pymethods]
+impl PyRefiner {
+    #[new]
+    #[pyo3(signature = (model, frames, epsilon, position_weight=None, velocity_weight=None, relinearizations=0))]
+    fn new(
+        model: PyRef<'_, PyModel>,
+        frames: Vec<String>,
+        epsilon: Vec<f64>,
+        position_weight: Option<Vec<f64>>,
+        velocity_weight: Option<Vec<f64>>,
+        relinearizations: usize,
+    ) -> PyResult<Self> {
+        let model = model.inner.clone();
+        let (frames, options) = refine_setup(
+            &model,
+            &frames,
+            epsilon,
+            position_weight,
+            velocity_weight,
+            relinearizations,
+        )?;
+        let inner = Refiner::new(&model, &frames, options).py_err()?;
+        Ok(PyRefiner { model, inner })
+    }
+
+    /// `(s, sdot, status)`: the refined state (the prediction on a fallback) and
+    /// "solved" / "fallback: <Clarabel status>".
+    #[allow(clippy::too_many_arguments)]
+    fn refine<'py>(
+        &mut self,
+        py: Python<'py>,
+        base_pose_: Array<'py>,
+        base_twist: Array<'py>,
+        s: Array<'py>,
+        sdot: Array<'py>,
+        link_velocity: Array<'py>,
+        mask: Array<'py>,
+    ) -> Refined<'py> {
+        let pose = base_pose(slice("base_pose", &base_pose_)?)?;
+        let (mut s, mut sdot) = (slice("s", &s)?.to_vec(), slice("sdot", &sdot)?.to_vec());
+        let (twist, measured, mask) = (
+            slice("base_twist", &base_twist)?,
+            slice("link_velocity", &link_velocity)?,
+            slice("mask", &mask)?,
+        );
+        let (model, inner) = (&self.model, &mut self.inner);
+        let status = py
+            .detach(|| inner.refine(model, &pose, twist, &mut s, &mut sdot, measured, mask))
+            .py_err()?;
+        Ok((
+            out(py, s),
+            out(py, sdot),
+            status_text(StepStatus::Refined(status)),
+        ))
+    }
+}
+
+/// N independent refinements in parallel: `(s, sdot, statuses)`, flat N x n.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (model, frames, epsilon, position_weight, velocity_weight, relinearizations, base_pose, base_twist, s, sdot, link_velocity, mask))]
+fn refine_states<'py>(
+    py: Python<'py>,
+    model: PyRef<'py, PyModel>,
+    frames: Vec<String>,
+    epsilon: Vec<f64>,
+    position_weight: Option<Vec<f64>>,
+    velocity_weight: Option<Vec<f64>>,
+    relinearizations: usize,
+    base_pose: Array<'py>,
+    base_twist: Array<'py>,
+    s: Array<'py>,
+    sdot: Array<'py>,
+    link_velocity: Array<'py>,
+    mask: Array<'py>,
+) -> PyResult<(Vector<'py>, Vector<'py>, Vec<String>)> {
+    let model = &model.inner;
+    let (frames, options) = refine_setup(
+        model,
+        &frames,
+        epsilon,
+        position_weight,
+        velocity_weight,
+        relinearizations,
+    )?;
+    let batch = RefineBatch {
+        base_pose: slice("base_pose", &base_pose)?,
+        base_twist: slice("base_twist", &base_twist)?,
+        measured: slice("link_velocity", &link_velocity)?,
+        mask: slice("mask", &mask)?,
+    };
+    let (mut s, mut sdot) = (slice("s", &s)?.to_vec(), slice("sdot", &sdot)?.to_vec());
+    let statuses = py
+        .detach(|| refine_batch(model, &frames, &options, &batch, &mut s, &mut sdot))
+        .py_err()?;
+    let text = statuses
+        .into_iter()
+        .map(|st| status_text(StepStatus::Refined(st)))
+        .collect();
+    Ok((out(py, s), out(py, sdot), text))
+}
+
+fn dense(name: &str, layer: &Layer<'_>, inputs: usize, elu: bool) -> PyResult<Dense> {
+    let (w, b) = (slice32(name, &layer.0)?, slice32(name, &layer.1)?);
+    Dense::from_torch(name, w, b, inputs, elu).py_err()
+}
+
+/// Chains layers given as torch stores them, each reading the previous one's outputs.
+fn chain(name: &str, layers: &[Layer<'_>], mut inputs: usize, elu: bool) -> PyResult<Vec<Dense>> {
+    layers
+        .iter()
+        .enumerate()
+        .map(|(k, layer)| {
+            let d = dense(&format!("{name}[{k}]"), layer, inputs, elu)?;
+            inputs = d.outputs();
+            Ok(d)
+        })
+        .collect()
+}
+
+/// The trained network with its weights packed for one-window evaluation; see
+/// `pinkp_kin::network` and `pinkp.runtime.network`.
+#[pyclass(name = "Network", module = "pinkp._pinkp_kin", frozen)]
+struct PyNetwork {
+    inner: Network,
+}
+
+#[pymethods]
+impl PyNetwork {
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, standardize, inputs, trunk, parts))]
+    fn new(
+        window: usize,
+        imus: usize,
+        joints: usize,
+        horizon: usize,
+        use_buffer: bool,
+        clip: f32,
+        standardize: Vec<Layer<'_>>,
+        inputs: Vec<Layer<'_>>,
+        trunk: Vec<Layer<'_>>,
+        parts: Vec<(Layer<'_>, Layer<'_>, Vec<usize>)>,
+    ) -> PyResult<Self> {
+        let stats: Vec<Standardize> = standardize
+            .iter()
+            .map(|(mean, std)| {
+                Ok(Standardize {
+                    mean: slice32("mean", mean)?.to_vec(),
+                    std: slice32("std", std)?.to_vec(),
+                })
+            })
+            .collect::<PyResult<_>>()?;
+        let stats: [Standardize; 4] = stats
+            .try_into()
+            .map_err(|_| PyValueError::new_err("standardize needs 4 (mean, std) pairs"))?;
+        let widths = [
+            window * imus * 3,
+            window * imus * 9,
+            window.saturating_sub(1) * joints,
+            window.saturating_sub(1) * joints,
+        ];
+        let inputs = inputs
+            .iter()
+            .zip(widths)
+            .enumerate()
+            .map(|(k, (layer, width))| dense(&format!("inputs[{k}]"), layer, width, true))
+            .collect::<PyResult<Vec<_>>>()?;
+        let features = inputs.iter().map(Dense::outputs).sum();
+        let trunk = chain("trunk", &trunk, features, true)?;
+        let width = trunk.last().map_or(features, Dense::outputs);
+        let parts = parts
+            .iter()
+            .enumerate()
+            .map(|(k, (block, head, joints))| {
+                let block = dense(&format!("parts[{k}].block"), block, width, true)?;
+                let head = dense(&format!("parts[{k}].head"), head, block.outputs(), false)?;
+                Ok(Part {
+                    block,
+                    head,
+                    joints: joints.clone(),
+                })
+            })
+            .collect::<PyResult<Vec<_>>>()?;
+        let inner = Network {
+            window,
+            imus,
+            joints,
+            horizon,
+            use_buffer,
+            clip,
+            standardize: stats,
+            inputs,
+            trunk,
+            parts,
+        };
+        inner.validate().py_err()?;
+        Ok(PyNetwork { inner })
+    }
+
+    /// `(s, sdot)`, each horizon x n flat, of one window (flat float64 arrays).
+    fn forward<'py>(
+        &self,
+        py: Python<'py>,
+        acc: Array<'py>,
+        ori: Array<'py>,
+        s_buffer: Array<'py>,
+        sdot_buffer: Array<'py>,
+    ) -> PyResult<Pair<'py>> {
+        let net = &self.inner;
+        let window = [
+            slice("acc", &acc)?,
+            slice("ori", &ori)?,
+            slice("s_buffer", &s_buffer)?,
+            slice("sdot_buffer", &sdot_buffer)?,
+        ];
+        let mut s = vec![0.0; net.horizon * net.joints];
+        let mut sdot = s.clone();
+        py.detach(|| net.predict(&mut net.workspace(), window, &mut s, &mut sdot))
+            .py_err()?;
+        Ok((out(py, s), out(py, sdot)))
+    }
+}
+
+/// The state of one run-time stream; driven by `pinkp.runtime.Stream`.
+#[pyclass(name = "StreamCore", module = "pinkp._pinkp_kin")]
+struct PyStream {
+    model: Model,
+    inner: Stream,
+}
+
+#[pymethods]
+impl PyStream {
+    #[new]
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (model, network, window, imus, joints, horizon, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0))]
+    fn new(
+        model: PyRef<'_, PyModel>,
+        network: Option<PyRef<'_, PyNetwork>>,
+        window: usize,
+        imus: usize,
+        joints: usize,
+        horizon: usize,
+        frames: Option<Vec<String>>,
+        epsilon: Option<Vec<f64>>,
+        position_weight: Option<Vec<f64>>,
+        velocity_weight: Option<Vec<f64>>,
+        relinearizations: usize,
+    ) -> PyResult<Self> {
+        let model = model.inner.clone();
+        let refiner = match frames {
+            Some(frames) => {
+                let epsilon =
+                    epsilon.ok_or_else(|| PyValueError::new_err("refinement needs epsilon"))?;
+                let (frames, options) = refine_setup(
+                    &model,
+                    &frames,
+                    epsilon,
+                    position_weight,
+                    velocity_weight,
+                    relinearizations,
+                )?;
+                Some(Refiner::new(&model, &frames, options).py_err()?)
+            }
+            None => None,
+        };
+        let network = network.map(|n| n.inner.clone());
+        let inner = Stream::new(network, refiner, window, imus, joints, horizon).py_err()?;
+        Ok(PyStream { model, inner })
+    }
+
+    fn reset(&mut self, s: Array<'_>, sdot: Array<'_>) -> PyResult<()> {
+        self.inner
+            .reset(slice("s", &s)?, slice("sdot", &sdot)?)
+            .py_err()
+    }
+
+    fn push_imu(&mut self, acc: Array<'_>, ori: Array<'_>) -> PyResult<()> {
+        self.inner
+            .push_imu(slice("acc", &acc)?, slice("ori", &ori)?)
+            .py_err()
+    }
+
+    /// The network inputs `(acc, ori, s_buffer, sdot_buffer)`, flat, oldest first.
+    fn window<'py>(&self, py: Python<'py>) -> Vec<Bound<'py, PyArray1<f64>>> {
+        self.inner
+            .window()
+            .iter()
+            .map(|w| out(py, w.to_vec()))
+            .collect()
+    }
+
+    /// One step: `(s, sdot, status)`, horizon x n flat, status "predicted", "solved" or
+    /// "fallback: <Clarabel status>". The measurement (all four arrays) is optional.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (prediction=None, base_pose=None, base_twist=None, link_velocity=None, mask=None, imu=None))]
+    fn advance<'py>(
+        &mut self,
+        py: Python<'py>,
+        prediction: Option<(Array<'py>, Array<'py>)>,
+        base_pose: Option<Array<'py>>,
+        base_twist: Option<Array<'py>>,
+        link_velocity: Option<Array<'py>>,
+        mask: Option<Array<'py>>,
+        imu: Option<(Array<'py>, Array<'py>)>,
+    ) -> Refined<'py> {
+        let prediction = match &prediction {
+            Some((s, sdot)) => Some((slice("prediction s", s)?, slice("prediction sdot", sdot)?)),
+            None => None,
+        };
+        let measurement = match (&base_pose, &base_twist, &link_velocity, &mask) {
+            (Some(p), Some(v), Some(t), Some(m)) => Some(Measurement {
+                base_pose: self::base_pose(slice("base_pose", p)?)?,
+                base_twist: slice("base_twist", v)?,
+                twist: slice("link_velocity", t)?,
+                mask: slice("mask", m)?,
+            }),
+            (None, None, None, None) => None,
+            _ => {
+                return Err(PyValueError::new_err(
+                    "base_pose, base_twist, link_velocity and mask go together",
+                ))
+            }
+        };
+        let imu = match &imu {
+            Some((acc, ori)) => Some((slice("acc", acc)?, slice("ori", ori)?)),
+            None => None,
+        };
+        let (model, inner) = (&self.model, &mut self.inner);
+        let status = py
+            .detach(|| {
+                if let Some((acc, ori)) = imu {
+                    inner.push_imu(acc, ori)?;
+                }
+                inner.advance(model, prediction, measurement.as_ref())
+            })
+            .py_err()?;
+        let (s, sdot) = self.inner.prediction();
+        Ok((
+            out(py, s.to_vec()),
+            out(py, sdot.to_vec()),
+            status_text(status),
+        ))
+    }
+
+    fn bridge(&mut self, missing: usize) -> PyResult<()> {
+        self.inner.bridge(missing).py_err()
+    }
+}
+
+/// Closed-loop runs of whole sequences (see `pinkp_kin::stream::closed_loop`): per sequence
+/// `(s, sdot, fallbacks)` at the kept 0-based steps, flat `(T - M + 1) x keep x n`. Each
+/// sequence is `(acc, ori, s_start, sdot_start, base_pose, base_twist, link_velocity, mask)`
+/// (the last four empty without refinement).
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (model, network, sequences, keep, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0))]
+fn closed_loop_sequences<'py>(
+    py: Python<'py>,
+    model: PyRef<'py, PyModel>,
+    network: PyRef<'py, PyNetwork>,
+    sequences: Vec<[Array<'py>; 8]>,
+    keep: Vec<usize>,
+    frames: Option<Vec<String>>,
+    epsilon: Option<Vec<f64>>,
+    position_weight: Option<Vec<f64>>,
+    velocity_weight: Option<Vec<f64>>,
+    relinearizations: usize,
+) -> PyResult<Vec<(Vector<'py>, Vector<'py>, usize)>> {
+    let model = &model.inner;
+    let setup = match frames {
+        Some(frames) => Some(refine_setup(
+            model,
+            &frames,
+            epsilon.ok_or_else(|| PyValueError::new_err("refinement needs epsilon"))?,
+            position_weight,
+            velocity_weight,
+            relinearizations,
+        )?),
+        None => None,
+    };
+    const NAMES: [&str; 8] = [
+        "acc",
+        "ori",
+        "s_start",
+        "sdot_start",
+        "base_pose",
+        "base_twist",
+        "link_velocity",
+        "mask",
+    ];
+    let views = sequences
+        .iter()
+        .map(|arrays| {
+            let mut v = [&[][..]; 8];
+            for (k, a) in arrays.iter().enumerate() {
+                v[k] = slice(NAMES[k], a)?;
+            }
+            Ok(Sequence {
+                acc: v[0],
+                ori: v[1],
+                s_start: v[2],
+                sdot_start: v[3],
+                base_pose: v[4],
+                base_twist: v[5],
+                twist: v[6],
+                mask: v[7],
+            })
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    let net = &network.inner;
+    let refine = setup.as_ref().map(|(f, o)| (f.as_slice(), o));
+    let results = py
+        .detach(|| closed_loop(model, net, refine, &views, &keep))
+        .py_err()?;
+    Ok(results
+        .into_iter()
+        .map(|run| (out(py, run.s), out(py, run.sdot), run.fallbacks))
+        .collect())
+}
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyRefiner>()?;
+    m.add_class::<PyNetwork>()?;
+    m.add_class::<PyStream>()?;
+    m.add_function(wrap_pyfunction!(refine_states, m)?)?;
+    m.add_function(wrap_pyfunction!(closed_loop_sequences, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,427 @@
+//! The run-time loop's state (DESIGN §5, "Inference"): the IMU window and the joint-state
+//! buffer, and one step of predict -> refine the first step -> push it into the buffer.
+//!
+//! [`Stream`] is what `pinkp.runtime.Stream` drives one frame at a time; [`closed_loop`] runs
+//! many recorded sequences through the same code in parallel (the closed-loop evaluation), so
+//! both give the same numbers by construction.
+//!
+//! Windows are stored oldest first and shifted by one frame per step (a few hundred numbers,
+//! cheaper than ring-buffer index arithmetic in the network's input loop). An empty IMU window
+//! is filled with the first frame it gets (the network sees a still history), and gaps in the
+//! input are bridged with the stream's own predictions ([`Stream::bridge`]).
+
+use rayon::prelude::*;
+
+use crate::error::{KinError, Result};
+use crate::model::Model;
+use crate::network::{Network, Workspace};
+use crate::pose::Pose;
+use crate::refine::{RefineOptions, RefineStatus, Refiner};
+
+/// What the refinement of a step is measured against: the base state and the refinement
+/// frames' measured twists with per-component weights (see [`Refiner::refine`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Measurement<'a> {
+    pub base_pose: Pose,
+    pub base_twist: &'a [f64],
+    pub twist: &'a [f64],
+    pub mask: &'a [f64],
+}
+
+/// How a step ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepStatus {
+    /// The prediction went into the buffer as the network gave it (no refiner, or nothing
+    /// measured).
+    Predicted,
+    /// The refiner ran; its status says whether the first step changed.
+    Refined(RefineStatus),
+}
+
+/// Window and buffer of one stream, with the network (or predictions from outside, e.g. torch
+/// on a GPU) and the optional refiner.
+pub struct Stream {
+    network: Option<Network>,
+    workspace: Option<Workspace>,
+    refiner: Option<Refiner>,
+    window: usize,
+    imus: usize,
+    joints: usize,
+    horizon: usize,
+    acc: Vec<f64>,
+    ori: Vec<f64>,
+    s_buffer: Vec<f64>,
+    sdot_buffer: Vec<f64>,
+    imu_frames: usize,
+    s: Vec<f64>,
+    sdot: Vec<f64>,
+    has_prediction: bool,
+    first_s: Vec<f64>,
+    first_sdot: Vec<f64>,
+}
+
+fn expect_len(name: &'static str, got: usize, expected: usize, detail: &str) -> Result<()> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(KinError::Shape {
+            name,
+            expected,
+            got,
+            detail: detail.to_string(),
+        })
+    }
+}
+
+fn check_finite(name: &'static str, values: &[f64]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(KinError::NonFinite { name, state: 0 })
+    }
+}
+
+/// Drops the oldest `width` numbers of a window and appends `frame`.
+fn shift_in(window: &mut [f64], frame: &[f64]) {
+    let width = frame.len();
+    window.copy_within(width.., 0);
+    let end = window.len();
+    window[end - width..].copy_from_slice(frame);
+}
+
+impl Stream {
+    /// A stream for windows of `window` IMU frames of `imus` sensors and `window - 1` states of
+    /// `joints` joints, predicting `horizon` steps (the network's, when one is given).
+    pub fn new(
+        network: Option<Network>,
+        refiner: Option<Refiner>,
+        window: usize,
+        imus: usize,
+        joints: usize,
+        horizon: usize,
+    ) -> Result<Stream> {
+        if let Some(net) = &network {
+            net.validate()?;
+            let shape = (net.window, net.imus, net.joints, net.horizon);
+            if shape != (window, imus, joints, horizon) {
+                return Err(KinError::InvalidValue {
+                    name: "network",
+                    at: String::new(),
+                    reason: format!(
+                        "has (window, imus, joints, horizon) {shape:?}, the stream {:?}",
+                        (window, imus, joints, horizon)
+                    ),
+                });
+            }
+        }
+        if window < 2 || horizon == 0 || imus == 0 || joints == 0 {
+            return Err(KinError::InvalidValue {
+                name: "stream",
+                at: String::new(),
+                reason: "needs window >= 2 and horizon, imus, joints >= 1".into(),
+            });
+        }
+        Ok(Stream {
+            workspace: network.as_ref().map(Network::workspace),
+            network,
+            refiner,
+            window,
+            imus,
+            joints,
+            horizon,
+            acc: vec![0.0; window * imus * 3],
+            ori: vec![0.0; window * imus * 9],
+            s_buffer: vec![0.0; (window - 1) * joints],
+            sdot_buffer: vec![0.0; (window - 1) * joints],
+            imu_frames: 0,
+            s: vec![0.0; horizon * joints],
+            sdot: vec![0.0; horizon * joints],
+            has_prediction: false,
+            first_s: vec![0.0; joints],
+            first_sdot: vec![0.0; joints],
+        })
+    }
+
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    /// Empties the IMU window and fills the joint buffer with `s`, `sdot`: one state (n) for
+    /// every slot, or a whole history ((window - 1) x n, oldest first).
+    pub fn reset(&mut self, s: &[f64], sdot: &[f64]) -> Result<()> {
+        let n = self.joints;
+        let full = self.s_buffer.len();
+        for (name, v) in [("s", s), ("sdot", sdot)] {
+            if v.len() != n && v.len() != full {
+                return Err(KinError::Shape {
+                    name,
+                    expected: n,
+                    got: v.len(),
+                    detail: format!("one state (n) or a history ({} x n)", self.window - 1),
+                });
+            }
+            check_finite(name, v)?;
+        }
+        for (buffer, v) in [(&mut self.s_buffer, s), (&mut self.sdot_buffer, sdot)] {
+            for slot in buffer.chunks_exact_mut(n).enumerate() {
+                let (k, slot) = slot;
+                let from = if v.len() == n { 0 } else { k * n };
+                slot.copy_from_slice(&v[from..from + n]);
+            }
+        }
+        self.imu_frames = 0;
+        self.has_prediction = false;
+        Ok(())
+    }
+
+    /// Appends one IMU frame: `acc` imus x 3, `ori` imus x 9.
+    pub fn push_imu(&mut self, acc: &[f64], ori: &[f64]) -> Result<()> {
+        expect_len("acc", acc.len(), 3 * self.imus, "imus x 3")?;
+        expect_len("ori", ori.len(), 9 * self.imus, "imus x 9")?;
+        check_finite("acc", acc)?;
+        check_finite("ori", ori)?;
+        if self.imu_frames == 0 {
+            for (window, frame) in [(&mut self.acc, acc), (&mut self.ori, ori)] {
+                for slot in window.chunks_exact_mut(frame.len()) {
+                    slot.copy_from_slice(frame);
+                }
+            }
+        } else {
+            shift_in(&mut self.acc, acc);
+            shift_in(&mut self.ori, ori);
+        }
+        self.imu_frames += 1;
+        Ok(())
+    }
+
+    /// The network inputs: acc, ori, s and ṡ windows (oldest first).
+    pub fn window(&self) -> [&[f64]; 4] {
+        [&self.acc, &self.ori, &self.s_buffer, &self.sdot_buffer]
+    }
+
+    /// The last prediction, s and ṡ (horizon x n each; the first step as refined).
+    pub fn prediction(&self) -> (&[f64], &[f64]) {
+        (&self.s, &self.sdot)
+    }
+
+    /// One step on the current window: the network's prediction (or `prediction`, horizon x n
+    /// each, from outside), its first step refined against `measurement` when a refiner exists
+    /// and something was measured, and that first step pushed into the buffer.
+    pub fn advance(
+        &mut self,
+        model: &Model,
+        prediction: Option<(&[f64], &[f64])>,
+        measurement: Option<&Measurement<'_>>,
+    ) -> Result<StepStatus> {
+        if self.imu_frames == 0 {
+            return Err(KinError::InvalidValue {
+                name: "stream",
+                at: String::new(),
+                reason: "no IMU frame since the reset".into(),
+            });
+        }
+        let kn = self.horizon * self.joints;
+        match prediction {
+            Some((s, sdot)) => {
+                expect_len("prediction s", s.len(), kn, "horizon x n")?;
+                expect_len("prediction sdot", sdot.len(), kn, "horizon x n")?;
+                check_finite("prediction s", s)?;
+                check_finite("prediction sdot", sdot)?;
+                self.s.copy_from_slice(s);
+                self.sdot.copy_from_slice(sdot);
+            }
+            None => {
+                let (Some(net), Some(ws)) = (&self.network, &mut self.workspace) else {
+                    return Err(KinError::InvalidValue {
+                        name: "prediction",
+                        at: String::new(),
+                        reason: "the stream has no network, so a prediction must be given".into(),
+                    });
+                };
+                net.forward(
+                    ws,
+                    &self.acc,
+                    &self.ori,
+                    &self.s_buffer,
+                    &self.sdot_buffer,
+                    &mut self.s,
+                    &mut self.sdot,
+                );
+            }
+        }
+        let n = self.joints;
+        let mut status = StepStatus::Predicted;
+        if let (Some(refiner), Some(m)) = (&mut self.refiner, measurement) {
+            if m.mask.iter().any(|&w| w > 0.0) {
+                self.first_s.copy_from_slice(&self.s[..n]);
+                self.first_sdot.copy_from_slice(&self.sdot[..n]);
+                let outcome = refiner.refine(
+                    model,
+                    &m.base_pose,
+                    m.base_twist,
+                    &mut self.first_s,
+                    &mut self.first_sdot,
+                    m.twist,
+                    m.mask,
+                )?;
+                self.s[..n].copy_from_slice(&self.first_s);
+                self.sdot[..n].copy_from_slice(&self.first_sdot);
+                status = StepStatus::Refined(outcome);
+            }
+        }
+        shift_in(&mut self.s_buffer, &self.s[..n]);
+        shift_in(&mut self.sdot_buffer, &self.sdot[..n]);
+        self.has_prediction = true;
+        Ok(status)
+    }
+
+    /// Bridges `missing` frames without input: the buffer takes the last prediction's steps
+    /// 2..=missing+1 and the IMU window repeats its last frame. Needs a prediction and
+    /// `missing < horizon`.
+    pub fn bridge(&mut self, missing: usize) -> Result<()> {
+        if !self.has_prediction || missing >= self.horizon {
+            return Err(KinError::InvalidValue {
+                name: "t",
+                at: String::new(),
+                reason: format!(
+                    "a gap of {missing} frames cannot be bridged (needs a prediction and fewer \
+                     than {} frames); call reset()",
+                    self.horizon
+                ),
+            });
+        }
+        let n = self.joints;
+        let (acc_width, ori_width) = (3 * self.imus, 9 * self.imus);
+        for k in 1..=missing {
+            shift_in(&mut self.s_buffer, &self.s[k * n..(k + 1) * n]);
+            shift_in(&mut self.sdot_buffer, &self.sdot[k * n..(k + 1) * n]);
+            let last = self.acc[self.acc.len() - acc_width..].to_vec();
+            shift_in(&mut self.acc, &last);
+            let last = self.ori[self.ori.len() - ori_width..].to_vec();
+            shift_in(&mut self.ori, &last);
+        }
+        Ok(())
+    }
+}
+
+/// One recorded sequence for [`closed_loop`] (flat, row-major, T frames): IMU frames, the
+/// ground-truth states of its first `window - 1` frames (the starting buffer), and per frame
+/// the refinement's measurement (empty slices: no refinement).
+#[derive(Debug, Clone, Copy)]
+pub struct Sequence<'a> {
+    pub acc: &'a [f64],
+    pub ori: &'a [f64],
+    pub s_start: &'a [f64],
+    pub sdot_start: &'a [f64],
+    pub base_pose: &'a [f64],
+    pub base_twist: &'a [f64],
+    pub twist: &'a [f64],
+    pub mask: &'a [f64],
+}
+
+/// The kept predictions of one sequence's closed-loop run.
+#[derive(Debug, Clone)]
+pub struct ClosedLoopRun {
+    /// `(T - window + 1) x keep x n`, like `sdot`.
+    pub s: Vec<f64>,
+    pub sdot: Vec<f64>,
+    /// Steps whose refinement fell back to the prediction.
+    pub fallbacks: usize,
+}
+
+/// Runs each sequence through a fresh [`Stream`] from frame `window - 1` to its end, the
+/// buffer fed with the stream's own (refined) first steps, in parallel over sequences. Keeps
+/// the predictions at the 0-based horizon steps `keep`: per sequence `(T - window + 1) x
+/// keep x n` for s and ṡ, and the number of steps whose refinement fell back.
+pub fn closed_loop(
+    model: &Model,
+    network: &Network,
+    refine: Option<(&[usize], &RefineOptions)>,
+    sequences: &[Sequence<'_>],
+    keep: &[usize],
+) -> Result<Vec<ClosedLoopRun>> {
+    let (m, imus, n, k) = (
+        network.window,
+        network.imus,
+        network.joints,
+        network.horizon,
+    );
+    if let Some(&step) = keep.iter().find(|&&step| step >= k) {
+        return Err(KinError::InvalidValue {
+            name: "steps",
+            at: String::new(),
+            reason: format!("step {} is beyond the horizon {k}", step + 1),
+        });
+    }
+    if let Some((frames, options)) = refine {
+        Refiner::new(model, frames, options.clone())?; // option errors before the parallel part
+    }
+    let d = refine.map_or(0, |(frames, _)| frames.len());
+    (0..sequences.len())
+        .into_par_iter()
+        .map(|i| {
+            let refiner = refine
+                .map(|(frames, options)| Refiner::new(model, frames, options.clone()))
+                .transpose()?;
+            let seq = &sequences[i];
+            let frames = seq.acc.len() / (3 * imus);
+            expect_len("acc", seq.acc.len(), frames * 3 * imus, "T x imus x 3")?;
+            expect_len("ori", seq.ori.len(), frames * 9 * imus, "T x imus x 9")?;
+            if frames < m {
+                return Err(KinError::InvalidValue {
+                    name: "sequence",
+                    at: format!("sequence {i}"),
+                    reason: format!("has {frames} frames, fewer than the window {m}"),
+                });
+            }
+            if refiner.is_some() {
+                expect_len("base_pose", seq.base_pose.len(), frames * 16, "T x 4 x 4")?;
+                expect_len("base_twist", seq.base_twist.len(), frames * 6, "T x 6")?;
+                expect_len(
+                    "link_velocity",
+                    seq.twist.len(),
+                    frames * d * 6,
+                    "T x D x 6",
+                )?;
+                expect_len("mask", seq.mask.len(), frames * d * 6, "T x D x 6")?;
+            }
+            let mut stream = Stream::new(Some(network.clone()), refiner, m, imus, n, k)?;
+            stream.reset(seq.s_start, seq.sdot_start)?;
+            let steps = frames - m + 1;
+            let (mut s_out, mut sdot_out) = (
+                Vec::with_capacity(steps * keep.len() * n),
+                Vec::with_capacity(steps * keep.len() * n),
+            );
+            let mut fallbacks = 0;
+            for t in 0..frames {
+                stream.push_imu(
+                    &seq.acc[t * 3 * imus..(t + 1) * 3 * imus],
+                    &seq.ori[t * 9 * imus..(t + 1) * 9 * imus],
+                )?;
+                if t + 1 < m {
+                    continue;
+                }
+                let measurement = stream.refiner.as_ref().map(|_| Measurement {
+                    base_pose: Pose::from_homogeneous(&seq.base_pose[16 * t..16 * (t + 1)]),
+                    base_twist: &seq.base_twist[6 * t..6 * (t + 1)],
+                    twist: &seq.twist[6 * d * t..6 * d * (t + 1)],
+                    mask: &seq.mask[6 * d * t..6 * d * (t + 1)],
+                });
+                let status = stream.advance(model, None, measurement.as_ref())?;
+                if matches!(status, StepStatus::Refined(RefineStatus::Fallback(_))) {
+                    fallbacks += 1;
+                }
+                let (s, sdot) = stream.prediction();
+                for &step in keep {
+                    s_out.extend_from_slice(&s[step * n..(step + 1) * n]);
+                    sdot_out.extend_from_slice(&sdot[step * n..(step + 1) * n]);
+                }
+            }
+            Ok(ClosedLoopRun {
+                s: s_out,
+                sdot: sdot_out,
+                fallbacks,
+            })
+        })
+        .collect()
+}

@@ -1,0 +1,40 @@
+"""The trained network packed for the run-time loop: :func:`pack` hands a
+:class:`pinkp.nets.PINKP`'s weights and statistics to the Rust evaluator
+(``pinkp_kin::network``), which evaluates one window at a time without torch's per-module
+dispatch and gives the torch forward pass's outputs up to float32 summation order."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pinkp import _pinkp_kin
+from pinkp.nets import INPUT_CLIP, PINKP
+
+
+def _f32(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np.float32)
+
+
+def _layer(block: torch.nn.Module) -> tuple[np.ndarray, np.ndarray]:
+    """(weight, bias) of a ``Linear`` or of a ``Linear + ELU`` block."""
+    linear = block[0] if isinstance(block, torch.nn.Sequential) else block
+    return _f32(linear.weight), _f32(linear.bias)
+
+
+def pack(net: PINKP) -> _pinkp_kin.Network:
+    """The Rust copy of ``net`` (weights and normalisation, float32)."""
+    inputs = [net.acc_in, net.ori_in] + ([net.s_in, net.sdot_in] if net.use_buffer else [])
+    standardize = [
+        (_f32(getattr(net, f"{k}_mean").flatten()), _f32(getattr(net, f"{k}_std").flatten()))
+        for k in ("acc", "ori", "s", "sdot")
+    ]
+    parts = [
+        (_layer(net.upper), _layer(net.upper_head), net.upper_index.tolist()),
+        (_layer(net.lower), _layer(net.lower_head), net.lower_index.tolist()),
+    ]
+    return _pinkp_kin.Network(
+        net.window, net.acc_mean.shape[0], len(net.joints), net.horizon, net.use_buffer,
+        INPUT_CLIP, standardize, [_layer(b) for b in inputs], [_layer(b) for b in net.trunk],
+        parts,
+    )  # fmt: skip
