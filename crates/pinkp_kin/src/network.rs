@@ -13,7 +13,8 @@
 //! with the buffer, s and ṡ; time flattened) clipped to `±clip`, one dense + ELU block each,
 //! concatenated, the two-layer trunk, the upper- and lower-body blocks with their linear heads,
 //! scattered into `(K, 2, n)`; `s = origin + out_s · s_std` (origin the last buffered state,
-//! or the training mean without the buffer) and `ṡ = ṡ_mean + out_ṡ · ṡ_std`.
+//! or the training mean without the buffer) and `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it
+//! counts the standard scores beyond `ood_k` (`PINKP.ood_score`).
 
 use crate::error::{KinError, Result};
 
@@ -161,6 +162,8 @@ pub struct Network {
     pub horizon: usize,
     pub use_buffer: bool,
     pub clip: f32,
+    /// A standard score beyond this is out of distribution (counted by [`Network::forward`]).
+    pub ood_k: f32,
     /// acc, ori, s, ṡ.
     pub standardize: [Standardize; 4],
     /// acc, ori and, with the buffer, s and ṡ.
@@ -296,7 +299,7 @@ impl Network {
         window: [&[f64]; 4],
         s: &mut [f64],
         sdot: &mut [f64],
-    ) -> Result<()> {
+    ) -> Result<f32> {
         let (m, i, n) = (self.window, self.imus, self.joints);
         let names = ["acc", "ori", "s_buffer", "sdot_buffer"];
         let sizes = [m * i * 3, m * i * 9, (m - 1) * n, (m - 1) * n];
@@ -324,12 +327,12 @@ impl Network {
             }
         }
         let [acc, ori, s_buffer, sdot_buffer] = window;
-        self.forward(ws, acc, ori, s_buffer, sdot_buffer, s, sdot);
-        Ok(())
+        Ok(self.forward(ws, acc, ori, s_buffer, sdot_buffer, s, sdot))
     }
 
     /// The K-step prediction of one window: `acc` M x I x 3, `ori` M x I x 9, `s_buffer` and
     /// `sdot_buffer` (M-1) x n (float64, as the stream stores them); `s`, `sdot` K x n.
+    /// Returns the fraction of the inputs' standard scores beyond `ood_k`.
     #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
@@ -340,17 +343,20 @@ impl Network {
         sdot_buffer: &[f64],
         s: &mut [f64],
         sdot: &mut [f64],
-    ) {
+    ) -> f32 {
         let inputs: [&[f64]; 4] = [acc, ori, s_buffer, sdot_buffer];
-        let mut offset = 0;
+        let (mut offset, mut beyond, mut features) = (0, 0usize, 0usize);
         for (k, layer) in self.inputs.iter().enumerate() {
             let stats = &self.standardize[k];
             let width = stats.mean.len();
             let x = &mut ws.scores[..layer.inputs];
             for (t, (z, &v)) in x.iter_mut().zip(inputs[k]).enumerate() {
                 let f = t % width;
-                *z = ((v as f32 - stats.mean[f]) / stats.std[f]).clamp(-self.clip, self.clip);
+                let score = (v as f32 - stats.mean[f]) / stats.std[f];
+                beyond += usize::from(score.abs() > self.ood_k);
+                *z = score.clamp(-self.clip, self.clip);
             }
+            features += layer.inputs;
             layer.apply(x, &mut ws.features[offset..offset + layer.outputs]);
             offset += layer.outputs;
         }
@@ -385,5 +391,6 @@ impl Network {
                 }
             }
         }
+        beyond as f32 / features as f32
     }
 }

@@ -19,7 +19,8 @@ type Array32<'py> = PyReadonlyArrayDyn<'py, f32>;
 /// A dense layer as torch stores it: `(weight (outputs x inputs), bias (outputs))`.
 type Layer<'py> = (Array32<'py>, Array32<'py>);
 type Vector<'py> = Bound<'py, PyArray1<f64>>;
-type Pair<'py> = (Vector<'py>, Vector<'py>);
+/// `(s, sdot, status, ood)`.
+type Step<'py> = PyResult<(Vector<'py>, Vector<'py>, String, f32)>;
 /// `(s, sdot, status)`.
 type Refined<'py> = PyResult<(Vector<'py>, Vector<'py>, String)>;
 
@@ -210,7 +211,7 @@ struct PyNetwork {
 impl PyNetwork {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, standardize, inputs, trunk, parts))]
+    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts))]
     fn new(
         window: usize,
         imus: usize,
@@ -218,6 +219,7 @@ impl PyNetwork {
         horizon: usize,
         use_buffer: bool,
         clip: f32,
+        ood_k: f32,
         standardize: Vec<Layer<'_>>,
         inputs: Vec<Layer<'_>>,
         trunk: Vec<Layer<'_>>,
@@ -270,6 +272,7 @@ impl PyNetwork {
             horizon,
             use_buffer,
             clip,
+            ood_k,
             standardize: stats,
             inputs,
             trunk,
@@ -279,7 +282,7 @@ impl PyNetwork {
         Ok(PyNetwork { inner })
     }
 
-    /// `(s, sdot)`, each horizon x n flat, of one window (flat float64 arrays).
+    /// `(s, sdot, ood)`, s and ṡ horizon x n flat, of one window (flat float64 arrays).
     fn forward<'py>(
         &self,
         py: Python<'py>,
@@ -287,7 +290,7 @@ impl PyNetwork {
         ori: Array<'py>,
         s_buffer: Array<'py>,
         sdot_buffer: Array<'py>,
-    ) -> PyResult<Pair<'py>> {
+    ) -> PyResult<(Vector<'py>, Vector<'py>, f32)> {
         let net = &self.inner;
         let window = [
             slice("acc", &acc)?,
@@ -297,9 +300,10 @@ impl PyNetwork {
         ];
         let mut s = vec![0.0; net.horizon * net.joints];
         let mut sdot = s.clone();
-        py.detach(|| net.predict(&mut net.workspace(), window, &mut s, &mut sdot))
+        let ood = py
+            .detach(|| net.predict(&mut net.workspace(), window, &mut s, &mut sdot))
             .py_err()?;
-        Ok((out(py, s), out(py, sdot)))
+        Ok((out(py, s), out(py, sdot), ood))
     }
 }
 
@@ -371,8 +375,9 @@ impl PyStream {
             .collect()
     }
 
-    /// One step: `(s, sdot, status)`, horizon x n flat, status "predicted", "solved" or
-    /// "fallback: <Clarabel status>". The measurement (all four arrays) is optional.
+    /// One step: `(s, sdot, status, ood)`, horizon x n flat, status "predicted", "solved" or
+    /// "fallback: <Clarabel status>", ood as `Stream::ood`. The measurement (all four arrays)
+    /// is optional; `imu` (acc, ori) is pushed first when given.
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (prediction=None, base_pose=None, base_twist=None, link_velocity=None, mask=None, imu=None))]
     fn advance<'py>(
@@ -384,7 +389,7 @@ impl PyStream {
         link_velocity: Option<Array<'py>>,
         mask: Option<Array<'py>>,
         imu: Option<(Array<'py>, Array<'py>)>,
-    ) -> Refined<'py> {
+    ) -> Step<'py> {
         let prediction = match &prediction {
             Some((s, sdot)) => Some((slice("prediction s", s)?, slice("prediction sdot", sdot)?)),
             None => None,
@@ -417,11 +422,8 @@ impl PyStream {
             })
             .py_err()?;
         let (s, sdot) = self.inner.prediction();
-        Ok((
-            out(py, s.to_vec()),
-            out(py, sdot.to_vec()),
-            status_text(status),
-        ))
+        let (s, sdot) = (out(py, s.to_vec()), out(py, sdot.to_vec()));
+        Ok((s, sdot, status_text(status), self.inner.ood()))
     }
 
     fn bridge(&mut self, missing: usize) -> PyResult<()> {

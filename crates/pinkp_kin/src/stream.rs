@@ -56,6 +56,7 @@ pub struct Stream {
     s: Vec<f64>,
     sdot: Vec<f64>,
     has_prediction: bool,
+    ood: f32,
     first_s: Vec<f64>,
     first_sdot: Vec<f64>,
 }
@@ -137,6 +138,7 @@ impl Stream {
             s: vec![0.0; horizon * joints],
             sdot: vec![0.0; horizon * joints],
             has_prediction: false,
+            ood: 0.0,
             first_s: vec![0.0; joints],
             first_sdot: vec![0.0; joints],
         })
@@ -199,6 +201,12 @@ impl Stream {
         [&self.acc, &self.ori, &self.s_buffer, &self.sdot_buffer]
     }
 
+    /// The fraction of the last window's network inputs beyond the network's `ood_k` (0 when
+    /// the prediction came from outside).
+    pub fn ood(&self) -> f32 {
+        self.ood
+    }
+
     /// The last prediction, s and ṡ (horizon x n each; the first step as refined).
     pub fn prediction(&self) -> (&[f64], &[f64]) {
         (&self.s, &self.sdot)
@@ -227,6 +235,7 @@ impl Stream {
                 expect_len("prediction sdot", sdot.len(), kn, "horizon x n")?;
                 check_finite("prediction s", s)?;
                 check_finite("prediction sdot", sdot)?;
+                self.ood = 0.0;
                 self.s.copy_from_slice(s);
                 self.sdot.copy_from_slice(sdot);
             }
@@ -238,7 +247,7 @@ impl Stream {
                         reason: "the stream has no network, so a prediction must be given".into(),
                     });
                 };
-                net.forward(
+                self.ood = net.forward(
                     ws,
                     &self.acc,
                     &self.ori,

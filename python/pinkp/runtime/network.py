@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from pinkp import _pinkp_kin
-from pinkp.nets import INPUT_CLIP, PINKP
+from pinkp.nets import INPUT_CLIP, OOD_K, PINKP
 
 
 def _f32(t: torch.Tensor) -> np.ndarray:
@@ -35,6 +35,6 @@ def pack(net: PINKP) -> _pinkp_kin.Network:
     ]
     return _pinkp_kin.Network(
         net.window, net.acc_mean.shape[0], len(net.joints), net.horizon, net.use_buffer,
-        INPUT_CLIP, standardize, [_layer(b) for b in inputs], [_layer(b) for b in net.trunk],
+        INPUT_CLIP, OOD_K, standardize, [_layer(b) for b in inputs], [_layer(b) for b in net.trunk],
         parts,
     )  # fmt: skip

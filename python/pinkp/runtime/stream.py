@@ -1,0 +1,339 @@
+"""``pinkp.runtime.Stream``: the online predict -> refine -> buffer loop (DESIGN §5, "Inference").
+
+Each :meth:`Stream.step` takes one frame of the 5 IMUs, predicts the next ``K`` joint states
+from the IMU window and the joint-state buffer, refines the first predicted step against the
+measured link velocities (a cone program solved by Clarabel, :mod:`pinkp_kin::refine`) and
+pushes it into the buffer that feeds the next step. Window, buffer, network (packed weights,
+:mod:`pinkp.runtime.network`) and refinement live in Rust (``pinkp._pinkp_kin.StreamCore``) and
+run with the GIL released; with ``backend="torch"`` (e.g. ``device="cuda"``) the network runs in
+torch and the rest stays the same.
+
+Inputs are checked before anything changes: a bad frame raises :class:`pinkp.errors.InputError`
+naming the argument and leaves the stream as it was. Rotations must be orthonormal to
+:data:`ROTATION_TOLERANCE` (max. entry of ``RᵀR - I``) with determinant +1. Timestamps ``t``
+must increase; a gap of more than one frame period is bridged with the stream's own
+predictions (it has ``K`` steps ahead; ``pred.status`` says so) for up to ``K - 1`` missing
+frames, and beyond that the stream asks for a :meth:`Stream.reset`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pinkp import _pinkp_kin
+from pinkp.data import schema
+from pinkp.data.synth import FPS
+from pinkp.data.windows import LOSS_LINKS
+from pinkp.errors import InputError
+from pinkp.kinematics import KinematicModel
+from pinkp.nets import OOD_K, OOD_WINDOW, PINKP
+from pinkp.runtime.measure import Measurer
+from pinkp.runtime.network import pack
+
+#: Largest entry of ``RᵀR - I`` accepted for an orientation (float32 sensors reach 1e-6).
+ROTATION_TOLERANCE = 1e-3
+#: Default ``ε`` of every refinement link: squared norm of the twist residual allowed,
+#: (rad/s)² — 0.1 rad/s, a few times the gyro noise and orientation error of an Xsens-class IMU
+#: (pinkp.data.imu.ImuNoise) at walking angular rates.
+DEFAULT_EPSILON = 0.01
+REFINERS = ("clarabel", None)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One step's result: the ``K``-step prediction (first step refined), ``(K, n)`` each."""
+
+    s: np.ndarray
+    sdot: np.ndarray
+    #: Whether the refinement changed the first step.
+    refined: bool
+    #: ``"solved"``, ``"skipped: <why>"`` or ``"fallback: <solver status>"``, then notes
+    #: (``"; bridged N frames"``, ``"; out of distribution (x % of inputs)"``).
+    status: str
+    #: Fraction of this window's network inputs beyond ``pinkp.nets.OOD_K`` training std.
+    ood: float
+    #: Wall time of the step, seconds.
+    latency_s: float
+
+
+def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a float array of shape {shape}") from None
+    if a.shape != shape:
+        raise InputError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise InputError(f"{name} contains a non-finite value (NaN or infinity)")
+    return a
+
+
+def _check_rotations(name: str, r: np.ndarray) -> None:
+    error = np.abs(np.swapaxes(r, -1, -2) @ r - np.eye(3)).max(axis=(-2, -1))
+    bad = np.flatnonzero((error > ROTATION_TOLERANCE) | (np.linalg.det(r) <= 0))
+    if len(bad):
+        raise InputError(
+            f"{name}[{bad[0]}] is not a rotation matrix (orthonormal to {ROTATION_TOLERANCE:g} "
+            "with determinant +1)"
+        )
+
+
+class Stream:
+    """The run-time loop for one person; see the module documentation.
+
+    Example::
+
+        stream = Stream.from_checkpoint("runs/quick/best.pt")
+        stream.reset()
+        pred = stream.step(acc, ori, gyro, t=0.0)   # acc (5, 3), ori (5, 3, 3), gyro (5, 3)
+        pred.s, pred.sdot                           # (K, n)
+    """
+
+    def __init__(
+        self,
+        net: PINKP,
+        imu_links: Sequence[str],
+        model: KinematicModel,
+        refine: str | None = "clarabel",
+        refine_links: Sequence[str] = LOSS_LINKS,
+        epsilon: float | Sequence[float] = DEFAULT_EPSILON,
+        relinearizations: int = 0,
+        backend: str = "rust",
+        device: str | torch.device = "cpu",
+        fps: float = FPS,
+    ):
+        if refine not in REFINERS:
+            raise InputError(f"refine must be one of {REFINERS}, got {refine!r}")
+        if backend not in ("rust", "torch"):
+            raise InputError(f"backend must be 'rust' or 'torch', got {backend!r}")
+        self.joint_names: tuple[str, ...] = tuple(net.joints)
+        if tuple(model.joint_names) != self.joint_names:
+            raise InputError(
+                "the model's joints must be the network's, in order (build it with "
+                "KinematicModel.from_urdf(path, joints=stream.joint_names))"
+            )
+        self.imu_links: tuple[str, ...] = tuple(imu_links)
+        self.horizon, self.window, self.fps = net.horizon, net.window, float(fps)
+        self.model, self.refine, self.backend = model, refine, backend
+        self.refine_links = tuple(refine_links) if refine else ()
+        self._measure = Measurer(model, self.imu_links, self.refine_links)
+        self._net = net.to(device).eval()
+        self._device = torch.device(device)
+        n, d = len(self.joint_names), len(self.refine_links)
+        eps = np.broadcast_to(np.asarray(epsilon, dtype=np.float64), (d,)).tolist()
+        self._core = _pinkp_kin.StreamCore(
+            model._rust, pack(net) if backend == "rust" else None,
+            self.window, len(self.imu_links), n, self.horizon,
+            frames=list(self.refine_links) if refine else None,
+            epsilon=eps if refine else None, relinearizations=relinearizations,
+        )  # fmt: skip
+        self._rest = (np.zeros(n), np.zeros(n))
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        path: str | Path,
+        urdf: str | Path | None = None,
+        refine: str | None = "clarabel",
+        device: str = "cpu",
+        **options,
+    ) -> Stream:
+        """The stream of a checkpoint written by ``python -m pinkp.train``; ``urdf`` is the
+        person's model (default: the project's ``urdf/human_66dof.urdf``; ``python -m
+        pinkp.humanmodel`` makes one for a height and mass). ``options`` go to the
+        constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``)."""
+        from pinkp.demo import DEFAULT_URDF
+        from pinkp.evaluate import load_checkpoint
+
+        net, state = load_checkpoint(path, device)
+        model = KinematicModel.from_urdf(urdf or DEFAULT_URDF, joints=state["joints"])
+        return cls(net, state["imu_links"], model, refine=refine, device=device, **options)
+
+    # -- state -----------------------------------------------------------------------------
+
+    def reset(
+        self,
+        s: np.ndarray | None = None,
+        sdot: np.ndarray | None = None,
+        acc: np.ndarray | None = None,
+        ori: np.ndarray | None = None,
+    ) -> None:
+        """Empties the IMU window and fills the joint buffer with ``s``, ``sdot``: one state
+        ``(n,)`` (default: the rest state, zeros) for every slot, or a history ``(M-1, n)``,
+        oldest first. ``acc (M-1, I, 3)`` and ``ori (M-1, I, 3, 3)`` optionally give the IMU
+        frames of that history (else the first step's frame stands for it)."""
+        n, m, i = len(self.joint_names), self.window, len(self.imu_links)
+        arrays = []
+        for name, value, rest in (("s", s, self._rest[0]), ("sdot", sdot, self._rest[1])):
+            value = rest if value is None else np.asarray(value, dtype=np.float64)
+            shape = (n,) if value.ndim == 1 else (m - 1, n)
+            arrays.append(_array(name, value, shape))
+        history = None
+        if (acc is None) != (ori is None):
+            raise InputError("acc and ori of the history go together")
+        if acc is not None:
+            history = (_array("acc", acc, (m - 1, i, 3)), _array("ori", ori, (m - 1, i, 3, 3)))
+            _check_rotations("ori", history[1].reshape(-1, 3, 3))
+        self._core.reset(arrays[0].ravel(), arrays[1].ravel())
+        if history is not None:
+            for a, r in zip(*history, strict=True):
+                self._core.push_imu(a.ravel(), r.ravel())
+        self._t: float | None = None
+        self._steps = 0
+
+    # -- one step --------------------------------------------------------------------------
+
+    def step(
+        self,
+        acc,
+        ori,
+        gyro=None,
+        base_pose=None,
+        base_twist=None,
+        link_velocity=None,
+        t: float | None = None,
+    ) -> Prediction:
+        """One frame: ``acc (I, 3)`` world free acceleration, ``ori (I, 3, 3)``, ``gyro (I, 3)``
+        body-frame angular velocity, ``base_pose (4, 4)``, ``base_twist (6,)`` MIXED,
+        ``link_velocity (D, 6)`` MIXED twists of :attr:`refine_links` (needs the base state),
+        ``t`` seconds. Without ``gyro`` and ``link_velocity`` nothing is measured and the
+        refinement is skipped."""
+        start = time.perf_counter()
+        i, d = len(self.imu_links), len(self.refine_links)
+        acc = _array("acc", acc, (i, 3))
+        ori = _array("ori", ori, (i, 3, 3))
+        _check_rotations("ori", ori)
+        gyro = None if gyro is None else _array("gyro", gyro, (i, 3))
+        if base_pose is not None:
+            base_pose = _array("base_pose", base_pose, (4, 4))
+            _check_rotations("base_pose", base_pose[None, :3, :3])
+            if np.abs(base_pose[3] - (0, 0, 0, 1)).max() > ROTATION_TOLERANCE:
+                raise InputError("base_pose is not rigid: its last row must be (0, 0, 0, 1)")
+        if base_twist is not None:
+            base_twist = _array("base_twist", base_twist, (6,))
+        if link_velocity is not None:
+            if base_pose is None or base_twist is None:
+                raise InputError("link_velocity needs base_pose and base_twist")
+            link_velocity = _array("link_velocity", link_velocity, (d, 6))
+        missing = self._missing_frames(t)
+        notes = []
+        if missing:
+            self._core.bridge(missing)
+            notes.append(f"bridged {missing} missing frame{'s' if missing > 1 else ''}")
+        measured = self.refine and (gyro is not None or link_velocity is not None)
+        kwargs = {}
+        if measured:
+            if gyro is None:
+                gyro = np.zeros((i, 3))  # unused: link_velocity gives every component
+            m = self._measure(ori, gyro, base_pose, base_twist, link_velocity)
+            kwargs = dict(
+                base_pose=m.base_pose.ravel(), base_twist=m.base_twist,
+                link_velocity=m.link_velocity.ravel(), mask=m.mask.ravel(),
+            )  # fmt: skip
+        imu = (acc.ravel(), ori.ravel())
+        if self.backend == "torch":
+            self._core.push_imu(*imu)
+            kwargs["prediction"], ood = self._torch_prediction()
+        else:
+            kwargs["imu"] = imu
+        s, sdot, status, rust_ood = self._core.advance(**kwargs)
+        ood = rust_ood if self.backend == "rust" else ood
+        if t is not None:
+            self._t = float(t)
+        self._steps += 1
+        if not self.refine:
+            status = "skipped: refine=None"
+        elif not measured:
+            status = "skipped: nothing measured (no gyro or link_velocity)"
+        if ood > OOD_WINDOW:
+            notes.append(f"out of distribution ({ood:.0%} of inputs beyond {OOD_K:g} std)")
+        k, n = self.horizon, len(self.joint_names)
+        return Prediction(
+            s=s.reshape(k, n), sdot=sdot.reshape(k, n), refined=status == "solved",
+            status="; ".join([status, *notes]), ood=float(ood),
+            latency_s=time.perf_counter() - start,
+        )  # fmt: skip
+
+    def _missing_frames(self, t: float | None) -> int:
+        """Frames missing between the last step and ``t`` (0 without timestamps); raises on a
+        timestamp that does not advance or a gap too long to bridge. Changes nothing."""
+        if t is None or self._t is None:
+            if t is not None and not math.isfinite(t):
+                raise InputError(f"t must be finite, got {t}")
+            return 0
+        if not math.isfinite(t) or t <= self._t:
+            raise InputError(f"t must increase: got {t} after {self._t} (out of order or repeated)")
+        frames = round((t - self._t) * self.fps)
+        if frames < 1:
+            raise InputError(
+                f"t = {t} is less than half a frame period after {self._t} (repeated frame?)"
+            )
+        missing = frames - 1
+        if missing >= self.horizon:
+            raise InputError(
+                f"{missing} frames are missing before t = {t}: more than the stream can bridge "
+                f"({self.horizon - 1}); call reset()"
+            )
+        return missing
+
+    @torch.no_grad()
+    def _torch_prediction(self) -> tuple[tuple[np.ndarray, np.ndarray], float]:
+        m, i, n = self.window, len(self.imu_links), len(self.joint_names)
+        acc, ori, s_buffer, sdot_buffer = self._core.window()
+        shapes = ((m, i, 3), (m, i, 9), (m - 1, n), (m - 1, n))
+        inputs = [
+            torch.as_tensor(a.reshape(shape), dtype=torch.float32, device=self._device)[None]
+            for a, shape in zip((acc, ori, s_buffer, sdot_buffer), shapes, strict=True)
+        ]
+        s, sdot = self._net(*inputs)
+        ood = float(self._net.ood_score(*inputs)[0])
+        as_flat = [x[0].double().cpu().numpy().ravel() for x in (s, sdot)]
+        return (as_flat[0], as_flat[1]), ood
+
+    # -- recordings ------------------------------------------------------------------------
+
+    def replay(self, parquet_path: str | Path) -> Iterator[Prediction]:
+        """Predictions over a recorded sequence (DESIGN §4 parquet), as the loop would make
+        them live: the buffer starts from the recording's first ``M-1`` states (and their IMU
+        frames), then every later frame is one :meth:`step` on its IMUs (acc, ori, gyro) and
+        timestamp; the recording's joint states are never read again."""
+        frames = read_replay(Path(parquet_path), self.imu_links, self.joint_names)
+        m = self.window
+        self.reset(
+            frames["s"][: m - 1], frames["sdot"][: m - 1], frames["acc"][: m - 1],
+            frames["ori"][: m - 1],
+        )  # fmt: skip
+        for k in range(m - 1, len(frames["t"])):
+            yield self.step(
+                frames["acc"][k], frames["ori"][k], frames["gyro"][k], t=float(frames["t"][k])
+            )
+
+
+def read_replay(
+    path: Path, imu_links: Sequence[str], joints: Sequence[str]
+) -> dict[str, np.ndarray]:
+    """The columns a replay reads: ``t (T,)``, ``acc (T, I, 3)``, ``ori (T, I, 3, 3)``, ``gyro
+    (T, I, 3)``, ``s`` and ``sdot (T, n)``."""
+    columns = {k: [] for k in ("acc", "R", "gyro")}
+    for link in imu_links:
+        for k in columns:
+            columns[k] += schema.imu_columns(link)[k]
+    s_cols, sdot_cols = schema.joint_columns(joints, "s"), schema.joint_columns(joints, "sdot")
+    frame = schema.read_sequence(path, ["t", *sum(columns.values(), []), *s_cols, *sdot_cols])
+    i = len(imu_links)
+    return {
+        "t": frame["t"].to_numpy(),
+        "acc": schema.read_block(frame, columns["acc"], (i, 3)),
+        "ori": schema.read_block(frame, columns["R"], (i, 3, 3)),
+        "gyro": schema.read_block(frame, columns["gyro"], (i, 3)),
+        "s": schema.read_block(frame, s_cols),
+        "sdot": schema.read_block(frame, sdot_cols),
+    }
