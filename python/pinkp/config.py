@@ -1,5 +1,6 @@
-"""Run configuration: TOML files in ``configs/`` (``quick.toml`` is the default), one table per
-section. Unknown keys are errors, so a typo never silently trains with a default."""
+"""Run configuration: TOML files, one table per section; ``configs/`` (shipped with the package,
+:mod:`pinkp.resources`) holds the named ones, ``quick.toml`` the default. Unknown keys are
+errors, so a typo never silently trains with a default."""
 
 from __future__ import annotations
 
@@ -8,8 +9,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from pinkp.errors import InputError
-
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+from pinkp.resources import resource
 
 
 @dataclass
@@ -92,16 +92,16 @@ class Config:
 
     @staticmethod
     def load(path: str | Path | None) -> Config:
-        """A TOML file, a name in ``configs/`` (``"paper"``), or None for ``configs/quick.toml``
-        (whose values are also the defaults of these dataclasses, for installs without the
-        repository's ``configs/``)."""
-        if path is None and not (CONFIGS / "quick.toml").is_file():
-            return Config()
-        path = Path(path) if path else CONFIGS / "quick.toml"
-        if not path.exists() and (CONFIGS / f"{path}.toml").exists():
-            path = CONFIGS / f"{path}.toml"
+        """A TOML file, the name of a shipped configuration (``"paper"`` for
+        ``configs/paper.toml``), or None for ``configs/quick.toml`` (whose values are also the
+        defaults of these dataclasses)."""
+        configs = resource("configs")
+        path = Path(path) if path else configs / "quick.toml"
+        if not path.exists() and (configs / f"{path}.toml").is_file():
+            path = configs / f"{path}.toml"
         if not path.is_file():
-            raise InputError(f"no config file {path}")
+            names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
+            raise InputError(f"no config file {path} (shipped configurations: {names})")
         try:
             return Config.from_dict(tomllib.loads(path.read_text()))
         except tomllib.TOMLDecodeError as e:

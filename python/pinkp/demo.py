@@ -1,6 +1,6 @@
 """Kinematics demo: ``python -m pinkp.demo [--urdf PATH] [--states N]``.
 
-Loads a human URDF (default: the project's ``urdf/human_66dof.urdf``) with the paper's 31-joint
+Loads a human URDF (default: the shipped ``urdf/human_66dof.urdf``) with the paper's 31-joint
 selection, prints the world poses of the five IMU
 links at a random state, and times the batched algorithms.
 """
@@ -15,9 +15,8 @@ import numpy as np
 
 from pinkp.body import IMU_LINKS, PAPER_JOINTS
 from pinkp.kinematics import KinematicModel
+from pinkp.resources import default_urdf
 from pinkp.rotations import exp_so3
-
-DEFAULT_URDF = Path(__file__).resolve().parents[2] / "urdf" / "human_66dof.urdf"
 
 
 def _random_states(rng: np.random.Generator, count: int, dofs: int):
@@ -46,11 +45,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawTextHelpFormatter
     )
-    parser.add_argument("--urdf", type=Path, default=DEFAULT_URDF)
+    parser.add_argument("--urdf", type=Path, default=None, help="default: urdf/human_66dof.urdf")
     parser.add_argument("--states", type=int, default=4096)
     args = parser.parse_args(argv)
 
-    model = KinematicModel.from_urdf(args.urdf, PAPER_JOINTS)
+    model = KinematicModel.from_urdf(args.urdf or default_urdf(), PAPER_JOINTS)
     print(model)
     rng = np.random.default_rng(0)
     H, s, vb, sdot = _random_states(rng, args.states, model.dofs)

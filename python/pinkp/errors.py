@@ -52,6 +52,11 @@ class OutputFolderError(PinkpError, FileExistsError):
     written or deleted there."""
 
 
+class ResourceNotFoundError(PinkpError, FileNotFoundError):
+    """A file that ships with pinkp (a default URDF, a configuration, the sample recording) is
+    missing: a broken install, or a checkout whose symlinks were not checked out."""
+
+
 class RecordingError(PinkpError, ValueError):
     """A motion recording (BVH, MVNX) is malformed or cannot be used; the message names the
     file and, where it can, the line or element."""
@@ -64,6 +69,7 @@ __all__ = [
     "OutputFolderError",
     "PinkpError",
     "RecordingError",
+    "ResourceNotFoundError",
     "UnknownNameError",
     "UrdfError",
     "UrdfFileNotFoundError",
