@@ -25,7 +25,6 @@ from typing import Any
 import pytest
 from conftest import ROOT
 
-import pinkp.runtime
 from pinkp.config import Config
 from pinkp.data.synth import FPS
 
@@ -135,9 +134,6 @@ def test_installed_package_ships_the_urdfs_configs_and_sample(installed):
     assert windows["windows"] > 0 and len(windows["tasks"]) == 2
 
 
-@pytest.mark.skipif(
-    not hasattr(pinkp.runtime, "Stream"), reason="pinkp.runtime.Stream is not written yet"
-)
 def test_installed_stream_replays_the_sample(installed):
     """A checkpoint trained in the installed package replays a recording of the shipped
     sample. The sample has no validation split to train on, so the checkpoint comes from a

@@ -35,6 +35,7 @@ from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
 from pinkp.nets import OOD_K, OOD_WINDOW, PINKP
 from pinkp.runtime.measure import Measurer
+from pinkp.resources import default_urdf
 from pinkp.runtime.network import pack
 
 #: Largest entry of ``RᵀR - I`` accepted for an orientation (float32 sensors reach 1e-6).
@@ -150,11 +151,10 @@ class Stream:
         person's model (default: the project's ``urdf/human_66dof.urdf``; ``python -m
         pinkp.humanmodel`` makes one for a height and mass). ``options`` go to the
         constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``)."""
-        from pinkp.demo import DEFAULT_URDF
         from pinkp.evaluate import load_checkpoint
 
         net, state = load_checkpoint(path, device)
-        model = KinematicModel.from_urdf(urdf or DEFAULT_URDF, joints=state["joints"])
+        model = KinematicModel.from_urdf(urdf or default_urdf(), joints=state["joints"])
         return cls(net, state["imu_links"], model, refine=refine, device=device, **options)
 
     # -- state -----------------------------------------------------------------------------
