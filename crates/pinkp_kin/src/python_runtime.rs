@@ -12,7 +12,9 @@ use crate::model::Model;
 use crate::network::{Dense, Network, Part, Standardize};
 use crate::pose::{check_homogeneous, Pose};
 use crate::python::{out, slice, Array, IntoPy, PyModel};
-use crate::refine::{refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner};
+use crate::refine::{
+    refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner, DEFAULT_TOLERANCE,
+};
 use crate::stream::{closed_loop, Measurement, Sequence, StepStatus, Stream};
 
 type Array32<'py> = PyReadonlyArrayDyn<'py, f32>;
@@ -45,6 +47,7 @@ fn refine_setup(
     position_weight: Option<Vec<f64>>,
     velocity_weight: Option<Vec<f64>>,
     relinearizations: usize,
+    tolerance: f64,
 ) -> PyResult<(Vec<usize>, RefineOptions)> {
     let indices = model.frame_indices(frames).py_err()?;
     let n = model.dofs();
@@ -53,6 +56,7 @@ fn refine_setup(
         velocity_weight: velocity_weight.unwrap_or_else(|| vec![1.0; n]),
         epsilon,
         relinearizations,
+        tolerance,
     };
     Ok((indices, options))
 }
@@ -83,7 +87,7 @@ struct PyRefiner {
 #[pymethods]
 impl PyRefiner {
     #[new]
-    #[pyo3(signature = (model, frames, epsilon, position_weight=None, velocity_weight=None, relinearizations=0))]
+    #[pyo3(signature = (model, frames, epsilon, position_weight=None, velocity_weight=None, relinearizations=0, tolerance=DEFAULT_TOLERANCE))]
     fn new(
         model: PyRef<'_, PyModel>,
         frames: Vec<String>,
@@ -91,6 +95,7 @@ impl PyRefiner {
         position_weight: Option<Vec<f64>>,
         velocity_weight: Option<Vec<f64>>,
         relinearizations: usize,
+        tolerance: f64,
     ) -> PyResult<Self> {
         let model = model.inner.clone();
         let (frames, options) = refine_setup(
@@ -100,6 +105,7 @@ impl PyRefiner {
             position_weight,
             velocity_weight,
             relinearizations,
+            tolerance,
         )?;
         let inner = Refiner::new(&model, &frames, options).py_err()?;
         Ok(PyRefiner { model, inner })
@@ -140,7 +146,7 @@ impl PyRefiner {
 /// N independent refinements in parallel: `(s, sdot, statuses)`, flat N x n.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
-#[pyo3(signature = (model, frames, epsilon, position_weight, velocity_weight, relinearizations, base_pose, base_twist, s, sdot, link_velocity, mask))]
+#[pyo3(signature = (model, frames, epsilon, position_weight, velocity_weight, relinearizations, tolerance, base_pose, base_twist, s, sdot, link_velocity, mask))]
 fn refine_states<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
@@ -149,6 +155,7 @@ fn refine_states<'py>(
     position_weight: Option<Vec<f64>>,
     velocity_weight: Option<Vec<f64>>,
     relinearizations: usize,
+    tolerance: f64,
     base_pose: Array<'py>,
     base_twist: Array<'py>,
     s: Array<'py>,
@@ -164,6 +171,7 @@ fn refine_states<'py>(
         position_weight,
         velocity_weight,
         relinearizations,
+        tolerance,
     )?;
     let batch = RefineBatch {
         base_pose: slice("base_pose", &base_pose)?,
@@ -318,7 +326,7 @@ struct PyStream {
 impl PyStream {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (model, network, window, imus, joints, horizon, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0))]
+    #[pyo3(signature = (model, network, window, imus, joints, horizon, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0, tolerance=DEFAULT_TOLERANCE))]
     fn new(
         model: PyRef<'_, PyModel>,
         network: Option<PyRef<'_, PyNetwork>>,
@@ -331,6 +339,7 @@ impl PyStream {
         position_weight: Option<Vec<f64>>,
         velocity_weight: Option<Vec<f64>>,
         relinearizations: usize,
+        tolerance: f64,
     ) -> PyResult<Self> {
         let model = model.inner.clone();
         let refiner = match frames {
@@ -344,6 +353,7 @@ impl PyStream {
                     position_weight,
                     velocity_weight,
                     relinearizations,
+                    tolerance,
                 )?;
                 Some(Refiner::new(&model, &frames, options).py_err()?)
             }
@@ -437,7 +447,7 @@ impl PyStream {
 /// (the last four empty without refinement).
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
-#[pyo3(signature = (model, network, sequences, keep, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0))]
+#[pyo3(signature = (model, network, sequences, keep, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0, tolerance=DEFAULT_TOLERANCE))]
 fn closed_loop_sequences<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
@@ -449,6 +459,7 @@ fn closed_loop_sequences<'py>(
     position_weight: Option<Vec<f64>>,
     velocity_weight: Option<Vec<f64>>,
     relinearizations: usize,
+    tolerance: f64,
 ) -> PyResult<Vec<(Vector<'py>, Vector<'py>, usize)>> {
     let model = &model.inner;
     let setup = match frames {
@@ -459,6 +470,7 @@ fn closed_loop_sequences<'py>(
             position_weight,
             velocity_weight,
             relinearizations,
+            tolerance,
         )?),
         None => None,
     };

@@ -14,9 +14,12 @@
 //! the previous solution, which removes most of the linearisation error when the correction of
 //! `s` is large.
 //!
-//! In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` the unknowns are the step from the
-//! linearisation point, `x = (Δs, Δṡ)`, so `P = 2 diag(W_s², W_v²)`, `q = P (x_l - x̃)`, one
-//! non-negative row pair per joint with finite limits, and one cone of dimension 7 per frame,
+//! Joints that move none of the frames enter no constraint, so their solution is closed-form
+//! (the prediction, clipped to the limits) and the cone program has only the others, the
+//! *active* joints. In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` its unknowns are
+//! the active joints' step from the linearisation point, `x = (Δs, Δṡ)`, so
+//! `P = 2 diag(W_s², W_v²)`, `q = P (x_l - x̃)`, one non-negative row pair per active joint
+//! with finite limits, and one cone of dimension 7 per frame,
 //! `(√ε_i, M_i (G_i + ∂G_i x - v_i))`. The sparsity is fixed by the model: a twist row has
 //! entries only in the columns of the frame's supporting joints, written as structural entries
 //! even where a value happens to be zero, and all 6 rows of a frame exist whatever its mask.
@@ -43,6 +46,9 @@ use crate::kinematics::{forward_kinematics, forward_velocity, frame_twist};
 use crate::model::Model;
 use crate::pose::{check_homogeneous, Pose};
 
+/// Clarabel's default duality-gap and feasibility tolerance.
+pub const DEFAULT_TOLERANCE: f64 = 1e-8;
+
 /// Rows of a frame's cone: the bound `√ε` and the six twist residual components.
 const CONE: usize = 7;
 
@@ -57,6 +63,8 @@ pub struct RefineOptions {
     pub epsilon: Vec<f64>,
     /// Further solves, each linearised at the previous solution (0..=3).
     pub relinearizations: usize,
+    /// Clarabel's duality-gap and feasibility tolerances (`> 0`; its default 1e-8).
+    pub tolerance: f64,
 }
 
 impl RefineOptions {
@@ -67,6 +75,7 @@ impl RefineOptions {
             velocity_weight: vec![1.0; dofs],
             epsilon: vec![epsilon; frames],
             relinearizations: 0,
+            tolerance: DEFAULT_TOLERANCE,
         }
     }
 }
@@ -99,8 +108,12 @@ enum Entry {
 pub struct Refiner {
     frames: Vec<usize>,
     options: RefineOptions,
-    /// `(dof, lower, upper)` of every joint with finite limits.
+    /// The joints that move at least one frame, ascending: the program's columns.
+    active: Vec<usize>,
+    /// `(dof, lower, upper)` of every active joint with finite limits.
     limits: Vec<(usize, f64, f64)>,
+    /// The same of the other joints (clipped in closed form).
+    clipped: Vec<(usize, f64, f64)>,
     entries: Vec<Entry>,
     a_values: Vec<f64>,
     p_values: Vec<f64>,
@@ -175,19 +188,13 @@ impl Refiner {
         check_positive("position_weight", &options.position_weight)?;
         check_positive("velocity_weight", &options.velocity_weight)?;
         check_positive("epsilon", &options.epsilon)?;
+        check_positive("tolerance", &[options.tolerance])?;
         if options.relinearizations > 3 {
             return Err(invalid(
                 "relinearizations",
                 format!("must be 0..=3, got {}", options.relinearizations),
             ));
         }
-        let limits: Vec<(usize, f64, f64)> = model
-            .joint_limits()
-            .iter()
-            .enumerate()
-            .filter(|(_, (lo, hi))| lo.is_finite() && hi.is_finite())
-            .map(|(dof, &(lo, hi))| (dof, lo, hi))
-            .collect();
         // Which frames each joint moves (its column entries), from the frames' supports.
         let mut moves = vec![Vec::new(); n];
         for (i, &f) in frames.iter().enumerate() {
@@ -195,19 +202,27 @@ impl Refiner {
                 moves[model.nodes[k].dof].push(i);
             }
         }
+        let active: Vec<usize> = (0..n).filter(|&j| !moves[j].is_empty()).collect();
+        let (limits, clipped): (Vec<_>, Vec<_>) = model
+            .joint_limits()
+            .iter()
+            .enumerate()
+            .filter(|(_, (lo, hi))| lo.is_finite() && hi.is_finite())
+            .map(|(dof, &(lo, hi))| (dof, lo, hi))
+            .partition(|&(dof, _, _)| !moves[dof].is_empty());
         let rows = 2 * limits.len() + CONE * frames.len();
         let mut entries = Vec::new();
         let (mut colptr, mut rowval) = (vec![0], Vec::new());
         for by_velocity in [false, true] {
-            // Frames are listed in order, so each joint's rows come out sorted.
-            for (dof, by_frame) in moves.iter().enumerate() {
+            for &dof in &active {
                 if !by_velocity {
                     if let Some(l) = limits.iter().position(|&(d, _, _)| d == dof) {
                         rowval.extend([2 * l, 2 * l + 1]);
                         entries.extend([Entry::Limit(1.0), Entry::Limit(-1.0)]);
                     }
                 }
-                for &frame in by_frame {
+                // Frames are listed in order, so each joint's rows come out sorted.
+                for &frame in &moves[dof] {
                     for row in 0..6 {
                         rowval.push(2 * limits.len() + CONE * frame + 1 + row);
                         entries.push(Entry::Twist {
@@ -221,18 +236,17 @@ impl Refiner {
                 colptr.push(rowval.len());
             }
         }
-        let a = CscMatrix::new(rows, 2 * n, colptr, rowval, vec![0.0; entries.len()]);
-        let p_values: Vec<f64> = options
-            .position_weight
+        let a_count = active.len();
+        let a = CscMatrix::new(rows, 2 * a_count, colptr, rowval, vec![0.0; entries.len()]);
+        let p_values: Vec<f64> = [&options.position_weight, &options.velocity_weight]
             .iter()
-            .chain(&options.velocity_weight)
-            .map(|w| 2.0 * w * w)
+            .flat_map(|w| active.iter().map(|&j| 2.0 * w[j] * w[j]))
             .collect();
         let p = CscMatrix::new(
-            2 * n,
-            2 * n,
-            (0..=2 * n).collect(),
-            (0..2 * n).collect(),
+            2 * a_count,
+            2 * a_count,
+            (0..=2 * a_count).collect(),
+            (0..2 * a_count).collect(),
             p_values.clone(),
         );
         let mut cones = Vec::new();
@@ -249,9 +263,12 @@ impl Refiner {
             .presolve_enable(false)
             .input_sparse_dropzeros(false)
             .equilibrate_enable(false)
+            .tol_gap_abs(options.tolerance)
+            .tol_gap_rel(options.tolerance)
+            .tol_feas(options.tolerance)
             .build()
             .map_err(|e| invalid("settings", e.to_string()))?;
-        let q = vec![0.0; 2 * n];
+        let q = vec![0.0; 2 * a_count];
         let mut b = vec![0.0; rows];
         for (i, &eps) in options.epsilon.iter().enumerate() {
             b[2 * limits.len() + CONE * i] = eps.sqrt();
@@ -262,7 +279,9 @@ impl Refiner {
         Ok(Refiner {
             frames: frames.to_vec(),
             options,
+            active,
             limits,
+            clipped,
             a_values: vec![0.0; entries.len()],
             entries,
             p_values,
@@ -320,6 +339,9 @@ impl Refiner {
         }
         self.s.copy_from_slice(s);
         self.sdot.copy_from_slice(sdot);
+        for &(dof, lo, hi) in &self.clipped {
+            self.s[dof] = self.s[dof].clamp(lo, hi);
+        }
         for _ in 0..=self.options.relinearizations {
             self.linearize(model, base_pose, base_twist, s, sdot, measured, mask);
             let solver = &mut self.solver;
@@ -334,10 +356,10 @@ impl Refiner {
             if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
                 return Ok(RefineStatus::Fallback(status));
             }
-            let x = &solver.solution.x;
-            for j in 0..n {
-                self.s[j] += x[j];
-                self.sdot[j] += x[n + j];
+            let (x, a) = (&solver.solution.x, self.active.len());
+            for (c, &j) in self.active.iter().enumerate() {
+                self.s[j] += x[c];
+                self.sdot[j] += x[a + c];
             }
         }
         s.copy_from_slice(&self.s);
@@ -372,9 +394,10 @@ impl Refiner {
             );
             frame_twist(model, &self.data, f).write(&mut self.twist[6 * i..6 * i + 6]);
         }
-        for j in 0..n {
-            self.q[j] = self.p_values[j] * (self.s[j] - s_pred[j]);
-            self.q[n + j] = self.p_values[n + j] * (self.sdot[j] - sdot_pred[j]);
+        let a = self.active.len();
+        for (c, &j) in self.active.iter().enumerate() {
+            self.q[c] = self.p_values[c] * (self.s[j] - s_pred[j]);
+            self.q[a + c] = self.p_values[a + c] * (self.sdot[j] - sdot_pred[j]);
         }
         for (l, &(dof, lo, hi)) in self.limits.iter().enumerate() {
             self.b[2 * l] = hi - self.s[dof];
