@@ -8,7 +8,13 @@ t = 1, 30, 60 per task — over the lower-body joints for locomotion tasks (the 
 ``locomotion_tasks``, by default the synthetic four) and all predicted joints for whole-body
 tasks (DESIGN §5) — for PINKP and two baselines on the same windows:
 ``hold`` (the last buffered state, held) and ``constant_velocity`` (extrapolated from the last
-buffered state and velocity). The buffer is ground truth (teacher forcing).
+buffered state and velocity).
+
+``--buffer`` chooses what feeds PINKP's joint-state buffer: ``truth`` (teacher forcing, method
+``pinkp``), ``predicted`` (closed loop on its own first steps, ``pinkp_predicted``),
+``refined`` (closed loop on the first steps refined against the IMUs' angular velocities,
+``pinkp_refined``; :mod:`pinkp.runtime.closed_loop`) or ``all``. The baselines always hold or
+extrapolate the true last state.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -29,10 +36,12 @@ from pinkp.data.synth import FPS
 from pinkp.errors import DatasetError, InputError, PinkpError
 from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
+from pinkp.runtime.closed_loop import closed_loop_predictions
 from pinkp.train import CHECKPOINT_FORMAT, build_network, pick_device
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
+BUFFERS = ("truth", "predicted", "refined")
 
 
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
@@ -50,11 +59,18 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
     return net.to(device).eval(), state
 
 
+def step_indices(horizon: int) -> list[int]:
+    """0-based horizon indices of :data:`STEPS` (clipped to the horizon)."""
+    return [min(step, horizon) - 1 for step in STEPS]
+
+
 @torch.no_grad()
 def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
-    """PINKP's predictions and the two baselines for every window (method -> (s, ṡ)), and each
-    window's out-of-distribution score (:meth:`pinkp.nets.PINKP.ood_score`)."""
+    """PINKP's predictions and the two baselines for every window at :data:`STEPS` (method ->
+    (s, ṡ), each ``(windows, steps, n)``), and each window's out-of-distribution score
+    (:meth:`pinkp.nets.PINKP.ood_score`)."""
     out = {m: ([], []) for m in METHODS}
+    keep = step_indices(dataset.horizon)
     ood = []
     steps = torch.arange(1, dataset.horizon + 1, dtype=torch.float32)[None, :, None] / FPS
     for index in torch.arange(len(dataset)).split(batch_size):
@@ -69,8 +85,8 @@ def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
             "hold": (last_s.expand(horizon), last_v.expand(horizon)),
             "constant_velocity": (last_s + last_v * steps, last_v.expand(horizon)),
         }.items():
-            out[method][0].append(ps)
-            out[method][1].append(pv)
+            out[method][0].append(ps[:, keep])
+            out[method][1].append(pv[:, keep])
     return {m: (torch.cat(a), torch.cat(b)) for m, (a, b) in out.items()}, torch.cat(ood)
 
 
@@ -81,13 +97,25 @@ def evaluation_joints(dataset: WindowDataset, task: str) -> torch.Tensor:
     return torch.arange(len(dataset.joints))
 
 
-def evaluate(net, dataset: WindowDataset, device) -> dict:
+def evaluate(net, dataset: WindowDataset, device, buffers: Sequence[str] = ("truth",)) -> dict:
     """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}}}}, "ood": {task:
     {"windows": fraction of windows out of distribution, "features": mean fraction of
-    features}}}``."""
+    features}}}``, with ``"fallbacks"`` (refinements that kept the prediction) when the
+    refined closed loop ran. ``buffers``: any of :data:`BUFFERS`."""
     predictions, ood = predict(net, dataset, device)
+    if "truth" not in buffers:
+        del predictions["pinkp"]
+    extra = {}
+    for mode in ("predicted", "refined"):
+        if mode in buffers:
+            s, sdot, fallbacks = closed_loop_predictions(net, dataset, mode, STEPS)
+            predictions[f"pinkp_{mode}"] = (s, sdot)
+            if mode == "refined":
+                extra["fallbacks"] = fallbacks
+    net.to(device)
     ood_result = {}
     truth = dataset[torch.arange(len(dataset))]
+    keep = step_indices(dataset.horizon)
     result = {}
     for t, task in enumerate(dataset.tasks):
         rows = (truth["task"] == t).nonzero().squeeze(1)
@@ -101,14 +129,13 @@ def evaluate(net, dataset: WindowDataset, device) -> dict:
         result[task] = {}
         for method, (s, sdot) in predictions.items():
             metrics = {"pMAE": {}, "vMAE": {}}
-            for step in STEPS:
-                k = min(step, dataset.horizon) - 1
-                ds = (s[rows, k][:, joints] - truth["s"][rows, k][:, joints]).abs().mean()
-                dv = (sdot[rows, k][:, joints] - truth["sdot"][rows, k][:, joints]).abs().mean()
+            for i, (step, k) in enumerate(zip(STEPS, keep, strict=True)):
+                ds = (s[rows, i][:, joints] - truth["s"][rows, k][:, joints]).abs().mean()
+                dv = (sdot[rows, i][:, joints] - truth["sdot"][rows, k][:, joints]).abs().mean()
                 metrics["pMAE"][str(step)] = math.degrees(float(ds))
                 metrics["vMAE"][str(step)] = math.degrees(float(dv))
             result[task][method] = metrics
-    return {"tasks": result, "ood": ood_result}
+    return {"tasks": result, "ood": ood_result, **extra}
 
 
 def format_table(result: dict) -> str:
@@ -133,18 +160,33 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+#: PINKP's methods, by buffer, with their table headings.
+PINKP_METHODS = {
+    "pinkp": "PINKP",
+    "pinkp_predicted": "PINKP closed loop",
+    "pinkp_refined": "PINKP closed loop, refined",
+}
+
+
 def markdown_table(result: dict) -> str:
-    """pMAE at t = 30 per task against the baselines, as a Markdown table."""
+    """pMAE at t = 30 per task of every PINKP method evaluated against the baselines (the
+    ratios are of the first PINKP method), as a Markdown table."""
+    first = next(iter(result["tasks"].values()))
+    ours = [m for m in PINKP_METHODS if m in first]
+    head = [PINKP_METHODS[m] for m in ours] + ["hold", "constant velocity", "vs hold"]
     lines = [
-        "| task | PINKP | hold | constant velocity | vs hold | vs const. vel. | OOD windows |",
-        "|---|---|---|---|---|---|---|",
+        "| task | " + " | ".join(head) + " | vs const. vel. | OOD windows |",
+        "|---|" + "---|" * (len(head) + 2),
     ]
     for task, methods in result["tasks"].items():
-        ours, hold, const = (methods[m]["pMAE"]["30"] for m in METHODS)
+        values = [methods[m]["pMAE"]["30"] for m in ours]
+        hold, const = (methods[m]["pMAE"]["30"] for m in ("hold", "constant_velocity"))
         ood = result.get("ood", {}).get(task, {}).get("windows", 0.0)
+        cells = " | ".join(f"{v:.2f}" for v in values)
         lines.append(
-            f"| {task.replace('_', ' ')} | {ours:.2f} | {hold:.2f} | {const:.2f} | "
-            f"{100 * (ours / hold - 1):+.0f} % | {100 * (ours / const - 1):+.0f} % | {ood:.0%} |"
+            f"| {task.replace('_', ' ')} | {cells} | {hold:.2f} | {const:.2f} | "
+            f"{100 * (values[0] / hold - 1):+.0f} % | {100 * (values[0] / const - 1):+.0f} % | "
+            f"{ood:.0%} |"
         )
     return "\n".join(lines)
 
@@ -235,6 +277,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--device", default="auto")
     parser.add_argument(
+        "--buffer",
+        choices=(*BUFFERS, "all"),
+        default="truth",
+        help="what feeds PINKP's buffer: ground truth, its own or its refined first steps",
+    )
+    parser.add_argument(
         "--markdown",
         type=Path,
         default=None,
@@ -251,7 +299,8 @@ def main(argv: list[str] | None = None) -> int:
             window=config.data.window, horizon=config.data.horizon,
             stride=args.stride or config.data.eval_stride,
         )  # fmt: skip
-        result = evaluate(net, dataset, device)
+        buffers = BUFFERS if args.buffer == "all" else (args.buffer,)
+        result = evaluate(net, dataset, device, buffers)
         result["checkpoint"], result["datasets"] = str(args.checkpoint), list(map(str, folders))
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
         print(format_table(result))

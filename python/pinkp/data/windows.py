@@ -339,6 +339,8 @@ class WindowDataset(torch.utils.data.Dataset):
 
         known = subject_records(self.folders)
         records = self._records(manifests, known)
+        #: ``(folder, subject key, sequence record)`` per sequence, in window order.
+        self.records, self.stride = tuple(records), stride
         self.subjects = tuple(sorted({key for _, key, _ in records}))
         self.subject_urdfs = tuple(known[s][0] / known[s][1]["urdf"] for s in self.subjects)
         self._load(records, stride)

@@ -34,8 +34,8 @@ from pinkp.data.windows import LOSS_LINKS
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
 from pinkp.nets import OOD_K, OOD_WINDOW, PINKP
-from pinkp.runtime.measure import Measurer
 from pinkp.resources import default_urdf
+from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import pack
 
 #: Largest entry of ``RᵀR - I`` accepted for an orientation (float32 sensors reach 1e-6).
@@ -322,12 +322,14 @@ def read_replay(
 ) -> dict[str, np.ndarray]:
     """The columns a replay reads: ``t (T,)``, ``acc (T, I, 3)``, ``ori (T, I, 3, 3)``, ``gyro
     (T, I, 3)``, ``s`` and ``sdot (T, n)``."""
-    columns = {k: [] for k in ("acc", "R", "gyro")}
-    for link in imu_links:
-        for k in columns:
-            columns[k] += schema.imu_columns(link)[k]
+    columns = {
+        k: [c for link in imu_links for c in schema.imu_columns(link)[k]]
+        for k in ("acc", "R", "gyro")
+    }
     s_cols, sdot_cols = schema.joint_columns(joints, "s"), schema.joint_columns(joints, "sdot")
-    frame = schema.read_sequence(path, ["t", *sum(columns.values(), []), *s_cols, *sdot_cols])
+    frame = schema.read_sequence(
+        path, ["t", *columns["acc"], *columns["R"], *columns["gyro"], *s_cols, *sdot_cols]
+    )
     i = len(imu_links)
     return {
         "t": frame["t"].to_numpy(),
