@@ -1,0 +1,179 @@
+"""The run-time refinement (pinkp.runtime.refine, Rust + Clarabel) against independent solves
+of the same cone program (numpy/scipy + clarabel-python, CasADi + IPOPT) and against the
+properties its solution must have."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import IMU_LINKS, PAPER_JOINTS, URDF_66, random_base_pose
+
+from pinkp.data.windows import LOSS_LINKS
+from pinkp.errors import InputError, UnknownNameError
+from pinkp.kinematics import KinematicModel
+from pinkp.runtime.peers import linearize, solve_clarabel_python
+from pinkp.runtime.refine import Refiner, refine_states
+
+ANGULAR = np.tile([0.0, 0, 0, 1, 1, 1], (len(LOSS_LINKS), 1))
+
+
+@pytest.fixture(scope="module")
+def model():
+    return KinematicModel.from_urdf(URDF_66, joints=PAPER_JOINTS)
+
+
+def random_problem(model, rng, spread=0.5):
+    """A prediction inside the limits, a base state and measured twists near the predicted."""
+    lo, hi = model.joint_limits.T
+    s = lo + (hi - lo) * rng.uniform(0.05, 0.95, model.dofs)
+    sdot = rng.normal(size=model.dofs)
+    bp = random_base_pose(rng)
+    bt = rng.normal(size=6)
+    predicted = model.link_twist(LOSS_LINKS, bp, bt, s, sdot)
+    measured = predicted + spread * rng.normal(size=predicted.shape)
+    return bp, bt, s, sdot, measured
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_matches_clarabel_python(model, full):
+    rng = np.random.default_rng(3)
+    mask = np.ones((4, 6)) if full else ANGULAR
+    eps = [0.01, 0.02, 0.01, 0.05]
+    refiner = Refiner(model, LOSS_LINKS, eps, tolerance=1e-10)
+    compared = 0
+    for _ in range(8):
+        # Linear components: smaller errors, as motion capture would give.
+        bp, bt, s, sdot, measured = random_problem(model, rng, spread=0.1 if full else 0.5)
+        rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, mask)
+        x, peer = solve_clarabel_python(
+            linearize(model, LOSS_LINKS, bp, bt, s, sdot), eps, measured, mask, tolerance=1e-9
+        )
+        assert status == "solved"
+        # "AlmostSolved" means Clarabel's reduced tolerances (5e-5): not a reference. Two
+        # interior-point solves of the same program agree to a few 1e-7..1e-6 (measured: the
+        # Rust solve's own step from tolerance 1e-10 to 1e-12 is up to 1.7e-6).
+        if peer == "Solved":
+            np.testing.assert_allclose(np.r_[rs - s, rv - sdot], x, atol=5e-6)
+            compared += 1
+    assert compared >= 3
+
+
+def test_solution_satisfies_the_cones_and_limits(model):
+    rng = np.random.default_rng(4)
+    eps = 0.01
+    refiner = Refiner(model, LOSS_LINKS, eps)
+    lo, hi = model.joint_limits.T
+    for _ in range(5):
+        bp, bt, s, sdot, measured = random_problem(model, rng, spread=2.0)
+        rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, ANGULAR)
+        assert status == "solved"
+        lin = linearize(model, LOSS_LINKS, bp, bt, s, sdot)
+        linear = lin.g + lin.A @ np.r_[rs - s, rv - sdot]
+        residual = (ANGULAR * (linear - measured)) ** 2
+        assert (residual.sum(-1) <= eps * (1 + 1e-5) + 1e-9).all()
+        # The measurement is far (2 rad/s per axis): the cone is active, not slack.
+        assert residual.sum(-1).max() > 0.5 * eps
+        assert (rs >= lo - 1e-9).all() and (rs <= hi + 1e-9).all()
+
+
+def test_relinearizing_makes_the_true_twist_feasible(model):
+    """With re-linearisations the nonlinear twist of the refined state meets the cone (to
+    the solver's tolerance), not only its linearisation at the prediction (angular
+    components, 1 rad/s off per axis: a large correction)."""
+    rng = np.random.default_rng(5)
+    eps = 0.01
+    mask = ANGULAR
+    once, thrice = (
+        Refiner(model, LOSS_LINKS, eps),
+        Refiner(model, LOSS_LINKS, eps, relinearizations=3),
+    )
+    bp, bt, s, sdot, measured = random_problem(model, rng, spread=1.0)
+    errors = []
+    for refiner in (once, thrice):
+        rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, mask)
+        assert status == "solved"
+        true = model.link_twist(LOSS_LINKS, bp, bt, rs, rv)
+        errors.append((mask * (true - measured) ** 2).sum(-1).max())
+    assert errors[1] <= eps * (1 + 1e-3)
+    assert errors[1] < errors[0]
+
+
+def test_loose_tolerance_returns_the_prediction(model):
+    rng = np.random.default_rng(6)
+    refiner = Refiner(model, LOSS_LINKS, 1e6)
+    bp, bt, s, sdot, measured = random_problem(model, rng)
+    rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, ANGULAR)
+    assert status == "solved"
+    np.testing.assert_allclose(rs, s, atol=1e-7)
+    np.testing.assert_allclose(rv, sdot, atol=1e-7)
+
+
+ARM = """<robot name="arm">
+  <link name="base"/><link name="upper"/><link name="lower"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="upper"/>
+    <axis xyz="0 0 1"/><limit lower="{lo}" upper="{hi}" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="fixed"><parent link="upper"/><child link="lower"/>
+    <origin xyz="1 0 0"/></joint>
+</robot>"""
+
+
+@pytest.mark.parametrize("limit, expected", [(0.5, "fallback: PrimalInfeasible"), (2.0, "solved")])
+def test_joint_limits_against_a_far_measurement(limit, expected):
+    """`lower` sits 1 m out on a joint about z at s = 0 turning at 1 rad/s: its velocity is
+    (0, 1, 0). Measuring (1, 0, 0) needs the joint turned by -1 rad (linearised: v_x = -Δs),
+    out of reach within ±0.5 rad, within reach within ±2."""
+    model = KinematicModel.from_urdf_string(ARM.format(lo=-limit, hi=limit))
+    refiner = Refiner(model, ["lower"], 0.01)
+    mask = np.array([[1.0, 0, 0, 0, 0, 0]])
+    measured = np.array([[1.0, 0, 0, 0, 0, 0]])
+    s, sdot = np.zeros(1), np.ones(1)
+    rs, rv, status = refiner.refine(np.eye(4), np.zeros(6), s, sdot, measured, mask)
+    assert status == expected
+    if expected == "solved":
+        assert rs[0] == pytest.approx(-0.9, abs=1e-3)  # |−Δs − 1|² = ε at the optimum
+    else:
+        assert rs[0] == 0.0 and rv[0] == 1.0
+
+
+def test_batch_equals_one_by_one(model):
+    rng = np.random.default_rng(7)
+    problems = [random_problem(model, rng) for _ in range(40)]
+    bp, bt, s, sdot, measured = (np.stack(a) for a in zip(*problems, strict=True))
+    mask = np.broadcast_to(ANGULAR, measured.shape)
+    bs, bv, statuses = refine_states(model, LOSS_LINKS, 0.01, bp, bt, s, sdot, measured, mask)
+    refiner = Refiner(model, LOSS_LINKS, 0.01)
+    for i in range(len(problems)):
+        rs, rv, status = refiner.refine(bp[i], bt[i], s[i], sdot[i], measured[i], mask[i])
+        assert status == statuses[i] == "solved"
+        np.testing.assert_allclose(bs[i], rs, atol=1e-12)
+        np.testing.assert_allclose(bv[i], rv, atol=1e-12)
+
+
+def test_bad_inputs(model):
+    rng = np.random.default_rng(8)
+    bp, bt, s, sdot, measured = random_problem(model, rng)
+    refiner = Refiner(model, LOSS_LINKS, 0.01)
+    with pytest.raises(InputError, match="s"):
+        refiner.refine(bp, bt, s[:-1], sdot, measured, ANGULAR)
+    with pytest.raises(InputError, match="non-finite"):
+        refiner.refine(bp, bt, s, sdot * np.nan, measured, ANGULAR)
+    with pytest.raises(InputError, match="mask"):
+        refiner.refine(bp, bt, s, sdot, measured, -ANGULAR)
+    with pytest.raises(InputError, match="base_pose"):
+        refiner.refine(bp * 2, bt, s, sdot, measured, ANGULAR)
+    with pytest.raises(InputError, match="epsilon"):
+        Refiner(model, LOSS_LINKS, -1.0)
+    with pytest.raises(InputError, match="relinearizations"):
+        Refiner(model, LOSS_LINKS, 0.01, relinearizations=4)
+    with pytest.raises(UnknownNameError):
+        Refiner(model, ["NoSuchLink"], 0.01)
+    with pytest.raises(InputError):
+        refine_states(
+            model, LOSS_LINKS, 0.01, bp[None], bt[None], s[None], sdot[None], measured[:2], ANGULAR
+        )
+    # A valid call after the errors gives what a fresh refiner gives.
+    fresh = Refiner(model, LOSS_LINKS, 0.01)
+    a = refiner.refine(bp, bt, s, sdot, measured, ANGULAR)
+    b = fresh.refine(bp, bt, s, sdot, measured, ANGULAR)
+    np.testing.assert_array_equal(a[0], b[0])
+    assert IMU_LINKS[0] == model.root_link
