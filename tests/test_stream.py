@@ -1,0 +1,171 @@
+"""pinkp.runtime.Stream: the packed network against torch, replay against the batched closed-loop
+evaluation, timestamps and gaps, and bad input that must neither crash nor touch the state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import IMU_LINKS, PAPER_JOINTS
+
+from pinkp.data import Normalization, WindowDataset
+from pinkp.errors import InputError
+from pinkp.kinematics import KinematicModel
+from pinkp.nets import PINKP
+from pinkp.resources import default_urdf, sample_dataset
+from pinkp.runtime import Stream
+from pinkp.runtime.closed_loop import closed_loop_predictions
+from pinkp.runtime.network import pack
+from pinkp.runtime.stream import read_replay
+
+SAMPLE = "S02_forward_walking_normal.parquet"
+
+
+@pytest.fixture(scope="module")
+def net():
+    torch.manual_seed(0)
+    n, i = len(PAPER_JOINTS), len(IMU_LINKS)
+    rng = np.random.default_rng(0)
+    stats = Normalization(
+        acc=(rng.normal(size=(i, 3)), rng.uniform(0.5, 2, (i, 3))),
+        ori=(rng.normal(size=(i, 9)) * 0.1, rng.uniform(0.1, 1, (i, 9))),
+        s=(rng.normal(size=n) * 0.1, rng.uniform(0.1, 1, n)),
+        sdot=(rng.normal(size=n), rng.uniform(1, 3, n)),
+    )
+    return PINKP(PAPER_JOINTS, stats, hidden=32, trunk=64).eval()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return KinematicModel.from_urdf(default_urdf(), joints=PAPER_JOINTS)
+
+
+def test_packed_network_matches_torch(net):
+    rng = np.random.default_rng(1)
+    packed = pack(net)
+    for scale in (1.0, 30.0):  # 30: far beyond the clip, and out of distribution
+        x = [rng.normal(size=s) * scale for s in ((10, 5, 3), (10, 5, 9), (9, 31), (9, 31))]
+        s, sdot, ood = packed.forward(*(a.ravel() for a in x))
+        inputs = [torch.tensor(a, dtype=torch.float32)[None] for a in x]
+        with torch.no_grad():
+            ts, tv = net(*inputs)
+        np.testing.assert_allclose(s.reshape(60, 31), ts[0].numpy(), atol=1e-5)
+        np.testing.assert_allclose(sdot.reshape(60, 31), tv[0].numpy(), atol=1e-5)
+        assert ood == pytest.approx(float(net.ood_score(*inputs)[0]), abs=1e-6)
+
+
+@pytest.mark.parametrize("refine", [None, "clarabel"])
+def test_replay_equals_the_closed_loop_evaluation(net, refine):
+    """Replaying a test sequence through Stream gives the batched closed-loop evaluation's
+    predictions (the same Rust code, so to rounding)."""
+    from pinkp.data.windows import LOSS_LINKS
+    from pinkp.losses import LOWER_LEGS
+
+    folder = sample_dataset()
+    ds = WindowDataset(
+        folder, "test", PAPER_JOINTS, IMU_LINKS, stride=1, tasks=["forward_walking_normal"]
+    )
+    links = LOWER_LEGS if "forward_walking_normal" in ds.locomotion_tasks else LOSS_LINKS
+    model_of_subject = KinematicModel.from_urdf(ds.subject_urdfs[0], joints=PAPER_JOINTS)
+    stream = Stream(net, IMU_LINKS, model_of_subject, refine=refine, refine_links=links)
+    preds = list(stream.replay(folder / SAMPLE))
+    mode = "refined" if refine else "predicted"
+    s, sdot, fallbacks = closed_loop_predictions(net, ds, mode, (1, 30, 60))
+    assert fallbacks == 0
+    assert len(s) == len(ds) == len(preds) - 59
+    for w in (0, len(ds) // 2, len(ds) - 1):
+        for j, step in enumerate((1, 30, 60)):
+            np.testing.assert_allclose(preds[w].s[step - 1], s[w, j].numpy(), atol=1e-5)
+            np.testing.assert_allclose(preds[w].sdot[step - 1], sdot[w, j].numpy(), atol=1e-4)
+    statuses = {p.status.split(";")[0] for p in preds}
+    assert statuses == ({"solved"} if refine else {"skipped: refine=None"})
+
+
+def test_torch_backend_equals_rust(net, model):
+    frames = read_replay(sample_dataset() / SAMPLE, IMU_LINKS, PAPER_JOINTS)
+    a, b = (Stream(net, IMU_LINKS, model, backend=k) for k in ("rust", "torch"))
+    for k in range(20):
+        x = frames["acc"][k], frames["ori"][k], frames["gyro"][k]
+        pa, pb = a.step(*x), b.step(*x)
+        np.testing.assert_allclose(pa.s, pb.s, atol=1e-4)
+        assert pa.status == pb.status and pa.ood == pytest.approx(pb.ood, abs=1e-6)
+
+
+def _frames(count):
+    f = read_replay(sample_dataset() / SAMPLE, IMU_LINKS, PAPER_JOINTS)
+    return [(f["acc"][k], f["ori"][k], f["gyro"][k]) for k in range(count)]
+
+
+def test_bad_input_raises_and_leaves_the_state(net, model):
+    frames = _frames(6)
+    stream, clean = (Stream(net, IMU_LINKS, model) for _ in range(2))
+    for k, (acc, ori, gyro) in enumerate(frames[:3]):
+        stream.step(acc, ori, gyro, t=k / 60)
+        clean.step(acc, ori, gyro, t=k / 60)
+    acc, ori, gyro = frames[3]
+    tilted = ori.copy()
+    tilted[0] *= 1.01
+    bad = [
+        dict(acc=acc[:4]),  # shape
+        dict(acc=acc * np.nan),
+        dict(ori=tilted),  # not orthonormal
+        dict(ori=-ori),  # a reflection
+        dict(gyro=np.full((5, 3), np.inf)),
+        dict(base_pose=np.eye(4) * 2),
+        dict(base_twist=np.zeros(5)),
+        dict(link_velocity=np.zeros((4, 6))),  # without the base state
+        dict(t=2 / 60),  # out of order
+        dict(t=2.2 / 60),  # repeated (less than half a period later)
+        dict(t=2 / 60 + 61 / 60),  # a gap too long to bridge
+        dict(t=float("nan")),
+    ]
+    for change in bad:
+        args = dict(acc=acc, ori=ori, gyro=gyro, t=3 / 60) | change
+        with pytest.raises(InputError):
+            stream.step(**args)
+    a, b = stream.step(acc, ori, gyro, t=3 / 60), clean.step(acc, ori, gyro, t=3 / 60)
+    np.testing.assert_array_equal(a.s, b.s)
+    np.testing.assert_array_equal(a.sdot, b.sdot)
+
+
+def test_gaps_are_bridged_with_predictions(net, model):
+    frames = _frames(8)
+    stream = Stream(net, IMU_LINKS, model, refine=None)
+    last = None
+    for k in range(3):
+        last = stream.step(*frames[k], t=k / 60)
+    jumped = stream.step(*frames[5], t=5 / 60)
+    assert "bridged 2 missing frames" in jumped.status
+    # What the stream pushed for frames 3 and 4 are steps 2 and 3 of the last prediction.
+    reference = Stream(net, IMU_LINKS, model, refine=None)
+    for k in range(3):
+        reference.step(*frames[k], t=k / 60)
+    reference._core.bridge(2)
+    expected = reference._core.advance(imu=tuple(np.ravel(x) for x in frames[5][:2]))
+    np.testing.assert_allclose(jumped.s.ravel(), expected[0])
+    assert last.s.shape == (60, 31)
+
+
+def test_reset(net, model):
+    frames = _frames(12)
+    stream = Stream(net, IMU_LINKS, model, refine=None)
+    first = stream.step(*frames[0])
+    stream.step(*frames[1])
+    stream.reset()
+    again = stream.step(*frames[0])
+    np.testing.assert_array_equal(first.s, again.s)
+    with pytest.raises(InputError):
+        stream.reset(s=np.zeros(30))
+    with pytest.raises(InputError):
+        Stream(net, IMU_LINKS, model, refine="ipopt")
+
+
+def test_replay_report(net, model, tmp_path):
+    from pinkp.runtime.__main__ import main, replay_report
+
+    report = replay_report(Stream(net, IMU_LINKS, model), sample_dataset() / SAMPLE)
+    assert report["steps"] == 240 - 9 and report["status"] == {"solved": 231}
+    assert set(report["pMAE"]) == {"1", "30", "60"}
+    assert all(np.isfinite(v) for v in report["pMAE"].values())
+    assert report["latency_us"]["p50"] <= report["latency_us"]["p99"]
+    assert main(["--checkpoint", str(tmp_path / "none.pt"), "--data", "x.parquet"]) == 2
