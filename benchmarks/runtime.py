@@ -1,0 +1,159 @@
+"""Run-time latency, one thread: ``python benchmarks/runtime.py [--checkpoint PATH] [--steps N]
+[--json OUT] [--markdown README.md]``.
+
+A checkpoint (default ``runs/quick/best.pt``, the README's main command) replays the shipped
+sample recording (``data/sample``, forward walking, cycled) through ``pinkp.runtime.Stream``
+with the Clarabel refinement on the 4 refinement links (lower legs and forearms, angular
+velocities from the IMUs) and the paper's 31 joints. After ``--warmup`` steps, ``--steps``
+steps are timed (``time.perf_counter``): the network's forward pass (the packed Rust network
+on the step's window), the refinement alone (the Rust refiner on the step's prediction and
+measurement) and the whole ``Stream.step``; p50/p99 in microseconds.
+
+Peers, same process, same refinement problems (the first ``--peer-steps`` of the timed steps,
+after the same warm-up count): the same cone program assembled per step from the public
+kinematics API with numpy/scipy and solved by clarabel-python, and as a nonlinear program
+built per step for CasADi + IPOPT (the paper's refiner) — ``pinkp.runtime.peers``. ``agree``
+is the largest difference between pinkp's refined state and either peer's over those problems.
+Single thread: ``RAYON_NUM_THREADS=1`` is set before pinkp loads and ``torch.set_num_threads(1)``.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("RAYON_NUM_THREADS", "1")  # before pinkp starts its thread pool
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pinkp.markdown import write_block
+from pinkp.resources import sample_dataset
+from pinkp.runtime import Stream
+from pinkp.runtime.network import pack
+from pinkp.runtime.peers import linearize, solve_casadi_ipopt, solve_clarabel_python
+from pinkp.runtime.refine import Refiner
+from pinkp.runtime.stream import DEFAULT_EPSILON, read_replay
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = "S02_forward_walking_normal.parquet"
+
+
+def percentiles(seconds: list[float]) -> dict[str, float]:
+    us = np.asarray(seconds) * 1e6
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99))}
+
+
+def timed(f, *args):
+    start = time.perf_counter()
+    out = f(*args)
+    return out, time.perf_counter() - start
+
+
+def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
+    torch.set_num_threads(1)
+    stream = Stream.from_checkpoint(checkpoint)
+    refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)
+    core = stream._core  # the step's window comes from the stream's own state
+    net = pack(stream._net)
+    frames = read_replay(sample_dataset() / SAMPLE, stream.imu_links, stream.joint_names)
+    count = len(frames["t"])
+    stream.reset(frames["s"][0], frames["sdot"][0])
+    net_s, refine_s, step_s, problems = [], [], [], []
+    for k in range(warmup + steps):
+        i = k % count
+        acc, ori, gyro = frames["acc"][i], frames["ori"][i], frames["gyro"][i]
+        pred = stream.step(acc, ori, gyro)
+        window = core.window()
+        _, t_net = timed(net.forward, *window)
+        m = stream._measure(ori, gyro)
+        x = (m.base_pose, m.base_twist, pred.s[0], pred.sdot[0], m.link_velocity, m.mask)
+        _, t_refine = timed(refiner.refine, *x)
+        if k >= warmup:
+            net_s.append(t_net)
+            refine_s.append(t_refine)
+            step_s.append(pred.latency_s)
+            if len(problems) < peer_steps + warmup:
+                problems.append(x)
+    peers: dict[str, list[float]] = {"clarabel_python_us": [], "casadi_ipopt_us": []}
+    agree = 0.0
+    eps = [DEFAULT_EPSILON] * len(stream.refine_links)
+    for j, (bp, bt, s, sdot, measured, mask) in enumerate(problems):
+        ours = np.concatenate(refiner.refine(bp, bt, s, sdot, measured, mask)[:2]) - np.r_[s, sdot]
+        for name, solve in (
+            ("clarabel_python_us", solve_clarabel_python),
+            ("casadi_ipopt_us", solve_casadi_ipopt),
+        ):
+            start = time.perf_counter()
+            lin = linearize(stream.model, stream.refine_links, bp, bt, s, sdot)
+            x, _ = solve(lin, eps, measured, mask)
+            elapsed = time.perf_counter() - start
+            if j >= warmup:
+                peers[name].append(elapsed)
+                agree = max(agree, float(np.abs(x - ours).max()))
+    return {
+        "step_us": percentiles(step_s),
+        "net_us": percentiles(net_s),
+        "refine_us": percentiles(refine_s),
+        "peers": {k: percentiles(v) for k, v in peers.items()},
+        "agree": agree,
+        "steps": steps,
+        "peer_steps": len(peers["casadi_ipopt_us"]),
+        "threads": {"rayon": os.environ["RAYON_NUM_THREADS"], "torch": torch.get_num_threads()},
+    }
+
+
+def markdown(r: dict) -> str:
+    ours = r["refine_us"]
+    rows = [
+        "| one thread | p50 (µs) | p99 (µs) | p50 ratio to pinkp refine |",
+        "|---|---|---|---|",
+        f"| `Stream.step` (network + refinement + buffer) | {r['step_us']['p50']:.0f} | "
+        f"{r['step_us']['p99']:.0f} | |",
+        f"| network forward (packed, Rust) | {r['net_us']['p50']:.0f} | "
+        f"{r['net_us']['p99']:.0f} | |",
+        f"| refinement, pinkp (Rust + Clarabel) | {ours['p50']:.0f} | {ours['p99']:.0f} | 1 |",
+    ]
+    for key, label in (
+        ("clarabel_python_us", "refinement, numpy/scipy + clarabel-python, built per step"),
+        ("casadi_ipopt_us", "refinement, CasADi + IPOPT, built per step"),
+    ):
+        p = r["peers"][key]
+        rows.append(
+            f"| {label} | {p['p50']:.0f} | {p['p99']:.0f} | {p['p50'] / ours['p50']:.0f}x |"
+        )
+    rows.append(
+        f"\n{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "
+        f"agree to {r['agree']:.1e}. Written by `benchmarks/runtime.py --markdown README.md`."
+    )
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", type=Path, default=ROOT / "runs" / "quick" / "best.pt")
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--warmup", type=int, default=100)
+    parser.add_argument("--peer-steps", type=int, default=200)
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--markdown", type=Path)
+    args = parser.parse_args(argv)
+    if not args.checkpoint.is_file():
+        print(f"no checkpoint {args.checkpoint}: run bash scripts/main.sh first", file=sys.stderr)
+        return 2
+    result = run(args.checkpoint, args.steps, args.warmup, args.peer_steps)
+    print(markdown(result))
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    if args.markdown:
+        write_block(args.markdown, "runtime", markdown(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
