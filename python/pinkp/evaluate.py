@@ -288,6 +288,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="write the pMAE@30 table into this Markdown file's <!-- evaluate --> block",
     )
+    parser.add_argument(
+        "--markdown-block",
+        default="evaluate",
+        metavar="NAME",
+        help="the block's name (default evaluate; the README's closed-loop table: closed_loop)",
+    )
     args = parser.parse_args(argv)
     try:
         device = pick_device(args.device)
@@ -305,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
         print(format_table(result))
         if args.markdown:
-            write_block(args.markdown, "evaluate", markdown_table(result))
+            write_block(args.markdown, args.markdown_block, markdown_table(result))
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=2) + "\n")
