@@ -656,10 +656,6 @@ def task_a(args, model: KinematicModel, st: States, peers: dict, res: Results) -
     T_ref = model.forward_kinematics(IMU_LINKS, st.base_pose, st.s)
     t = best_time(lambda: model.forward_kinematics(IMU_LINKS, st.base_pose, st.s), pinkp_reps(args))
     res.add(task, "pinkp (numpy, rayon)", t, n, reference=True)
-    frames = model.frame_indices(IMU_LINKS)
-    bp, q = st.base_pose.reshape(-1), st.s.reshape(-1)
-    t = best_time(lambda: model._rust.forward_kinematics(frames, bp, q), pinkp_reps(args))
-    res.add(task, "  pinkp Rust call alone", t, n, note="no wrapper")
 
     if pin := peers.get("pin"):
         qs = pin.configurations(st)
@@ -701,14 +697,6 @@ def task_b(args, model: KinematicModel, st: States, peers: dict, res: Results) -
 
     reps = pinkp_reps(args)
     res.add(task, "pinkp (numpy, rayon)", best_time(pinkp, reps), n, reference=True)
-    frames = model.frame_indices(IMU_LINKS)
-    bp, q = st.base_pose.reshape(-1), st.s.reshape(-1)
-
-    def raw():
-        model._rust.forward_kinematics(frames, bp, q)
-        model._rust.jacobians(frames, bp, q)
-
-    res.add(task, "  pinkp Rust calls alone", best_time(raw, reps), n, note="no wrapper")
     # The Jacobian output is 6 x 37 doubles per link and state; see how much of the time is the
     # memory of one big output array (fresh pages each call) by calling on chunks of 512 states.
     chunk = 512

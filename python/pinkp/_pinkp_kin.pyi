@@ -29,8 +29,16 @@ class Model:
     @property
     def sensors(self) -> list[tuple[str, str, str, list[float]]]: ...
     def frame_indices(self, names: list[str]) -> list[int]: ...
-    def forward_kinematics(self, frames: list[int], base_pose: _F64, s: _F64) -> _F64: ...
-    def jacobians(self, frames: list[int], base_pose: _F64, s: _F64) -> _F64: ...
+    def poses_and_jacobians_into(
+        self,
+        frames: list[int],
+        base_pose: _F64,
+        s: _F64,
+        poses: _F64 | None = None,
+        jacobians: _F64 | None = None,
+    ) -> None:
+        """Writes ``N*L*16`` poses and/or ``N*L*6*(6+n)`` Jacobians in place, one FK pass per
+        state."""
     def twists(
         self, frames: list[int], base_pose: _F64, base_twist: _F64, s: _F64, sdot: _F64
     ) -> _F64: ...

@@ -72,6 +72,25 @@ def _broadcast(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).reshape(-1)
 
 
+def _output(name: str, out, shape: tuple[int, ...], inputs: Sequence[np.ndarray]) -> np.ndarray:
+    """A new array of ``shape``, or ``out`` after checking that Rust can write a result of
+    ``shape`` into it in place: a writeable C-contiguous float64 numpy array of exactly that
+    shape, sharing no memory with ``inputs`` (Rust reads them while it writes, GIL released)."""
+    if out is None:
+        return np.empty(shape)
+    if not isinstance(out, np.ndarray):
+        raise InputError(f"{name} must be a numpy array, got {type(out).__name__}")
+    if out.dtype != np.float64 or out.shape != shape:
+        raise InputError(
+            f"{name} must be a float64 array of shape {shape}, got {out.dtype} {out.shape}"
+        )
+    if not (out.flags.c_contiguous and out.flags.writeable):
+        raise InputError(f"{name} must be C-contiguous and writeable")
+    if any(np.may_share_memory(out, a) for a in inputs):
+        raise InputError(f"{name} shares memory with an input or the other output")
+    return out
+
+
 def _batched(**arrays) -> tuple[tuple[int, ...], list[np.ndarray]]:
     """Checks trailing shapes, broadcasts leading batch dims and flattens to contiguous float64.
 
@@ -189,20 +208,64 @@ class KinematicModel:
         spec = {k: (v, trailing.get(k, (n,))) for k, v in arrays.items()}
         return _batched(**spec)
 
-    def forward_kinematics(self, links: Links, base_pose, s) -> np.ndarray:
-        """World poses of ``links``: ``(..., 4, 4), (..., n) -> (..., L, 4, 4)``."""
-        frames = self.frame_indices(links)
-        batch, (bp, q) = self._states(base_pose=base_pose, s=s)
-        out = self._rust.forward_kinematics(frames, bp, q)
-        return out.reshape(*batch, len(frames), 4, 4)
+    def forward_kinematics(
+        self, links: Links, base_pose, s, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """World poses of ``links``: ``(..., 4, 4), (..., n) -> (..., L, 4, 4)``; ``out``: see
+        :meth:`forward_kinematics_and_jacobian`."""
+        (poses,) = self._poses_and_jacobians(links, base_pose, s, {"poses": out})
+        return poses
 
-    def jacobian(self, links: Links, base_pose, s) -> np.ndarray:
+    def jacobian(self, links: Links, base_pose, s, out: np.ndarray | None = None) -> np.ndarray:
         """MIXED Jacobians: ``-> (..., L, 6, 6 + n)``, so that ``v_i = J_i ν`` with
-        ``ν = (ṗ_B, ω_B, ṡ)``."""
+        ``ν = (ṗ_B, ω_B, ṡ)``; ``out``: see :meth:`forward_kinematics_and_jacobian`."""
+        (jacobians,) = self._poses_and_jacobians(links, base_pose, s, {"jacobians": out})
+        return jacobians
+
+    def forward_kinematics_and_jacobian(
+        self,
+        links: Links,
+        base_pose,
+        s,
+        out: tuple[np.ndarray | None, np.ndarray | None] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`forward_kinematics` and :meth:`jacobian` at once, ``(..., L, 4, 4)`` and
+        ``(..., L, 6, 6 + n)``, from one forward kinematics pass per state.
+
+        ``out = (poses, jacobians)`` (either may be None) gives arrays to write the results
+        into, in place, and return: float64, C-contiguous, writeable, of exactly the result's
+        shape, sharing no memory with the inputs or each other. Reusing them across calls saves
+        allocating (and the kernel zeroing) fresh memory, the larger part of the time for
+        Jacobians of big batches. Raises :class:`~pinkp.errors.InputError` for an unfit
+        ``out``; after an error in the states, ``out`` may be partly written.
+        """
+        if out is None:
+            out = (None, None)
+        if not (isinstance(out, tuple) and len(out) == 2):
+            raise InputError(f"out must be a pair (poses, jacobians), got {type(out).__name__}")
+        poses, jacobians = out
+        arrays = {"poses": poses, "jacobians": jacobians}
+        poses, jacobians = self._poses_and_jacobians(links, base_pose, s, arrays)
+        return poses, jacobians
+
+    def _poses_and_jacobians(
+        self, links: Links, base_pose, s, out: dict[str, np.ndarray | None]
+    ) -> list[np.ndarray]:
+        """The results named in ``out`` (``"poses"``, ``"jacobians"``) from one Rust pass, each
+        written into the array given, or into a new one where it is None."""
         frames = self.frame_indices(links)
         batch, (bp, q) = self._states(base_pose=base_pose, s=s)
-        out = self._rust.jacobians(frames, bp, q)
-        return out.reshape(*batch, len(frames), 6, 6 + self.dofs)
+        shapes = {
+            "poses": (*batch, len(frames), 4, 4),
+            "jacobians": (*batch, len(frames), 6, 6 + self.dofs),
+        }
+        arrays: dict[str, np.ndarray] = {}
+        for name, given in out.items():
+            arrays[name] = _output(f"out {name}", given, shapes[name], [bp, q, *arrays.values()])
+        self._rust.poses_and_jacobians_into(
+            frames, bp, q, **{name: a.reshape(-1) for name, a in arrays.items()}
+        )
+        return list(arrays.values())
 
     def link_twist(self, links: Links, base_pose, base_twist, s, sdot) -> np.ndarray:
         """MIXED twists ``(ṗ, ω)`` of ``links``: ``-> (..., L, 6)``. ``base_twist`` is

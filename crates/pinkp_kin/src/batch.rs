@@ -1,8 +1,11 @@
 //! Batched evaluation over N states, parallel with rayon. Inputs are flat row-major arrays
 //! (`base_pose` N x 16, `s` N x n, twists N x 6, ...); outputs likewise, state-major.
 //!
-//! One driver, [`run`], validates the inputs, runs the recursions each query needs and hands
-//! each state's output slot to the query; every function below is a query on top of it.
+//! One driver, [`run_models`], validates the inputs, runs the recursions each query needs and
+//! hands each state's slots of the output arrays to the query, which writes them in place (into
+//! the caller's arrays, or new ones from [`collect`]); every function below is a query on top.
+
+use std::ops::Range;
 
 use rayon::prelude::*;
 
@@ -39,7 +42,7 @@ enum Order {
     Acceleration,
 }
 
-/// States per rayon task: enough to amortise the per-task workspace, few enough to balance.
+/// States per block (one rayon task): enough to amortise its scheduling, few enough to balance.
 const MIN_STATES_PER_TASK: usize = 64;
 
 fn expect_len(name: &'static str, got: usize, expected: usize, detail: String) -> Result<()> {
@@ -151,6 +154,14 @@ pub struct Models<'a> {
 }
 
 impl<'a> Models<'a> {
+    /// One model for every state.
+    pub fn one(model: &'a &'a Model) -> Models<'a> {
+        Models {
+            models: std::slice::from_ref(model),
+            of_state: None,
+        }
+    }
+
     fn check(&self, count: usize) -> Result<()> {
         let n = self.models[0].dofs();
         if let Some(m) = self.models.iter().find(|m| m.dofs() != n) {
@@ -194,78 +205,124 @@ impl<'a> Models<'a> {
     }
 }
 
-/// Evaluates every state of the batch with its model and lets `query` write `width` numbers
-/// per state; `query` gets the model's index, the evaluated workspace and the state index.
-fn run_models<F>(
-    set: Models<'_>,
-    inputs: &Inputs<'_>,
-    order: Order,
-    width: usize,
-    query: F,
-) -> Result<Vec<f64>>
-where
-    F: Fn(usize, &Data, usize, &mut [f64]) + Sync,
-{
-    let count = batch_size(set.models[0], inputs, order)?;
-    set.check(count)?;
-    let mut out = vec![0.0; count * width];
-    let workspaces = || set.models.iter().map(|m| Data::new(m)).collect::<Vec<_>>();
-    let state = |data: &mut Vec<Data>, i: usize| {
-        let m = set.of(i);
-        evaluate(set.models[m], &mut data[m], inputs, order, i).map(|_| m)
-    };
-    if width == 0 {
-        // Nothing to write, but bad states must still be reported.
-        (0..count)
-            .into_par_iter()
-            .with_min_len(MIN_STATES_PER_TASK)
-            .try_for_each_init(workspaces, |data, i| state(data, i).map(|_| ()))?;
-        return Ok(out);
-    }
-    out.par_chunks_mut(width)
-        .enumerate()
-        .with_min_len(MIN_STATES_PER_TASK)
-        .try_for_each_init(workspaces, |data, (i, slot)| {
-            let m = state(data, i)?;
-            query(m, &data[m], i, slot);
-            Ok(())
-        })?;
-    Ok(out)
-}
-
-/// [`run_models`] with one model for the whole batch.
-fn run<F>(
-    model: &Model,
-    inputs: &Inputs<'_>,
-    order: Order,
-    width: usize,
-    query: F,
-) -> Result<Vec<f64>>
-where
-    F: Fn(&Data, usize, &mut [f64]) + Sync,
-{
-    let set = Models {
-        models: &[model],
-        of_state: None,
-    };
-    run_models(set, inputs, order, width, |_, data, i, slot| {
-        query(data, i, slot)
+/// Splits the first `states` records (`widths[k]` numbers each) off each of `arrays`.
+fn take_front<'a, const N: usize>(
+    arrays: &mut [&'a mut [f64]; N],
+    widths: [usize; N],
+    states: usize,
+) -> [&'a mut [f64]; N] {
+    std::array::from_fn(|k| {
+        let (front, back) = std::mem::take(&mut arrays[k]).split_at_mut(widths[k] * states);
+        arrays[k] = back;
+        front
     })
 }
 
-/// Splits state-major records of `N` widths into `N` state-major arrays.
-fn split<const N: usize>(records: Vec<f64>, widths: [usize; N]) -> [Vec<f64>; N] {
-    let width: usize = widths.iter().sum();
-    let count = records.len().checked_div(width).unwrap_or(0);
-    let mut out: [Vec<f64>; N] = widths.map(|w| Vec::with_capacity(count * w));
-    for record in records.chunks_exact(width.max(1)) {
-        let mut start = 0;
-        for (array, w) in out.iter_mut().zip(widths) {
-            array.extend_from_slice(&record[start..start + w]);
-            start += w;
-        }
+/// Evaluates every state of the batch with its model and lets `query` write its records: state
+/// `i` gets `widths[k]` numbers of each output array `k` (named for errors), in place. `query`
+/// gets the model's index, the evaluated workspace and the state index. On an error the outputs
+/// may be partly written.
+///
+/// States go in blocks of [`MIN_STATES_PER_TASK`], the rayon tasks, which reuse a workspace
+/// per split of the work; with one rayon thread or a single block they run on the calling
+/// thread with one workspace, without rayon's task overhead.
+fn run_models<const N: usize, F>(
+    set: Models<'_>,
+    inputs: &Inputs<'_>,
+    order: Order,
+    outputs: [(&'static str, &mut [f64]); N],
+    widths: [usize; N],
+    query: F,
+) -> Result<()>
+where
+    F: Fn(usize, &Data, usize, [&mut [f64]; N]) + Sync,
+{
+    let count = batch_size(set.models[0], inputs, order)?;
+    set.check(count)?;
+    for ((name, values), width) in outputs.iter().zip(widths) {
+        let detail = format!("{count} states x {width} numbers");
+        expect_len(name, values.len(), count * width, detail)?;
     }
-    out
+    let mut rest = outputs.map(|(_, values)| values);
+    let blocks: Vec<_> = (0..count)
+        .step_by(MIN_STATES_PER_TASK)
+        .map(|start| {
+            let len = MIN_STATES_PER_TASK.min(count - start);
+            (start..start + len, take_front(&mut rest, widths, len))
+        })
+        .collect();
+    let workspaces = || set.models.iter().map(|m| Data::new(m)).collect::<Vec<_>>();
+    let block = |data: &mut Vec<Data>, (states, mut records): (Range<usize>, [&mut [f64]; N])| {
+        for i in states {
+            let m = set.of(i);
+            evaluate(set.models[m], &mut data[m], inputs, order, i)?;
+            query(m, &data[m], i, take_front(&mut records, widths, 1));
+        }
+        Ok(())
+    };
+    if blocks.len() <= 1 || rayon::current_num_threads() == 1 {
+        let mut data = workspaces();
+        blocks.into_iter().try_for_each(|b| block(&mut data, b))
+    } else {
+        blocks.into_par_iter().try_for_each_init(workspaces, block)
+    }
+}
+
+/// [`run_models`] into new zeroed arrays of `widths[k]` numbers per state.
+fn collect<const N: usize, F>(
+    set: Models<'_>,
+    inputs: &Inputs<'_>,
+    order: Order,
+    widths: [usize; N],
+    query: F,
+) -> Result<[Vec<f64>; N]>
+where
+    F: Fn(usize, &Data, usize, [&mut [f64]; N]) + Sync,
+{
+    let count = batch_size(set.models[0], inputs, order)?;
+    let mut arrays = widths.map(|w| vec![0.0; count * w]);
+    let outputs = arrays.each_mut().map(|a| ("output", a.as_mut_slice()));
+    run_models(set, inputs, order, outputs, widths, query)?;
+    Ok(arrays)
+}
+
+/// Frame poses (N x L x 16: row-major 4x4 matrices) and MIXED frame Jacobians
+/// (N x L x 6 x (6 + n)), written in place into the arrays given, from one forward kinematics
+/// pass per state; `None` skips that output. On an error the arrays may be partly written.
+pub fn poses_and_jacobians_into(
+    model: &Model,
+    frames: &[usize],
+    inputs: &Inputs<'_>,
+    poses: Option<&mut [f64]>,
+    jacobians: Option<&mut [f64]>,
+) -> Result<()> {
+    check_frames(model, frames)?;
+    let (l, size) = (frames.len(), 6 * (6 + model.dofs()));
+    let widths = [
+        poses.as_ref().map_or(0, |_| l * 16),
+        jacobians.as_ref().map_or(0, |_| l * size),
+    ];
+    let outputs = [
+        ("poses", poses.unwrap_or_default()),
+        ("jacobians", jacobians.unwrap_or_default()),
+    ];
+    let set = Models::one(&model);
+    run_models(
+        set,
+        inputs,
+        Order::Position,
+        outputs,
+        widths,
+        |_, data, _, [poses, jac]| {
+            // A skipped output is empty: its loop does nothing.
+            for (slot, &f) in poses.chunks_exact_mut(16).zip(frames) {
+                frame_pose(model, data, f).write_homogeneous(slot);
+            }
+            for (slot, &f) in jac.chunks_exact_mut(size).zip(frames) {
+                frame_jacobian(model, data, f, slot);
+            }
+        },
+    )
 }
 
 /// Frame poses as row-major 4x4 matrices: N x L x 16.
@@ -274,35 +331,18 @@ pub fn forward_kinematics_batch(
     frames: &[usize],
     inputs: &Inputs<'_>,
 ) -> Result<Vec<f64>> {
-    check_frames(model, frames)?;
-    run(
-        model,
-        inputs,
-        Order::Position,
-        frames.len() * 16,
-        |data, _, out| {
-            for (slot, &f) in out.chunks_exact_mut(16).zip(frames) {
-                frame_pose(model, data, f).write_homogeneous(slot);
-            }
-        },
-    )
+    let count = batch_size(model, inputs, Order::Position)?;
+    let mut poses = vec![0.0; count * frames.len() * 16];
+    poses_and_jacobians_into(model, frames, inputs, Some(&mut poses), None)?;
+    Ok(poses)
 }
 
 /// MIXED frame Jacobians: N x L x 6 x (6 + n).
 pub fn jacobians_batch(model: &Model, frames: &[usize], inputs: &Inputs<'_>) -> Result<Vec<f64>> {
-    check_frames(model, frames)?;
-    let size = 6 * (6 + model.dofs());
-    run(
-        model,
-        inputs,
-        Order::Position,
-        frames.len() * size,
-        |data, _, out| {
-            for (slot, &f) in out.chunks_exact_mut(size).zip(frames) {
-                frame_jacobian(model, data, f, slot);
-            }
-        },
-    )
+    let count = batch_size(model, inputs, Order::Position)?;
+    let mut jacobians = vec![0.0; count * frames.len() * 6 * (6 + model.dofs())];
+    poses_and_jacobians_into(model, frames, inputs, None, Some(&mut jacobians))?;
+    Ok(jacobians)
 }
 
 /// A 6-vector per frame and state (twists, accelerations), from the recursions of `order`.
@@ -314,11 +354,19 @@ fn motions_batch(
     motion: fn(&Model, &Data, usize) -> Motion,
 ) -> Result<Vec<f64>> {
     check_frames(model, frames)?;
-    run(model, inputs, order, frames.len() * 6, |data, _, out| {
-        for (slot, &f) in out.chunks_exact_mut(6).zip(frames) {
-            motion(model, data, f).write(slot);
-        }
-    })
+    let set = Models::one(&model);
+    let [out] = collect(
+        set,
+        inputs,
+        order,
+        [frames.len() * 6],
+        |_, data, _, [out]| {
+            for (slot, &f) in out.chunks_exact_mut(6).zip(frames) {
+                motion(model, data, f).write(slot);
+            }
+        },
+    )?;
+    Ok(out)
 }
 
 /// MIXED frame twists `(ṗ, ω)`: N x L x 6.
@@ -348,17 +396,22 @@ pub fn pose_derivatives_batch(
     inputs: &Inputs<'_>,
 ) -> Result<(Vec<f64>, Vec<f64>)> {
     check_frames(model, frames)?;
-    let n = model.dofs();
-    let (a, b) = (frames.len() * 3 * n, frames.len() * 9 * n);
-    let records = run(model, inputs, Order::Position, a + b, |data, _, out| {
-        let (dp, drot) = out.split_at_mut(a);
-        for (j, &f) in frames.iter().enumerate() {
-            let (dp, drot) = (&mut dp[j * 3 * n..], &mut drot[j * 9 * n..]);
-            frame_pose_derivatives(model, data, f, dp, drot);
-        }
-    })?;
-    let [first, second] = split(records, [a, b]);
-    Ok((first, second))
+    let (l, n) = (frames.len(), model.dofs());
+    let set = Models::one(&model);
+    let widths = [l * 3 * n, l * 9 * n];
+    let [dp, drot] = collect(
+        set,
+        inputs,
+        Order::Position,
+        widths,
+        |_, data, _, [dp, drot]| {
+            for (j, &f) in frames.iter().enumerate() {
+                let (dp, drot) = (&mut dp[j * 3 * n..], &mut drot[j * 9 * n..]);
+                frame_pose_derivatives(model, data, f, dp, drot);
+            }
+        },
+    )?;
+    Ok((dp, drot))
 }
 
 /// `(∂v/∂s, ∂v/∂ṡ)` of the frame twists: each N x L x 6 x n.
@@ -368,16 +421,21 @@ pub fn twist_derivatives_batch(
     inputs: &Inputs<'_>,
 ) -> Result<(Vec<f64>, Vec<f64>)> {
     check_frames(model, frames)?;
-    let size = frames.len() * 6 * model.dofs();
-    let records = run(model, inputs, Order::Velocity, 2 * size, |data, _, out| {
-        let (by_s, by_sdot) = out.split_at_mut(size);
-        let block = 6 * model.dofs();
-        for (j, &f) in frames.iter().enumerate() {
-            let (ds, dsdot) = (&mut by_s[j * block..], &mut by_sdot[j * block..]);
-            frame_twist_derivatives(model, data, f, ds, dsdot);
-        }
-    })?;
-    let [by_s, by_sdot] = split(records, [size, size]);
+    let block = 6 * model.dofs();
+    let size = frames.len() * block;
+    let set = Models::one(&model);
+    let [by_s, by_sdot] = collect(
+        set,
+        inputs,
+        Order::Velocity,
+        [size, size],
+        |_, data, _, [by_s, by_sdot]| {
+            for (j, &f) in frames.iter().enumerate() {
+                let (ds, dsdot) = (&mut by_s[j * block..], &mut by_sdot[j * block..]);
+                frame_twist_derivatives(model, data, f, ds, dsdot);
+            }
+        },
+    )?;
     Ok((by_s, by_sdot))
 }
 
@@ -404,18 +462,21 @@ pub fn poses_vjp_batch(
         count * l * 9,
         format!("{count} states x {l} frames x 9"),
     )?;
-    run(
-        model,
+    let set = Models::one(&model);
+    let widths = [model.dofs()];
+    let [grad_s] = collect(
+        set,
         inputs,
         Order::Position,
-        model.dofs(),
-        |data, i, grad_s| {
+        widths,
+        |_, data, i, [grad_s]| {
             for (j, &f) in frames.iter().enumerate() {
                 let (gp, gr) = (&grad_pos[(i * l + j) * 3..], &grad_rot[(i * l + j) * 9..]);
                 frame_pose_vjp(model, data, f, gp, gr, grad_s);
             }
         },
-    )
+    )?;
+    Ok(grad_s)
 }
 
 /// Gradients on `s` and `sdot` (each N x n) of a scalar whose gradients on the frame twists
@@ -438,14 +499,19 @@ pub fn twists_vjp_batch(
         count * l * 6,
         format!("{count} states x {l} frames x 6"),
     )?;
-    let records = run(model, inputs, Order::Velocity, 2 * n, |data, i, out| {
-        let (grad_s, grad_sdot) = out.split_at_mut(n);
-        for (j, &f) in frames.iter().enumerate() {
-            let g = &grad_twist[(i * l + j) * 6..];
-            frame_twist_vjp(model, data, f, g, grad_s, grad_sdot);
-        }
-    })?;
-    let [grad_s, grad_sdot] = split(records, [n, n]);
+    let set = Models::one(&model);
+    let [grad_s, grad_sdot] = collect(
+        set,
+        inputs,
+        Order::Velocity,
+        [n, n],
+        |_, data, i, [grad_s, grad_sdot]| {
+            for (j, &f) in frames.iter().enumerate() {
+                let g = &grad_twist[(i * l + j) * 6..];
+                frame_twist_vjp(model, data, f, g, grad_s, grad_sdot);
+            }
+        },
+    )?;
     Ok((grad_s, grad_sdot))
 }
 
@@ -514,12 +580,10 @@ pub fn physics_loss_batch(
             per(1),
         )?;
     }
-    let width = 2 + 3 * n;
-    let records = run_models(set, inputs, order, width, |m, data, i, out| {
+    let widths = [1, 1, n, n, n];
+    collect(set, inputs, order, widths, |m, data, i, records| {
         let (model, frames) = (set.models[m], &frames[m]);
-        let (losses, grads) = out.split_at_mut(2);
-        let (grad_s_fk, rest) = grads.split_at_mut(n);
-        let (grad_s_dk, grad_sdot_dk) = rest.split_at_mut(n);
+        let [fk, dk, grad_s_fk, grad_s_dk, grad_sdot_dk] = records;
         for (j, &f) in frames.iter().enumerate() {
             let k = i * l + j;
             let w = targets.pose_weight[k];
@@ -529,11 +593,11 @@ pub fn physics_loss_batch(
                 let mut g_rot = [0.0; 9];
                 for a in 0..3 {
                     let e = pose.pos[a] - targets.pos[3 * k + a];
-                    losses[0] += w * e * e;
+                    fk[0] += w * e * e;
                     g_pos[a] = 2.0 * w * e;
                     for b in 0..3 {
                         let e = pose.rot[(a, b)] - targets.rot[9 * k + 3 * a + b];
-                        losses[0] += w * e * e;
+                        fk[0] += w * e * e;
                         g_rot[3 * a + b] = 2.0 * w * e;
                     }
                 }
@@ -550,14 +614,13 @@ pub fn physics_loss_batch(
                 let mut g = [0.0; 6];
                 for a in 0..6 {
                     let e = v[a] - targets.twist[6 * k + a];
-                    losses[1] += u * e * e;
+                    dk[0] += u * e * e;
                     g[a] = 2.0 * u * e;
                 }
                 frame_twist_vjp(model, data, f, &g, grad_s_dk, grad_sdot_dk);
             }
         }
-    })?;
-    Ok(split(records, [1, 1, n, n, n]))
+    })
 }
 
 // ------------------------------------------------------------------------------ inverse kinematics

@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use numpy::{PyArray1, PyReadonlyArrayDyn};
+use numpy::{PyArray1, PyReadonlyArrayDyn, PyReadwriteArrayDyn};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -116,6 +116,13 @@ fn out<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_vec(py, v)
 }
 
+type ArrayMut<'py> = PyReadwriteArrayDyn<'py, f64>;
+
+fn slice_mut<'a>(name: &str, a: &'a mut ArrayMut<'_>) -> PyResult<&'a mut [f64]> {
+    a.as_slice_mut()
+        .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous float64 array")))
+}
+
 #[pymethods]
 impl PyModel {
     #[staticmethod]
@@ -200,34 +207,28 @@ impl PyModel {
         self.inner.frame_indices(&names).py_err()
     }
 
-    fn forward_kinematics<'py>(
+    /// Writes frame poses and/or MIXED Jacobians into `poses` / `jacobians` (flat C-contiguous
+    /// float64 arrays, N x L x 16 and N x L x 6 x (6 + n)), from one FK pass per state.
+    #[pyo3(signature = (frames, base_pose, s, poses=None, jacobians=None))]
+    fn poses_and_jacobians_into(
         &self,
-        py: Python<'py>,
+        py: Python<'_>,
         frames: Vec<usize>,
-        base_pose: Array<'py>,
-        s: Array<'py>,
-    ) -> Out<'py> {
+        base_pose: Array<'_>,
+        s: Array<'_>,
+        mut poses: Option<ArrayMut<'_>>,
+        mut jacobians: Option<ArrayMut<'_>>,
+    ) -> PyResult<()> {
         let inputs = states(&base_pose, &s, None)?;
-        Ok(out(
-            py,
-            py.detach(|| batch::forward_kinematics_batch(&self.inner, &frames, &inputs))
-                .py_err()?,
-        ))
-    }
-
-    fn jacobians<'py>(
-        &self,
-        py: Python<'py>,
-        frames: Vec<usize>,
-        base_pose: Array<'py>,
-        s: Array<'py>,
-    ) -> Out<'py> {
-        let inputs = states(&base_pose, &s, None)?;
-        Ok(out(
-            py,
-            py.detach(|| batch::jacobians_batch(&self.inner, &frames, &inputs))
-                .py_err()?,
-        ))
+        let poses = poses.as_mut().map(|a| slice_mut("poses", a)).transpose()?;
+        let jacobians = jacobians
+            .as_mut()
+            .map(|a| slice_mut("jacobians", a))
+            .transpose()?;
+        py.detach(|| {
+            batch::poses_and_jacobians_into(&self.inner, &frames, &inputs, poses, jacobians)
+        })
+        .py_err()
     }
 
     fn twists<'py>(
