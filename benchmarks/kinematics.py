@@ -2,8 +2,9 @@
 
 Run from the project root::
 
-    .venv/bin/python benchmarks/kinematics.py            # full run, about 1 min on 2 idle cores
-    .venv/bin/python benchmarks/kinematics.py --quick    # smaller batches, about 20 s
+    .venv/bin/python benchmarks/kinematics.py            # full run, about 4 min on 2 idle cores
+    .venv/bin/python benchmarks/kinematics.py --quick    # smaller batches, about 1 min
+    .venv/bin/python benchmarks/kinematics.py --markdown README.md   # and rewrite README's table
 
 Model: the 66-DoF Xsens-style fixture with the paper's 31 joints (DESIGN §6) as degrees of
 freedom; every other joint is held at 0 (pinocchio: ``pin.buildReducedModel`` locks them at 0;
@@ -17,16 +18,34 @@ Tasks:
  (c) forward + backward of the physics loss L_FK + L_DK (DESIGN §5) over B x K states and the
      4 limb links, differentiable in s and ṡ, with random targets.
 
-Every peer's numbers are checked against pinkp before it is timed (assertions), so the timings
-compare the same computation. Times are the best of a few repetitions after a warm-up, reported
-as microseconds per state; the ratio column is peer time / pinkp time for the same task. A peer
-that cannot be imported is skipped with a note.
+The same protocol for every library and row: the same states and batch sizes; one untimed
+first call (the warm-up), whose numbers are asserted to agree with pinkp's, so that the
+timings compare the same computation; then ``--reps`` timed calls, of which the best is kept,
+reported as microseconds per state. Where a library is given arrays to write into (pinkp's
+``out=``, the preallocated arrays of pinocchio's loop), they are allocated once, outside the
+timing, for both. The exceptions, flagged in the note column: adam per state (one Python call
+per state and link, 15-130 ms a state) runs on the first ``--adam-states`` states, which a loop
+makes no difference to; batched adam's (c) runs on the first ``--adam-batch-loss-states``
+states (its per-state time is flat from about 1000 states up, and the whole batch would need
+minutes and gigabytes); and pytorch_kinematics' (c) on ``--pk-loss-states`` if given.
+
+Threads: each thread count of ``--threads`` (default 1 and 2) is measured in a fresh
+subprocess that runs every library with that many threads: RAYON_NUM_THREADS (rayon fixes its
+pool at first use, so it must be set before the process starts), OMP_NUM_THREADS,
+OPENBLAS_NUM_THREADS and MKL_NUM_THREADS in its environment, and ``torch.set_num_threads``.
+pinocchio's Python loop is single-threaded either way. The ratio columns are peer time / pinkp
+time for the same task at the same thread count. A peer that cannot be imported is skipped with
+a note.
 
 Peak memory of (c) is measured in a fresh subprocess per library: the Linux peak-RSS counter
 (VmHWM in /proc/self/status) is reset by writing "5" to /proc/self/clear_refs after the inputs are
 built, then one forward + backward runs and the growth of VmHWM over the RSS before it is the peak
 beyond the inputs (tracemalloc cannot see torch's or Rust's allocations). Where clear_refs cannot
 be written, the fallback is the ru_maxrss growth of the fresh subprocess, which is a lower bound.
+
+``--markdown FILE`` writes the table between FILE's ``<!-- kinematics:start -->`` and
+``<!-- kinematics:end -->`` markers (:func:`pinkp.markdown.write_block`); ``--json FILE`` keeps
+every number.
 """
 
 from __future__ import annotations
@@ -44,13 +63,14 @@ import sys
 import textwrap
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from pinkp.kinematics import KinematicModel, link_poses, link_twists
+from pinkp.markdown import write_block
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_URDF = ROOT / ".." / "shared" / "fixtures" / "urdf" / "humanSubject01_66dof.urdf"
@@ -144,21 +164,16 @@ class States:
         return States(self.base_pose[:k], self.base_twist[:k], self.s[:k], self.sdot[:k])
 
 
-def pinkp_reps(args) -> int:
-    """pinkp's calls take milliseconds: more repetitions cost little and steady the best."""
-    return max(args.reps, 10 if args.quick else 15)
-
-
-def best_time(fn: Callable[[], object], reps: int, warmup: int = 1) -> float:
-    """Best wall time (s) of ``reps`` calls after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        fn()
+def measure(fn: Callable[[], object], reps: int) -> tuple[object, float]:
+    """The result of a first, untimed call (the warm-up, whose numbers the caller checks) and
+    the best wall time (s) of ``reps`` more calls."""
+    result = fn()
     times = []
     for _ in range(reps):
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return min(times)
+    return result, min(times)
 
 
 class CpuWatch:
@@ -350,24 +365,30 @@ class Pinocchio:
         q[:, self.q_index] = st.s
         return q
 
-    def fk(self, qs: np.ndarray) -> np.ndarray:
+    def fk(self, qs: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Per-state loop writing the frame poses into the preallocated ``T`` (N, L, 4, 4)."""
         pin, model, data, frames = self.pin, self.model, self.data, self.frames
-        out = np.empty((len(qs), len(frames), 4, 4))
         for k, q in enumerate(qs):
             pin.forwardKinematics(model, data, q)
             for j, f in enumerate(frames):
-                out[k, j] = pin.updateFramePlacement(model, data, f).homogeneous
-        return out
+                T[k, j] = pin.updateFramePlacement(model, data, f).homogeneous
+        return T
 
-    def fk_jacobians(self, qs: np.ndarray, literal: bool) -> tuple[np.ndarray, np.ndarray]:
-        """Per-state loop. ``literal``: forwardKinematics + computeJointJacobians +
-        updateFramePlacements (all frames) + getFrameJacobian, the sequence a user typically
-        writes; otherwise the lean one (computeJointJacobians already runs the FK pass, and only
-        the 5 frames are placed)."""
+    def outputs(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Arrays for :meth:`fk_jacobians`: poses (n, L, 4, 4), Jacobians (n, L, 6, nv)."""
+        frames = len(self.frames)
+        return np.empty((n, frames, 4, 4)), np.empty((n, frames, 6, self.model.nv))
+
+    def fk_jacobians(
+        self, qs: np.ndarray, literal: bool, out: tuple[np.ndarray, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-state loop writing into the preallocated ``out`` (:meth:`outputs`). ``literal``:
+        forwardKinematics + computeJointJacobians + updateFramePlacements (all frames) +
+        getFrameJacobian, the sequence a user typically writes; otherwise the lean one
+        (computeJointJacobians already runs the FK pass, and only the 5 frames are placed)."""
         pin, model, data, frames = self.pin, self.model, self.data, self.frames
         lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        T = np.empty((len(qs), len(frames), 4, 4))
-        J = np.empty((len(qs), len(frames), 6, model.nv))
+        T, J = out
         for k, q in enumerate(qs):
             if literal:
                 pin.forwardKinematics(model, data, q)
@@ -566,14 +587,18 @@ class Adam:
 
 
 MEASURED = {
-    "pinkp": "pinkp: (a) KinematicModel.forward_kinematics, (b) forward_kinematics + jacobian, "
-    "(c) link_poses + link_twists + loss + backward; batched, Rust on all cores (rayon).",
+    "pinkp": "pinkp: (a) KinematicModel.forward_kinematics(out=), (b) "
+    "forward_kinematics_and_jacobian(out=): one Rust pass per state writing into arrays "
+    "allocated once; the indented rows are the same calls into new arrays each time and, for "
+    "(b), separate forward_kinematics + jacobian calls (two FK passes, new arrays). (c) "
+    "link_poses + link_twists + loss + backward. Batched in Rust: rayon with several threads, the "
+    "calling thread alone with 1.",
     "pin": "pinocchio: a Python loop over states; q = (p, quaternion, s) built untimed. 'as "
     "written' = forwardKinematics + computeJointJacobians + updateFramePlacements + "
     "getFrameJacobian(LOCAL_WORLD_ALIGNED); 'lean' = computeJointJacobians (it runs the FK "
-    "pass) + updateFramePlacement of the 5 frames + getFrameJacobian. Results go into "
-    "preallocated arrays; mapping them to pinkp's columns (base columns times R^T, joint "
-    "columns reordered) is done for the check only, untimed.",
+    "pass) + updateFramePlacement of the 5 frames + getFrameJacobian. Results go into arrays "
+    "allocated once, like pinkp's out=; mapping them to pinkp's columns (base columns times "
+    "R^T, joint columns reordered) is done for the check only, untimed.",
     "pk": "pytorch_kinematics: batched torch float64, no floating base. FK = the fixed-base "
     "tree's forward_kinematics_tensor (it computes all 69 frames) composed with the base pose "
     "in torch; Jacobian = one SerialChain(Pelvis -> link).jacobian_tensor per link (each runs "
@@ -581,30 +606,49 @@ MEASURED = {
     "[I, -[p_i - p_B]x; 0, I] in torch (timed). (c): its analytical FK backward, twists "
     "v_i = J_i ν through autograd. Its URDF origins are parsed in float32, hence ~1e-8 "
     "agreement.",
+    "adam_batch": "adam (KinDynComputationsBatch): adam.pytorch's batched computations, "
+    "float64, MIXED, over all states of (a) and (b) and the first states of (c); its jacobian() "
+    "fails for the root link (adam 0.5), whose constant MIXED Jacobian is filled in by hand.",
     "adam": "adam (per state): adam.pytorch.KinDynComputations, float64, MIXED, one call per "
     "state and link (forward_kinematics, jacobian; (c) v_i = J_i ν), on the first states.",
-    "adam_batch": "adam (KinDynComputationsBatch): the same computations batched over the "
-    "first states; its jacobian() fails for the root link (adam 0.5), whose constant MIXED "
-    "Jacobian is filled in by hand.",
 }
 
 
-def load_peer(factory: Callable[[], object], label: str, notes: list[str]):
-    try:
-        return factory()
-    except ImportError as e:
-        notes.append(f"{label} skipped: not importable ({e})")
-        print(f"  note: {notes[-1]}")
-        return None
+def load_peers(args, model: KinematicModel, notes: list[str]) -> tuple[dict, dict]:
+    """The peers of ``--peers`` that import, for (a)/(b) and for (c); a skipped one is noted."""
+    factories = {
+        "pin": ("pinocchio", lambda: Pinocchio(args.urdf, PAPER_JOINTS, IMU_LINKS)),
+        "pk": ("pytorch_kinematics", lambda: PytorchKinematics(args.urdf, PAPER_JOINTS, IMU_LINKS)),
+        "adam": ("adam", lambda: Adam(args.urdf, PAPER_JOINTS, model.root_link)),
+        "adam_batch": (
+            "adam_batch",
+            lambda: Adam(args.urdf, PAPER_JOINTS, model.root_link, batched=True),
+        ),
+    }
+    wanted = set(args.peers.split(","))
+    peers = {}
+    for key, (label, factory) in factories.items():
+        if label not in wanted:
+            continue
+        try:
+            peers[key] = factory()
+        except ImportError as e:
+            notes.append(f"{label} skipped: not importable ({e})")
+            print(f"  note: {notes[-1]}", file=sys.stderr)
+    # pytorch_kinematics needs its serial chains for the 4 loss links of (c).
+    loss_peers = dict(peers)
+    if "pk" in peers:
+        loss_peers["pk"] = PytorchKinematics(args.urdf, PAPER_JOINTS, LOSS_LINKS)
+    return peers, loss_peers
 
 
 # ------------------------------------------------------------------------------------------
-# Results table
+# Results
 
 
 @dataclass
 class Row:
-    task: str
+    task: str  # "(a)", "(b)" or "(c)"
     library: str
     us_per_state: float
     states: int
@@ -613,142 +657,142 @@ class Row:
 
 
 @dataclass
-class Results:
+class Suite:
+    """What one subprocess measured with ``threads`` threads."""
+
+    threads: int
     rows: list[Row] = field(default_factory=list)
+    peers: list[str] = field(default_factory=list)  # the peer keys that ran
     notes: list[str] = field(default_factory=list)
     extra: list[str] = field(default_factory=list)
-    pinkp_mem: float | None = None  # (c) peak RSS growth, MB
+    checks: dict[str, float] = field(default_factory=dict)
 
-    def add(self, task, library, seconds, states, note="", reference=False):
+    @classmethod
+    def from_json(cls, d: dict) -> Suite:
+        return cls(**{**d, "rows": [Row(**r) for r in d["rows"]]})
+
+    @property
+    def label(self) -> str:
+        return f"{self.threads} thread" + ("s" if self.threads > 1 else "")
+
+    def add(self, task, library, seconds, states, note="", reference=False) -> None:
         row = Row(task, library, seconds / states * 1e6, states, note, reference)
         self.rows.append(row)
-        print(f"  {library:<34s} {row.us_per_state:12.2f} us/state  ({states} states) {note}")
-        return row
+        print(
+            f"  [{self.label}] {library:<46s} {row.us_per_state:12.2f} us/state "
+            f"({states} states) {note}",
+            file=sys.stderr,
+        )
 
-    def reference(self, task: str) -> float | None:
-        refs = [r.us_per_state for r in self.rows if r.task == task and r.reference]
-        return refs[0] if refs else None
+    def row(self, task: str, library: str) -> Row | None:
+        return next((r for r in self.rows if (r.task, r.library) == (task, library)), None)
 
-    def table(self) -> str:
-        header = f"    {'library':<40s} {'us/state':>12s} {'peer/pinkp':>11s} {'states':>7s}  note"
-        lines = [header, "-" * 100]
-        tasks = list(dict.fromkeys(r.task for r in self.rows))
-        for task in tasks:
-            lines.append(task)
-            ref = self.reference(task)
-            for r in (r for r in self.rows if r.task == task):
-                ratio = "-" if ref is None or r.reference else f"{r.us_per_state / ref:.1f}x"
-                lines.append(
-                    f"    {r.library:<40s} {r.us_per_state:12.2f} {ratio:>11s} {r.states:7d}  "
-                    + r.note
-                )
-        return "\n".join(line.rstrip() for line in lines)
+    def ratio(self, task: str, library: str) -> float | None:
+        """Peer time / pinkp time per state, for the same task and thread count."""
+        ref = next(r for r in self.rows if r.task == task and r.reference)
+        row = self.row(task, library)
+        return None if row is None else row.us_per_state / ref.us_per_state
+
+
+def subsample_note(k: int, n: int, note: str = "") -> str:
+    return "; ".join(x for x in (note, f"first {k} of {n} states" if k < n else "") if x)
+
+
+def adam_rows(args, n: int, loss: bool = False) -> list[tuple[str, str, int]]:
+    """(peer key, label, states) of the adam rows of a task over ``n`` states: batched on all
+    of them ((c): the first ``--adam-batch-loss-states``), per state on the first
+    ``--adam-states``."""
+    batched = min(n, args.adam_batch_loss_states) if loss else n
+    return [
+        ("adam_batch", "adam (KinDynComputationsBatch)", batched),
+        ("adam", "adam (per state)", min(n, args.adam_states)),
+    ]
 
 
 # ------------------------------------------------------------------------------------------
 # The tasks
 
 
-def task_a(args, model: KinematicModel, st: States, peers: dict, res: Results) -> None:
-    task = f"(a) FK, 5 IMU links, {len(st)} states"
-    print(task)
-    n = len(st)
-    T_ref = model.forward_kinematics(IMU_LINKS, st.base_pose, st.s)
-    t = best_time(lambda: model.forward_kinematics(IMU_LINKS, st.base_pose, st.s), pinkp_reps(args))
-    res.add(task, "pinkp (numpy, rayon)", t, n, reference=True)
+def task_a(args, model: KinematicModel, st: States, peers: dict, suite: Suite) -> None:
+    n, reps = len(st), args.reps
+    out = np.empty((n, len(IMU_LINKS), 4, 4))
+
+    def pinkp(into: np.ndarray | None = None) -> np.ndarray:
+        return model.forward_kinematics(IMU_LINKS, st.base_pose, st.s, out=into)
+
+    T_ref, t = measure(lambda: pinkp(out), reps)
+    suite.add("(a)", "pinkp forward_kinematics(out=)", t, n, reference=True)
+    _, t = measure(pinkp, reps)
+    suite.add("(a)", "  pinkp, new output array", t, n)
 
     if pin := peers.get("pin"):
-        qs = pin.configurations(st)
-        check("(a) pinocchio FK", pin.fk(qs[:256]), T_ref[:256], TOL_F64)
-        t = best_time(lambda: pin.fk(qs), args.reps)
-        res.add(
-            task, "pinocchio (Python loop)", t, n, note="forwardKinematics+updateFramePlacement"
-        )
+        qs, T_pin = pin.configurations(st), np.empty_like(out)
+        T, t = measure(lambda: pin.fk(qs, T_pin), reps)
+        check("(a) pinocchio FK", T, T_ref, TOL_F64)
+        note = "forwardKinematics + updateFramePlacement"
+        suite.add("(a)", "pinocchio (Python loop)", t, n, note=note)
     if pk := peers.get("pk"):
         H, s = torch.from_numpy(st.base_pose), torch.from_numpy(st.s)
-        check("(a) pytorch_kinematics FK", pk.fk(H, s), T_ref, TOL_PK)
-        t = best_time(lambda: pk.fk(H, s), args.reps)
-        res.add(task, "pytorch_kinematics (batched, f64)", t, n, note="FK of all 69 frames")
-    for key, label, k in (
-        ("adam", "adam (per state)", args.adam_states),
-        ("adam_batch", "adam (KinDynComputationsBatch)", args.adam_batch_states),
-    ):
+        T, t = measure(lambda: pk.fk(H, s), reps)
+        check("(a) pytorch_kinematics FK", T, T_ref, TOL_PK)
+        suite.add("(a)", "pytorch_kinematics (batched, f64)", t, n, note="FK of all 69 frames")
+    for key, label, k in adam_rows(args, n):
         if adam := peers.get(key):
-            sub = st.head(k)
-            H, s = torch.from_numpy(sub.base_pose), torch.from_numpy(sub.s)
-            T, _ = adam.fk_jacobians(H, s, IMU_LINKS, jac=False)
+            H, s = torch.from_numpy(st.base_pose[:k]), torch.from_numpy(st.s[:k])
+            (T, _), t = measure(
+                lambda a=adam, H=H, s=s: a.fk_jacobians(H, s, IMU_LINKS, False), reps
+            )
             check(f"(a) {label} FK", T, T_ref[:k], TOL_F64)
-            t = best_time(lambda a=adam, H=H, s=s: a.fk_jacobians(H, s, IMU_LINKS, False), 2, 0)
-            res.add(task, label, t, k, note="subsample")
+            suite.add("(a)", label, t, k, note=subsample_note(k, n))
 
 
-def task_b(args, model: KinematicModel, st: States, peers: dict, res: Results) -> None:
-    task = f"(b) FK + MIXED Jacobians, 5 IMU links, {len(st)} states"
-    print(task)
-    n = len(st)
-    T_ref = model.forward_kinematics(IMU_LINKS, st.base_pose, st.s)
-    J_ref = model.jacobian(IMU_LINKS, st.base_pose, st.s)
+def task_b(args, model: KinematicModel, st: States, peers: dict, suite: Suite) -> None:
+    n, reps = len(st), args.reps
+    links = len(IMU_LINKS)
+    out = (np.empty((n, links, 4, 4)), np.empty((n, links, 6, 6 + model.dofs)))
 
-    def pinkp():
+    def pinkp(into: tuple[np.ndarray, np.ndarray] | None = None):
+        return model.forward_kinematics_and_jacobian(IMU_LINKS, st.base_pose, st.s, out=into)
+
+    def separate():
         return (
             model.forward_kinematics(IMU_LINKS, st.base_pose, st.s),
             model.jacobian(IMU_LINKS, st.base_pose, st.s),
         )
 
-    reps = pinkp_reps(args)
-    res.add(task, "pinkp (numpy, rayon)", best_time(pinkp, reps), n, reference=True)
-    # The Jacobian output is 6 x 37 doubles per link and state; see how much of the time is the
-    # memory of one big output array (fresh pages each call) by calling on chunks of 512 states.
-    chunk = 512
-    if n > chunk:
-
-        def chunked():
-            for i in range(0, n, chunk):
-                model.forward_kinematics(
-                    IMU_LINKS, st.base_pose[i : i + chunk], st.s[i : i + chunk]
-                )
-                model.jacobian(IMU_LINKS, st.base_pose[i : i + chunk], st.s[i : i + chunk])
-
-        res.add(task, f"  pinkp, in calls of {chunk} states", best_time(chunked, reps), n)
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    J = model.jacobian(IMU_LINKS, st.base_pose, st.s)
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
-    res.extra.append(
-        f"(b) one pinkp jacobian call on {n} states: output {J.nbytes / 2**20:.1f} MB, "
-        f"{faults} minor page faults"
-    )
+    (T_ref, J_ref), t = measure(lambda: pinkp(out), reps)
+    suite.add("(b)", "pinkp forward_kinematics_and_jacobian(out=)", t, n, reference=True)
+    _, t = measure(pinkp, reps)
+    suite.add("(b)", "  pinkp, new output arrays", t, n)
+    _, t = measure(separate, reps)
+    suite.add("(b)", "  pinkp forward_kinematics + jacobian", t, n, note="two FK passes")
 
     if pin := peers.get("pin"):
-        qs = pin.configurations(st)
-        for literal in (True, False):
-            T, J = pin.fk_jacobians(qs[:256], literal)
-            check("(b) pinocchio FK", T, T_ref[:256], TOL_F64)
-            check(
-                "(b) pinocchio Jacobian", pin.to_mixed(st.base_pose[:256], J), J_ref[:256], TOL_F64
-            )
-        t = best_time(lambda: pin.fk_jacobians(qs, literal=True), args.reps)
-        res.add(task, "pinocchio (Python loop, as written)", t, n, note="fK+cJJ+uFPs+gFJ")
-        t = best_time(lambda: pin.fk_jacobians(qs, literal=False), args.reps)
-        res.add(task, "pinocchio (Python loop, lean)", t, n, note="cJJ+uFP+gFJ")
+        qs, pin_out = pin.configurations(st), pin.outputs(n)
+        for literal, label, note in (
+            (True, "as written", "fK + cJJ + uFPs + gFJ"),
+            (False, "lean", "cJJ + uFP + gFJ"),
+        ):
+            (T, J), t = measure(lambda lit=literal: pin.fk_jacobians(qs, lit, pin_out), reps)
+            check("(b) pinocchio FK", T, T_ref, TOL_F64)
+            check("(b) pinocchio Jacobian", pin.to_mixed(st.base_pose, J), J_ref, TOL_F64)
+            suite.add("(b)", f"pinocchio (Python loop, {label})", t, n, note=note)
     if pk := peers.get("pk"):
         H, s = torch.from_numpy(st.base_pose), torch.from_numpy(st.s)
-        T, J = pk.fk_jacobians(H, s)
+        (T, J), t = measure(lambda: pk.fk_jacobians(H, s), reps)
         check("(b) pytorch_kinematics FK", T, T_ref, TOL_PK)
         check("(b) pytorch_kinematics Jacobian", J, J_ref, TOL_PK)
-        t = best_time(lambda: pk.fk_jacobians(H, s), args.reps)
-        res.add(task, "pytorch_kinematics (batched, f64)", t, n, note="SerialChain.jacobian_tensor")
-    subsamples = (
-        ("adam", "adam (per state)", args.adam_states),
-        ("adam_batch", "adam (KinDynComputationsBatch)", args.adam_batch_states),
-    )
-    for key, label, k in subsamples:
+        note = "SerialChain.jacobian_tensor"
+        suite.add("(b)", "pytorch_kinematics (batched, f64)", t, n, note=note)
+    for key, label, k in adam_rows(args, n):
         if adam := peers.get(key):
             H, s = torch.from_numpy(st.base_pose[:k]), torch.from_numpy(st.s[:k])
-            T, J = adam.fk_jacobians(H, s, IMU_LINKS, jac=True)
+            (T, J), t = measure(
+                lambda a=adam, H=H, s=s: a.fk_jacobians(H, s, IMU_LINKS, True), reps
+            )
             check(f"(b) {label} FK", T, T_ref[:k], TOL_F64)
             check(f"(b) {label} Jacobian", J, J_ref[:k], TOL_F64)
-            t = best_time(lambda a=adam, H=H, s=s: a.fk_jacobians(H, s, IMU_LINKS, True), 2, 0)
-            res.add(task, label, t, k, note="subsample")
+            suite.add("(b)", label, t, k, note=subsample_note(k, n))
 
 
 @dataclass
@@ -834,94 +878,109 @@ def pinkp_profile(
 
     total, parts = best
     parts = dict(sorted(parts.items()))
-    parts["torch: loss arithmetic + its autograd (measured alone)"] = best_time(torch_only, reps)
+    parts["torch: loss arithmetic + its autograd (measured alone)"] = measure(torch_only, reps)[1]
     parts["rest: autograd Function glue, slicing, clones"] = total - sum(parts.values())
     return total, parts
 
 
-def task_c(args, model: KinematicModel, peers: dict, res: Results) -> None:
+def task_c(args, model: KinematicModel, peers: dict, suite: Suite) -> None:
     prob = LossProblem.make(args, model.dofs)
-    n = args.loss_batch * args.horizon
-    task = f"(c) L_FK+L_DK fwd+bwd, 4 links, {args.loss_batch}x{args.horizon} states"
-    print(task)
+    n, reps = args.loss_batch * args.horizon, args.reps
     step = pinkp_loss_step(model, prob.inputs, prob.targets, prob.scale)
-    _, gs_ref, gsd_ref = step()
-    t_pinkp = best_time(step, pinkp_reps(args))
-    res.add(task, "pinkp (torch f64)", t_pinkp, n, reference=True)
-    res.extra.append(
-        f"(c) pinkp whole batch ({args.loss_batch}x{args.horizon}x{len(LOSS_LINKS)}): "
-        f"{t_pinkp * 1e3:.1f} ms forward+backward (float64, best of {pinkp_reps(args)})"
-    )
+    (_, gs_ref, gsd_ref), t = measure(step, reps)
+    suite.add("(c)", "pinkp link_poses + link_twists (torch f64)", t, n, reference=True)
+    batch = f"{args.loss_batch}x{args.horizon}x{len(LOSS_LINKS)}"
+    suite.extra.append(f"(c) pinkp whole batch ({batch}): {t * 1e3:.1f} ms forward+backward")
 
-    inp32 = LossInputs(
-        *(getattr(prob.inputs, f).float() for f in ("base_pose", "base_twist", "s", "sdot"))
-    )
+    fields = ("base_pose", "base_twist", "s", "sdot")
+    inp32 = LossInputs(*(getattr(prob.inputs, f).float() for f in fields))
     tgt32 = prob.targets.to(torch.float32)
     step32 = pinkp_loss_step(model, inp32, tgt32, prob.scale)
-    _, gs32, gsd32 = step32()
+    (_, gs32, gsd32), t = measure(step32, reps)
     rel = max(max_abs(gs32.double(), gs_ref), max_abs(gsd32.double(), gsd_ref)) / float(
         max(gs_ref.abs().max(), gsd_ref.abs().max())
     )
     assert rel < 1e-4, f"pinkp float32 gradients: relative difference {rel:.1e}"
-    t = best_time(step32, pinkp_reps(args))
-    res.add(task, "  pinkp (torch f32 tensors)", t, n, note=f"grads rel. diff {rel:.0e} vs f64")
-    res.extra.append(f"(c) pinkp whole batch with float32 tensors: {t * 1e3:.1f} ms")
+    note = f"grads rel. diff {rel:.0e} vs f64"
+    suite.add("(c)", "  pinkp (torch f32 tensors)", t, n, note=note)
 
     for label, (p_inp, p_tgt) in {
         "float64": (prob.inputs, prob.targets),
         "float32": (inp32, tgt32),
     }.items():
-        total, parts = pinkp_profile(model, p_inp, p_tgt, prob.scale, args.reps)
-        res.extra.append(
+        total, parts = pinkp_profile(model, p_inp, p_tgt, prob.scale, reps)
+        suite.extra.append(
             f"(c) pinkp {label} profile, whole batch ({n} states x {len(LOSS_LINKS)} links), "
             f"instrumented run {total * 1e3:.1f} ms:"
         )
         for k, v in parts.items():
-            res.extra.append(f"      {k:<56s} {v * 1e3:8.2f} ms  {100 * v / total:5.1f} %")
+            suite.extra.append(f"      {k:<56s} {v * 1e3:8.2f} ms  {100 * v / total:5.1f} %")
 
-    if pk := peers.get("pk"):
-        k = args.pk_loss_states
-        inp, tgt = prob.head(k)
-        step_pk = pk.loss_step(inp, tgt, prob.scale)
-        loss, gs, gsd = step_pk()
-        sub_ref = pinkp_loss_step(model, inp, tgt, prob.scale)()
-        check("(c) pytorch_kinematics loss", loss, sub_ref[0], TOL_PK)
-        check("(c) pytorch_kinematics dL/ds", gs, gs_ref.reshape(-1, model.dofs)[:k], TOL_PK)
-        check("(c) pytorch_kinematics dL/dsdot", gsd, gsd_ref.reshape(-1, model.dofs)[:k], TOL_PK)
-        t = best_time(step_pk, max(1, args.reps - 1))
-        res.add(task, "pytorch_kinematics (batched, f64)", t, k, note="FK all frames + serial J")
-    subsamples = (
-        ("adam", "adam (per state)", args.adam_loss_states),
-        ("adam_batch", "adam (KinDynComputationsBatch)", args.adam_batch_states),
-    )
-    for key, label, k in subsamples:
-        if adam := peers.get(key):
+    subsets = [("pk", "pytorch_kinematics (batched, f64)", min(n, args.pk_loss_states), TOL_PK)]
+    subsets += [(key, label, k, TOL_F64) for key, label, k in adam_rows(args, n, loss=True)]
+    for key, label, k, tol in subsets:
+        if peer := peers.get(key):
             inp, tgt = prob.head(k)
-            step_adam = adam.loss_step(inp, tgt, prob.scale)
-            loss, gs, gsd = step_adam()
             sub_ref = pinkp_loss_step(model, inp, tgt, prob.scale)()
-            check(f"(c) {label} loss", loss, sub_ref[0], TOL_F64)
-            check(f"(c) {label} dL/ds", gs, gs_ref.reshape(-1, model.dofs)[:k], TOL_F64)
-            check(f"(c) {label} dL/dsdot", gsd, gsd_ref.reshape(-1, model.dofs)[:k], TOL_F64)
-            t = best_time(step_adam, 1, 0)
-            res.add(task, label, t, k, note="subsample")
+            (loss, gs, gsd), t = measure(peer.loss_step(inp, tgt, prob.scale), reps)
+            check(f"(c) {label} loss", loss, sub_ref[0], tol)
+            check(f"(c) {label} dL/ds", gs, gs_ref.reshape(-1, model.dofs)[:k], tol)
+            check(f"(c) {label} dL/dsdot", gsd, gsd_ref.reshape(-1, model.dofs)[:k], tol)
+            note = "FK all frames + serial J" if key == "pk" else ""
+            suite.add("(c)", label, t, k, note=subsample_note(k, n, note))
 
 
 # ------------------------------------------------------------------------------------------
-# Subprocess children: peak memory of (c), and pinkp on one thread
+# Subprocesses: one per thread count, and the peak memory of (c)
+
+FORWARDED = (
+    "urdf",
+    "states",
+    "loss_batch",
+    "horizon",
+    "reps",
+    "seed",
+    "adam_states",
+    "adam_batch_loss_states",
+    "pk_loss_states",
+    "peers",
+)
 
 
 def _child(args, *flags: str, env: dict | None = None) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), *flags, "--urdf", str(args.urdf)]
-    cmd += ["--states", str(args.states), "--loss-batch", str(args.loss_batch)]
-    cmd += ["--horizon", str(args.horizon), "--reps", str(args.reps), "--seed", str(args.seed)]
-    cmd += ["--pk-loss-states", str(args.pk_loss_states)] + (["--quick"] if args.quick else [])
+    """Runs this script with ``flags`` and the parent's sizes in a fresh process. Its stderr
+    (progress, errors) passes through; the last line of its stdout is the JSON it returns."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), *flags]
+    for name in FORWARDED:
+        cmd += [f"--{name.replace('_', '-')}", str(getattr(args, name))]
     proc = subprocess.run(
-        cmd, capture_output=True, text=True, env={**os.environ, **(env or {})}, check=False
+        cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, **(env or {})}, check=False
     )
     if proc.returncode != 0:
-        raise RuntimeError(f"child {flags} failed:\n{proc.stderr[-2000:]}")
+        raise RuntimeError(f"child {flags} failed with exit code {proc.returncode} (see above)")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def thread_env(threads: int) -> dict[str, str]:
+    """The environment that holds rayon, OpenMP and the BLAS libraries to ``threads``."""
+    names = ("RAYON_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    return dict.fromkeys(names, str(threads))
+
+
+def suite_child(args) -> dict:
+    """Every task and library with ``args.suite_child`` threads (the parent set this process's
+    environment for it; torch's intra-op pool is set here)."""
+    torch.set_num_threads(args.suite_child)
+    suite = Suite(args.suite_child)
+    model = KinematicModel.from_urdf(args.urdf, PAPER_JOINTS)
+    peers, loss_peers = load_peers(args, model, suite.notes)
+    suite.peers = list(peers)
+    st = States.random(np.random.default_rng(args.seed), args.states, model.dofs)
+    task_a(args, model, st, peers, suite)
+    task_b(args, model, st, peers, suite)
+    task_c(args, model, loss_peers, suite)
+    suite.checks = CHECKS
+    return asdict(suite)
 
 
 def memory_child(args) -> dict:
@@ -966,20 +1025,107 @@ def memory_child(args) -> dict:
     return {"peak": peak, "method": method, "states": n, "inputs_mb": inputs_mb}
 
 
-def single_thread_child(args) -> dict:
-    """pinkp's (a), (b), (c) times with one rayon thread and one torch thread."""
-    torch.set_num_threads(1)
-    model = KinematicModel.from_urdf(args.urdf, PAPER_JOINTS)
-    st = States.random(np.random.default_rng(args.seed), args.states, model.dofs)
-    fk = lambda: model.forward_kinematics(IMU_LINKS, st.base_pose, st.s)  # noqa: E731
-    jac = lambda: model.jacobian(IMU_LINKS, st.base_pose, st.s)  # noqa: E731
-    prob = LossProblem.make(args, model.dofs)
-    step = pinkp_loss_step(model, prob.inputs, prob.targets, prob.scale)
+# ------------------------------------------------------------------------------------------
+# Tables
+
+
+def task_titles(args) -> dict[str, str]:
     return {
-        "a": best_time(fk, pinkp_reps(args)),
-        "b": best_time(lambda: (fk(), jac()), pinkp_reps(args)),
-        "c": best_time(step, pinkp_reps(args)),
+        "(a)": f"(a) FK, 5 IMU links, {args.states} states",
+        "(b)": f"(b) FK + MIXED Jacobians, 5 IMU links, {args.states} states",
+        "(c)": f"(c) L_FK + L_DK forward + backward, 4 links, {args.loss_batch} x {args.horizon} "
+        "states",
     }
+
+
+def table_rows(suites: list[Suite]) -> list[tuple[str, Row, list[tuple[str, str]]]]:
+    """(task, row of the first suite, [(us/state, ratio) per suite]) in measuring order."""
+    out = []
+    for first in suites[0].rows:
+        cells = []
+        for suite in suites:
+            row = suite.row(first.task, first.library)
+            if row is None:
+                cells.append(("-", "-"))
+                continue
+            ratio = suite.ratio(first.task, first.library)
+            cells.append((_number(row.us_per_state), "-" if row.reference else _times(ratio)))
+        out.append((first.task, first, cells))
+    return out
+
+
+def _number(v: float) -> str:
+    return f"{v:,.2f}" if v < 100 else f"{v:,.0f}"
+
+
+def _times(r: float) -> str:
+    return f"{r:.1f}x" if r < 100 else f"{r:,.0f}x"
+
+
+def text_table(args, suites: list[Suite]) -> str:
+    titles = task_titles(args)
+    cols = "".join(f" {s.label + ' us/state':>20s} {'peer/pinkp':>10s}" for s in suites)
+    lines = [f"    {'library':<46s}{cols} {'states':>7s}  note", "-" * (70 + 32 * len(suites))]
+    task = None
+    for t, row, cells in table_rows(suites):
+        if t != task:
+            task = t
+            lines.append(titles[t])
+        numbers = "".join(f" {us:>20s} {ratio:>10s}" for us, ratio in cells)
+        lines.append(f"    {row.library:<46s}{numbers} {row.states:7d}  {row.note}")
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def markdown_table(args, suites: list[Suite]) -> str:
+    titles = task_titles(args)
+    head = "".join(f" {s.label} (µs/state) | ratio |" for s in suites)
+    lines = [
+        f"| task | library |{head} states | note |",
+        "|---|---|" + "---:|---:|" * len(suites) + "---:|---|",
+    ]
+    task = None
+    for t, row, cells in table_rows(suites):
+        title = titles[t] if t != task else ""
+        task = t
+        numbers = "".join(f" {us} | {ratio} |" for us, ratio in cells)
+        lines.append(f"| {title} | {row.library.strip()} |{numbers} {row.states} | {row.note} |")
+    return "\n".join(lines)
+
+
+def bars(args, suites: list[Suite], pinkp_mem: float | None) -> list[str]:
+    """The project's performance bars, each MET / NOT MET as measured."""
+    full = args.loss_batch == 256 and args.horizon == 60
+
+    def verdict(ok: bool, needs_full: bool = False) -> str:
+        if needs_full and not full:
+            return "n/a (not the 256x60 batch)"
+        return "MET" if ok else "NOT MET"
+
+    lines = []
+    for suite in suites:
+        for lib in ("pinocchio (Python loop, as written)", "pinocchio (Python loop, lean)"):
+            if (r := suite.ratio("(b)", lib)) is not None:
+                lines.append(
+                    f"(b) {suite.label}: pinkp vs {lib}: {r:.1f}x per state (bar >= 3x): "
+                    + verdict(r >= 3)
+                )
+        if (r := suite.ratio("(c)", "adam (per state)")) is not None:
+            lines.append(
+                f"(c) {suite.label}: pinkp vs adam per state: {r:,.0f}x (bar >= 1000x): "
+                + verdict(r >= 1000)
+            )
+        ref = next(r for r in suite.rows if r.task == "(c)" and r.reference)
+        total = ref.us_per_state * ref.states / 1e3
+        lines.append(
+            f"(c) {suite.label}: pinkp whole batch {total:.1f} ms (bar < 60 ms): "
+            + verdict(total < 60, True)
+        )
+    if pinkp_mem is not None:
+        lines.append(
+            f"(c) pinkp peak memory beyond inputs {pinkp_mem:.1f} MB (bar < 200 MB): "
+            + verdict(pinkp_mem < 200, True)
+        )
+    return lines
 
 
 # ------------------------------------------------------------------------------------------
@@ -992,30 +1138,37 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--states", type=int, help="states of (a), (b) [4096; quick 512]")
     p.add_argument("--loss-batch", type=int, help="B of (c) [256; quick 32]")
     p.add_argument("--horizon", type=int, default=60, help="K of (c) [60]")
-    p.add_argument("--reps", type=int, help="timed repetitions, best kept [5; quick 3]")
-    p.add_argument("--adam-states", type=int, help="adam per-state subsample of (a), (b) [16]")
-    p.add_argument("--adam-loss-states", type=int, help="adam per-state subsample of (c) [32]")
-    p.add_argument("--adam-batch-states", type=int, help="adam batched subsample [256]")
+    p.add_argument("--reps", type=int, help="timed calls after the warm-up, best kept [5; quick 3]")
+    p.add_argument(
+        "--threads",
+        type=lambda text: [int(t) for t in text.split(",")],
+        default=[1, 2],
+        help="comma-separated thread counts, each measured in its own process [1,2]",
+    )
+    p.add_argument("--adam-states", type=int, help="adam per-state subsample [8; quick 2]")
+    p.add_argument(
+        "--adam-batch-loss-states", type=int, default=4096, help="batched adam's (c) states [4096]"
+    )
     p.add_argument("--pk-loss-states", type=int, help="pytorch_kinematics states of (c) [all]")
     p.add_argument(
         "--peers",
         default="pinocchio,pytorch_kinematics,adam,adam_batch",
         help="comma-separated peers to run (default: all)",
     )
-    p.add_argument("--no-children", action="store_true", help="skip memory / 1-thread runs")
+    p.add_argument("--no-memory", action="store_true", help="skip the peak-memory subprocesses")
+    p.add_argument("--markdown", type=Path, help="write the table into this file's block")
+    p.add_argument("--json", type=Path, help="write every number as JSON")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--memory-child", choices=["pinkp", "pinkp32", "pytorch_kinematics"])
     p.add_argument("--memory-cold", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--single-thread-child", action="store_true")
+    p.add_argument("--suite-child", type=int, metavar="THREADS", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     q = args.quick
     defaults = {
         "states": 512 if q else 4096,
         "loss_batch": 32 if q else 256,
         "reps": 3 if q else 5,
-        "adam_states": 4 if q else 16,
-        "adam_loss_states": 4 if q else 32,
-        "adam_batch_states": 64 if q else 256,
+        "adam_states": 2 if q else 8,
     }
     for k, v in defaults.items():
         if getattr(args, k) is None:
@@ -1026,13 +1179,32 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
+def memory_lines(args, peers: list[str]) -> tuple[list[str], float | None]:
+    """Peak RSS growth of (c) per library, each in fresh subprocesses, and pinkp's (MB)."""
+    libs = [("pinkp", "pinkp f64"), ("pinkp32", "pinkp f32")]
+    if "pk" in peers:
+        libs.append(("pytorch_kinematics", "pytorch_kinematics f64"))
+    lines, pinkp_mem = [], None
+    for lib, label in libs:
+        warm = _child(args, "--memory-child", lib)
+        cold = _child(args, "--memory-child", lib, "--memory-cold")
+        lines.append(
+            f"(c) peak RSS growth beyond inputs, {label}, {warm['states']} states "
+            f"(inputs {warm['inputs_mb']:.0f} MB): {warm['peak']:.1f} MB after a small "
+            f"warm-up, {cold['peak']:.1f} MB cold (incl. one-time init) [{warm['method']}]"
+        )
+        if lib == "pinkp":
+            pinkp_mem = warm["peak"]
+    return lines, pinkp_mem
+
+
 def main(argv=None) -> None:
     args = parse_args(argv)
     if args.memory_child:
         print(json.dumps(memory_child(args)))
         return
-    if args.single_thread_child:
-        print(json.dumps(single_thread_child(args)))
+    if args.suite_child:
+        print(json.dumps(suite_child(args)))
         return
     t_start = time.perf_counter()
     import importlib.metadata as md
@@ -1043,139 +1215,87 @@ def main(argv=None) -> None:
         except md.PackageNotFoundError:
             return "not installed"
 
-    versions = ", ".join(
-        f"{d} {version(d)}" for d in ("pinkp", "pin", "pytorch_kinematics", "adam-robotics")
-    )
+    dists = ("pinkp", "pin", "pytorch_kinematics", "adam-robotics", "torch", "numpy")
+    versions = ", ".join(f"{d} {version(d)}" for d in dists)
     print(f"URDF: {args.urdf}")
-    print(
-        f"{versions}; torch {torch.__version__} ({torch.get_num_threads()} threads), "
-        f"numpy {np.__version__}; {os.cpu_count()} CPUs; rayon threads: "
-        f"{os.environ.get('RAYON_NUM_THREADS', 'default (= CPUs)')}"
-    )
-    model = KinematicModel.from_urdf(args.urdf, PAPER_JOINTS)
-    print(f"model: {model}")
+    print(f"{versions}; {os.cpu_count()} CPUs")
+    print(f"model: {KinematicModel.from_urdf(args.urdf, PAPER_JOINTS)}")
     watch = CpuWatch()
     time.sleep(1.0)
     others, wall = watch.others()
     print(f"other processes' CPU use before the run: {others / wall:.2f} of {os.cpu_count()} CPUs")
     watch = CpuWatch()
 
-    res = Results()
-    wanted = set(args.peers.split(","))
-    factories = {
-        "pin": ("pinocchio", lambda: Pinocchio(args.urdf, PAPER_JOINTS, IMU_LINKS)),
-        "pk": ("pytorch_kinematics", lambda: PytorchKinematics(args.urdf, PAPER_JOINTS, IMU_LINKS)),
-        "adam": ("adam", lambda: Adam(args.urdf, PAPER_JOINTS, model.root_link)),
-        "adam_batch": (
-            "adam_batch",
-            lambda: Adam(args.urdf, PAPER_JOINTS, model.root_link, batched=True),
-        ),
-    }
-    peers = {}
-    for key, (label, factory) in factories.items():
-        if label in wanted:
-            peers[key] = load_peer(factory, label, res.notes)
-    # pytorch_kinematics needs its serial chains for the 4 loss links in (c): same chain order
-    # as IMU_LINKS minus Pelvis, so the IMU-link instance is reused with Pelvis dropped.
-    loss_peers = dict(peers)
-    if peers.get("pk"):
-        pk_loss = PytorchKinematics(args.urdf, PAPER_JOINTS, LOSS_LINKS)
-        loss_peers["pk"] = pk_loss
+    suites = []
+    for threads in args.threads:
+        print(f"{threads} thread(s), in a fresh process:", flush=True)
+        suites.append(
+            Suite.from_json(_child(args, "--suite-child", str(threads), env=thread_env(threads)))
+        )
+    memory, pinkp_mem = [], None
+    if not args.no_memory:
+        print("peak memory of (c), in fresh processes", flush=True)
+        memory, pinkp_mem = memory_lines(args, suites[0].peers)
 
-    st = States.random(np.random.default_rng(args.seed), args.states, model.dofs)
-    task_a(args, model, st, peers, res)
-    task_b(args, model, st, peers, res)
-    task_c(args, model, loss_peers, res)
-
-    if not args.no_children:
-        print("subprocesses: pinkp on 1 thread; peak memory of (c)")
-        one = _child(args, "--single-thread-child", env={"RAYON_NUM_THREADS": "1"})
-        for key, n in (
-            ("a", args.states),
-            ("b", args.states),
-            ("c", args.loss_batch * args.horizon),
-        ):
-            task = next(r.task for r in res.rows if r.task.startswith(f"({key})"))
-            row = res.add(task, "  pinkp (1 rayon + 1 torch thread)", one[key], n)
-            res.rows.remove(row)  # place it after the task's pinkp rows
-            last = max(i for i, r in enumerate(res.rows) if r.task == task and "pinkp" in r.library)
-            res.rows.insert(last + 1, row)
-        libs = [("pinkp", "pinkp f64"), ("pinkp32", "pinkp f32")]
-        if peers.get("pk"):
-            libs.append(("pytorch_kinematics", "pytorch_kinematics f64"))
-        for lib, label in libs:
-            warm = _child(args, "--memory-child", lib)
-            cold = _child(args, "--memory-child", lib, "--memory-cold")
-            res.extra.append(
-                f"(c) peak RSS growth beyond inputs, {label}, {warm['states']} states "
-                f"(inputs {warm['inputs_mb']:.0f} MB): {warm['peak']:.1f} MB after a small "
-                f"warm-up, {cold['peak']:.1f} MB cold (incl. one-time init) [{warm['method']}]"
-            )
-            if lib == "pinkp":
-                res.pinkp_mem = warm["peak"]
-
+    table = text_table(args, suites)
+    bar_lines = bars(args, suites, pinkp_mem)
+    checks = {k: max(s.checks.get(k, 0.0) for s in suites) for s in suites for k in s.checks}
+    others, wall = watch.others()
+    load = (
+        f"other processes used {others:.1f} CPU-s of the {wall * os.cpu_count():.0f} available "
+        "meanwhile"
+    )
+    busy = others > 0.05 * wall * os.cpu_count()
     print()
-    print(res.table())
+    print(table)
     print()
-    for line in res.extra:
+    for suite in suites:
+        for line in suite.extra:
+            print(f"[{suite.label}] {line}")
+    for line in memory:
         print(line)
-    for line in res.notes:
+    for line in dict.fromkeys(n for s in suites for n in s.notes):
         print(f"note: {line}")
     print("\nWhat each row measures:")
     for key, line in MEASURED.items():
-        if peers.get(key) or key == "pinkp":
+        if key in suites[0].peers or key == "pinkp":
             print(textwrap.fill(line, 100, initial_indent="  ", subsequent_indent="    "))
-    agreement = "; ".join(f"{k} {v:.0e}" for k, v in CHECKS.items()) or "none (no peer ran)"
+    agreement = "; ".join(f"{k} {v:.0e}" for k, v in checks.items()) or "none (no peer ran)"
     print("\nAgreement with pinkp, all asserted (max |difference|):")
     print(textwrap.fill(agreement, 100, initial_indent="  ", subsequent_indent="  "))
-    print()
-    print(bars(args, res))
-    others, wall = watch.others()
+    print("\nBars:")
+    for line in bar_lines:
+        print(f"  {line}")
     print(
-        f"\ntotal benchmark time {time.perf_counter() - t_start:.0f} s; other processes used "
-        f"{others:.1f} CPU-s of the {wall * os.cpu_count():.0f} available meanwhile"
-        + (
-            " -- a busy machine: rerun when it is idle"
-            if others > 0.05 * wall * os.cpu_count()
-            else ""
-        )
+        f"\ntotal benchmark time {time.perf_counter() - t_start:.0f} s; {load}"
+        + (" -- a busy machine: rerun when it is idle" if busy else "")
     )
 
-
-def bars(args, res: Results) -> str:
-    """The project's performance bars, each MET / NOT MET as measured."""
-    by = {(r.task[:3], r.library): r.us_per_state for r in res.rows}
-    full = args.loss_batch == 256 and args.horizon == 60
-
-    def ratio(task: str, lib: str) -> float | None:
-        ref = next(r.us_per_state for r in res.rows if r.task[:3] == task and r.reference)
-        return by[(task, lib)] / ref if (task, lib) in by else None
-
-    def verdict(ok: bool, needs_full: bool = False) -> str:
-        if needs_full and not full:
-            return "n/a (not the 256x60 batch)"
-        return "MET" if ok else "NOT MET"
-
-    lines = ["Bars:"]
-    for lib in ("pinocchio (Python loop, as written)", "pinocchio (Python loop, lean)"):
-        if (r := ratio("(b)", lib)) is not None:
-            lines.append(f"  (b) pinkp vs {lib}: {r:.1f}x per state (bar >= 3x): {verdict(r >= 3)}")
-    if (r := ratio("(c)", "adam (per state)")) is not None:
-        lines.append(
-            f"  (c) pinkp vs adam per state: {r:.0f}x (bar >= 1000x): {verdict(r >= 1000)}"
-        )
-    ref = next(r.us_per_state for r in res.rows if r.task[:3] == "(c)" and r.reference)
-    total = ref * args.loss_batch * args.horizon / 1e3
-    lines.append(
-        f"  (c) pinkp whole batch {total:.1f} ms (bar < 60 ms): {verdict(total < 60, True)}"
-    )
-    if res.pinkp_mem is not None:
-        mem = res.pinkp_mem
-        lines.append(
-            f"  (c) pinkp peak memory beyond inputs {mem:.1f} MB (bar < 200 MB): "
-            + verdict(mem < 200, True)
-        )
-    return "\n".join(lines)
+    if args.json:
+        record = {
+            "versions": versions,
+            "cpus": os.cpu_count(),
+            "args": {k: str(v) for k, v in vars(args).items()},
+            "suites": [asdict(s) for s in suites],
+            "memory": memory,
+            "bars": bar_lines,
+            "others_cpu_s": others,
+            "wall_s": wall,
+        }
+        args.json.write_text(json.dumps(record, indent=1) + "\n")
+    if args.markdown:
+        summary = [
+            f"`python benchmarks/kinematics.py{' --quick' if args.quick else ''}`: {versions}; "
+            f"{os.cpu_count()} CPUs; {load}. Microseconds per state, the best of {args.reps} "
+            "calls after a warm-up call whose numbers are checked against pinkp's; ratio = peer "
+            "time / pinkp time at the same thread count; each thread count in its own process "
+            "(RAYON_NUM_THREADS, OMP_NUM_THREADS, torch.set_num_threads).",
+            "",
+            markdown_table(args, suites),
+            "",
+            *(f"- {line}" for line in [*memory, *bar_lines]),
+        ]
+        write_block(args.markdown, "kinematics", "\n".join(summary))
 
 
 if __name__ == "__main__":
