@@ -45,7 +45,12 @@ enum Order {
 /// States per block (one rayon task): enough to amortise its scheduling, few enough to balance.
 const MIN_STATES_PER_TASK: usize = 64;
 
-fn expect_len(name: &'static str, got: usize, expected: usize, detail: String) -> Result<()> {
+pub(crate) fn expect_len(
+    name: &'static str,
+    got: usize,
+    expected: usize,
+    detail: impl Into<String>,
+) -> Result<()> {
     if got == expected {
         Ok(())
     } else {
@@ -53,12 +58,12 @@ fn expect_len(name: &'static str, got: usize, expected: usize, detail: String) -
             name,
             expected,
             got,
-            detail,
+            detail: detail.into(),
         })
     }
 }
 
-fn check_finite(name: &'static str, values: &[f64], state: usize) -> Result<()> {
+pub(crate) fn check_finite(name: &'static str, values: &[f64], state: usize) -> Result<()> {
     if values.iter().all(|v| v.is_finite()) {
         Ok(())
     } else {

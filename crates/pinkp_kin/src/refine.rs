@@ -39,6 +39,7 @@ use clarabel::solver::{
 };
 use rayon::prelude::*;
 
+use crate::batch::expect_len;
 use crate::data::Data;
 use crate::derivatives::frame_twist_derivatives;
 use crate::error::{KinError, Result};
@@ -134,19 +135,6 @@ fn invalid(name: &'static str, reason: impl Into<String>) -> KinError {
         name,
         at: String::new(),
         reason: reason.into(),
-    }
-}
-
-fn expect_len(name: &'static str, got: usize, expected: usize, detail: &str) -> Result<()> {
-    if got == expected {
-        Ok(())
-    } else {
-        Err(KinError::Shape {
-            name,
-            expected,
-            got,
-            detail: detail.to_string(),
-        })
     }
 }
 

@@ -12,6 +12,7 @@
 
 use rayon::prelude::*;
 
+use crate::batch::{check_finite, expect_len};
 use crate::error::{KinError, Result};
 use crate::model::Model;
 use crate::network::{Network, Workspace};
@@ -59,27 +60,6 @@ pub struct Stream {
     ood: f32,
     first_s: Vec<f64>,
     first_sdot: Vec<f64>,
-}
-
-fn expect_len(name: &'static str, got: usize, expected: usize, detail: &str) -> Result<()> {
-    if got == expected {
-        Ok(())
-    } else {
-        Err(KinError::Shape {
-            name,
-            expected,
-            got,
-            detail: detail.to_string(),
-        })
-    }
-}
-
-fn check_finite(name: &'static str, values: &[f64]) -> Result<()> {
-    if values.iter().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(KinError::NonFinite { name, state: 0 })
-    }
 }
 
 /// Drops the oldest `width` numbers of a window and appends `frame`.
@@ -162,7 +142,7 @@ impl Stream {
                     detail: format!("one state (n) or a history ({} x n)", self.window - 1),
                 });
             }
-            check_finite(name, v)?;
+            check_finite(name, v, 0)?;
         }
         for (buffer, v) in [(&mut self.s_buffer, s), (&mut self.sdot_buffer, sdot)] {
             for slot in buffer.chunks_exact_mut(n).enumerate() {
@@ -180,8 +160,8 @@ impl Stream {
     pub fn push_imu(&mut self, acc: &[f64], ori: &[f64]) -> Result<()> {
         expect_len("acc", acc.len(), 3 * self.imus, "imus x 3")?;
         expect_len("ori", ori.len(), 9 * self.imus, "imus x 9")?;
-        check_finite("acc", acc)?;
-        check_finite("ori", ori)?;
+        check_finite("acc", acc, 0)?;
+        check_finite("ori", ori, 0)?;
         if self.imu_frames == 0 {
             for (window, frame) in [(&mut self.acc, acc), (&mut self.ori, ori)] {
                 for slot in window.chunks_exact_mut(frame.len()) {
@@ -233,8 +213,8 @@ impl Stream {
             Some((s, sdot)) => {
                 expect_len("prediction s", s.len(), kn, "horizon x n")?;
                 expect_len("prediction sdot", sdot.len(), kn, "horizon x n")?;
-                check_finite("prediction s", s)?;
-                check_finite("prediction sdot", sdot)?;
+                check_finite("prediction s", s, 0)?;
+                check_finite("prediction sdot", sdot, 0)?;
                 self.ood = 0.0;
                 self.s.copy_from_slice(s);
                 self.sdot.copy_from_slice(sdot);
