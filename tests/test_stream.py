@@ -40,17 +40,20 @@ def model():
     return KinematicModel.from_urdf(default_urdf(), joints=PAPER_JOINTS)
 
 
-def test_packed_network_matches_torch(net):
+@pytest.mark.parametrize("precision, atol", [("float32", 1e-5), ("float16", 5e-3)])
+def test_packed_network_matches_torch(net, precision, atol):
+    """float32 weights: torch's outputs up to summation order; float16: within the rounding
+    of the weights (2^-11 relative), measured on this network's outputs of size ~1-10."""
     rng = np.random.default_rng(1)
-    packed = pack(net)
+    packed = pack(net, precision)
     for scale in (1.0, 30.0):  # 30: far beyond the clip, and out of distribution
         x = [rng.normal(size=s) * scale for s in ((10, 5, 3), (10, 5, 9), (9, 31), (9, 31))]
         s, sdot, ood = packed.forward(*(a.ravel() for a in x))
         inputs = [torch.tensor(a, dtype=torch.float32)[None] for a in x]
         with torch.no_grad():
             ts, tv = net(*inputs)
-        np.testing.assert_allclose(s.reshape(60, 31), ts[0].numpy(), atol=1e-5)
-        np.testing.assert_allclose(sdot.reshape(60, 31), tv[0].numpy(), atol=1e-5)
+        np.testing.assert_allclose(s.reshape(60, 31), ts[0].numpy(), atol=atol)
+        np.testing.assert_allclose(sdot.reshape(60, 31), tv[0].numpy(), atol=atol)
         assert ood == pytest.approx(float(net.ood_score(*inputs)[0]), abs=1e-6)
 
 
@@ -83,7 +86,9 @@ def test_replay_equals_the_closed_loop_evaluation(net, refine):
 
 def test_torch_backend_equals_rust(net, model):
     frames = read_replay(sample_dataset() / SAMPLE, IMU_LINKS, PAPER_JOINTS)
-    a, b = (Stream(net, IMU_LINKS, model, backend=k) for k in ("rust", "torch"))
+    a, b = (
+        Stream(net, IMU_LINKS, model, backend=k, precision="float32") for k in ("rust", "torch")
+    )
     for k in range(20):
         x = frames["acc"][k], frames["ori"][k], frames["gyro"][k]
         pa, pb = a.step(*x), b.step(*x)

@@ -15,7 +15,13 @@ from pinkp.resources import resource
 @dataclass
 class DataConfig:
     """``folder`` or ``folders`` (several datasets in one run; not both); both empty: the
-    default synthetic dataset. Relative paths are from the working directory."""
+    default synthetic dataset. Relative paths are from the working directory.
+
+    ``buffer_noise`` (rad) and ``buffer_noise_sdot`` (rad/s): during training, a
+    ``buffer_noise_fraction`` of the windows get their joint-state buffer perturbed (a random
+    offset plus a random drift per joint, :func:`pinkp.train.perturb_buffers`) while the targets
+    stay true, so the network learns to correct a buffer that is not ground truth, as in the
+    closed loop where it holds the network's own first steps. 0 turns it off."""
 
     folder: str = ""
     folders: list[str] = field(default_factory=list)
@@ -23,6 +29,9 @@ class DataConfig:
     horizon: int = 60
     stride: int = 2
     eval_stride: int = 15
+    buffer_noise: float = 0.0
+    buffer_noise_sdot: float = 0.0
+    buffer_noise_fraction: float = 0.5
 
 
 @dataclass

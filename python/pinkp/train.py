@@ -27,7 +27,7 @@ import torch
 from tqdm import tqdm
 
 from pinkp.body import PAPER_JOINTS
-from pinkp.config import Config
+from pinkp.config import Config, DataConfig
 from pinkp.data import LOSS_LINKS, Normalization, WindowDataset
 from pinkp.data.synth import ensure_default_dataset
 from pinkp.data.windows import subject_records
@@ -71,6 +71,25 @@ def build_network(config: Config, joints, normalization: Normalization, imus: in
 
 def to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def perturb_buffers(
+    batch: dict[str, torch.Tensor], data: DataConfig, generator: torch.Generator
+) -> dict[str, torch.Tensor]:
+    """``batch`` with the buffers of a ``data.buffer_noise_fraction`` of its windows perturbed:
+    per window and joint, ``s`` gets an offset and a drift that grows linearly to the newest
+    state (each ``N(0, buffer_noise)``; the closed loop's error is largest there), ``ṡ`` an
+    offset ``N(0, buffer_noise_sdot)``. The generator makes it a function of the seed, the epoch
+    and the batch, so a resumed run sees the same perturbations."""
+    s, sdot = batch["s_buffer"], batch["sdot_buffer"]
+    b, m, n = s.shape
+    pick = (torch.rand(b, 1, 1, generator=generator) < data.buffer_noise_fraction).to(s)
+    offset, drift, velocity = (torch.randn(b, 1, n, generator=generator) for _ in range(3))
+    ramp = torch.linspace(1.0 / m, 1.0, m)[None, :, None]
+    noisy = dict(batch)
+    noisy["s_buffer"] = s + pick * data.buffer_noise * (offset + drift * ramp).to(s)
+    noisy["sdot_buffer"] = sdot + pick * data.buffer_noise_sdot * velocity.to(sdot)
+    return noisy
 
 
 class Trainer:
@@ -137,8 +156,12 @@ class Trainer:
             disable=not self.progress,
             leave=False,
         )
+        d = self.config.data
         for i, index in enumerate(bar, 1):
-            terms = self.step(to_device(self.train_set[index], self.device))
+            batch = self.train_set[index]
+            if d.buffer_noise or d.buffer_noise_sdot:
+                batch = perturb_buffers(batch, d, generator)
+            terms = self.step(to_device(batch, self.device))
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + v
             bar.set_postfix({k: f"{sums[k] / i:.4g}" for k in ("total", *TERMS) if k in sums})

@@ -9,6 +9,13 @@
 //! picked at run time (plain SIMD-friendly loops otherwise). Results equal torch's float32
 //! forward pass up to summation order (about 1e-6 relative; the tests compare).
 //!
+//! The step streams every weight from memory (3.5 M of them for the default network, more than
+//! the L2 cache), so its time is about the weights' size over the memory bandwidth.
+//! [`Precision::F16`] stores them as IEEE half floats (converted to float32 in registers,
+//! `vcvtph2ps`; accumulation stays float32), which halves the bytes per step at the price of a
+//! relative weight rounding of 2^-11; its effect on the outputs is measured and reported
+//! (`pinkp.runtime.network`).
+//!
 //! The graph is the one of `PINKP.forward`: standard scores of the four inputs (acc, ori and,
 //! with the buffer, s and ṡ; time flattened) clipped to `±clip`, one dense + ELU block each,
 //! concatenated, the two-layer trunk, the upper- and lower-body blocks with their linear heads,
@@ -18,13 +25,26 @@
 
 use crate::error::{KinError, Result};
 
+/// How the weights are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Precision {
+    F32,
+    F16,
+}
+
+/// Weights `inputs x outputs`: row `j` holds the weights of input `j` (torch's `weight.T`).
+#[derive(Debug, Clone)]
+enum Weights {
+    F32(Vec<f32>),
+    F16(Vec<half::f16>),
+}
+
 /// A dense layer `y = b + Wx` (optionally followed by ELU), weights input-major.
 #[derive(Debug, Clone)]
 pub struct Dense {
     inputs: usize,
     outputs: usize,
-    /// `inputs x outputs`: row `j` holds the weights of input `j` (torch's `weight.T`).
-    weight: Vec<f32>,
+    weight: Weights,
     bias: Vec<f32>,
     elu: bool,
 }
@@ -37,6 +57,7 @@ impl Dense {
         bias: &[f32],
         inputs: usize,
         elu: bool,
+        precision: Precision,
     ) -> Result<Dense> {
         let outputs = bias.len();
         if weight.len() != inputs * outputs || outputs == 0 {
@@ -55,10 +76,16 @@ impl Dense {
                 packed[j * outputs + o] = weight[o * inputs + j];
             }
         }
+        let weight = match precision {
+            Precision::F32 => Weights::F32(packed),
+            Precision::F16 => {
+                Weights::F16(packed.iter().map(|&w| half::f16::from_f32(w)).collect())
+            }
+        };
         Ok(Dense {
             inputs,
             outputs,
-            weight: packed,
+            weight,
             bias: bias.to_vec(),
             elu,
         })
@@ -74,7 +101,10 @@ impl Dense {
 
     fn apply(&self, x: &[f32], y: &mut [f32]) {
         y.copy_from_slice(&self.bias);
-        accumulate(&self.weight, x, y);
+        match &self.weight {
+            Weights::F32(w) => accumulate(w, x, y),
+            Weights::F16(w) => accumulate_f16(w, x, y),
+        }
         if self.elu {
             for v in y.iter_mut() {
                 if *v <= 0.0 {
@@ -134,6 +164,77 @@ fn accumulate_portable(weight: &[f32], x: &[f32], y: &mut [f32]) {
         let w = &weight[j * m..(j + 1) * m];
         for o in 0..m {
             y[o] += xj * w[o];
+        }
+    }
+}
+
+/// `y += Σ_j x_j W[j, :]` for half-float weights: the AVX-512 or F16C conversion where the
+/// CPU has one, else `half`'s.
+fn accumulate_f16(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the feature the function is compiled for.
+            return unsafe { accumulate_f16_avx512(weight, x, y) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && std::arch::is_x86_feature_detected!("f16c")
+        {
+            // SAFETY: as above.
+            return unsafe { accumulate_f16_avx2(weight, x, y) };
+        }
+    }
+    let m = y.len();
+    for (j, &xj) in x.iter().enumerate() {
+        for (yo, w) in y.iter_mut().zip(&weight[j * m..(j + 1) * m]) {
+            *yo += xj * w.to_f32();
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_f16_avx512(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let m = y.len();
+    let lanes = m - m % 16;
+    for (j, &xj) in x.iter().enumerate() {
+        let row = &weight[j * m..(j + 1) * m];
+        let scale = _mm512_set1_ps(xj);
+        for o in (0..lanes).step_by(16) {
+            // SAFETY: o + 16 <= lanes <= m: 16 halves of `row` and 16 floats of `y` exist.
+            unsafe {
+                let w = _mm512_cvtph_ps(_mm256_loadu_si256(row.as_ptr().add(o).cast()));
+                let acc = _mm512_loadu_ps(y.as_ptr().add(o));
+                _mm512_storeu_ps(y.as_mut_ptr().add(o), _mm512_fmadd_ps(w, scale, acc));
+            }
+        }
+        for o in lanes..m {
+            y[o] += xj * row[o].to_f32();
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn accumulate_f16_avx2(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let m = y.len();
+    let lanes = m - m % 8;
+    for (j, &xj) in x.iter().enumerate() {
+        let row = &weight[j * m..(j + 1) * m];
+        let scale = _mm256_set1_ps(xj);
+        for o in (0..lanes).step_by(8) {
+            // SAFETY: o + 8 <= lanes <= m.
+            unsafe {
+                let w = _mm256_cvtph_ps(_mm_loadu_si128(row.as_ptr().add(o).cast()));
+                let acc = _mm256_loadu_ps(y.as_ptr().add(o));
+                _mm256_storeu_ps(y.as_mut_ptr().add(o), _mm256_fmadd_ps(w, scale, acc));
+            }
+        }
+        for o in lanes..m {
+            y[o] += xj * row[o].to_f32();
         }
     }
 }

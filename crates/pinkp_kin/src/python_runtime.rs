@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 
 use crate::error::KinError;
 use crate::model::Model;
-use crate::network::{Dense, Network, Part, Standardize};
+use crate::network::{Dense, Network, Part, Precision, Standardize};
 use crate::pose::{check_homogeneous, Pose};
 use crate::python::{out, slice, Array, IntoPy, PyModel};
 use crate::refine::{
@@ -190,18 +190,29 @@ fn refine_states<'py>(
     Ok((out(py, s), out(py, sdot), text))
 }
 
-fn dense(name: &str, layer: &Layer<'_>, inputs: usize, elu: bool) -> PyResult<Dense> {
+fn dense(
+    name: &str,
+    layer: &Layer<'_>,
+    inputs: usize,
+    elu: bool,
+    precision: Precision,
+) -> PyResult<Dense> {
     let (w, b) = (slice32(name, &layer.0)?, slice32(name, &layer.1)?);
-    Dense::from_torch(name, w, b, inputs, elu).py_err()
+    Dense::from_torch(name, w, b, inputs, elu, precision).py_err()
 }
 
 /// Chains layers given as torch stores them, each reading the previous one's outputs.
-fn chain(name: &str, layers: &[Layer<'_>], mut inputs: usize, elu: bool) -> PyResult<Vec<Dense>> {
+fn chain(
+    name: &str,
+    layers: &[Layer<'_>],
+    mut inputs: usize,
+    precision: Precision,
+) -> PyResult<Vec<Dense>> {
     layers
         .iter()
         .enumerate()
         .map(|(k, layer)| {
-            let d = dense(&format!("{name}[{k}]"), layer, inputs, elu)?;
+            let d = dense(&format!("{name}[{k}]"), layer, inputs, true, precision)?;
             inputs = d.outputs();
             Ok(d)
         })
@@ -219,7 +230,7 @@ struct PyNetwork {
 impl PyNetwork {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts))]
+    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts, precision="float32"))]
     fn new(
         window: usize,
         imus: usize,
@@ -232,7 +243,20 @@ impl PyNetwork {
         inputs: Vec<Layer<'_>>,
         trunk: Vec<Layer<'_>>,
         parts: Vec<(Layer<'_>, Layer<'_>, Vec<usize>)>,
+        precision: &str,
     ) -> PyResult<Self> {
+        let precision = match precision {
+            "float32" => Precision::F32,
+            "float16" => Precision::F16,
+            other => {
+                return Err(KinError::InvalidValue {
+                    name: "precision",
+                    at: String::new(),
+                    reason: format!("must be float32 or float16, got {other:?}"),
+                })
+                .py_err()
+            }
+        };
         let stats: Vec<Standardize> = standardize
             .iter()
             .map(|(mean, std)| {
@@ -255,17 +279,25 @@ impl PyNetwork {
             .iter()
             .zip(widths)
             .enumerate()
-            .map(|(k, (layer, width))| dense(&format!("inputs[{k}]"), layer, width, true))
+            .map(|(k, (layer, width))| {
+                dense(&format!("inputs[{k}]"), layer, width, true, precision)
+            })
             .collect::<PyResult<Vec<_>>>()?;
         let features = inputs.iter().map(Dense::outputs).sum();
-        let trunk = chain("trunk", &trunk, features, true)?;
+        let trunk = chain("trunk", &trunk, features, precision)?;
         let width = trunk.last().map_or(features, Dense::outputs);
         let parts = parts
             .iter()
             .enumerate()
             .map(|(k, (block, head, joints))| {
-                let block = dense(&format!("parts[{k}].block"), block, width, true)?;
-                let head = dense(&format!("parts[{k}].head"), head, block.outputs(), false)?;
+                let block = dense(&format!("parts[{k}].block"), block, width, true, precision)?;
+                let head = dense(
+                    &format!("parts[{k}].head"),
+                    head,
+                    block.outputs(),
+                    false,
+                    precision,
+                )?;
                 Ok(Part {
                     block,
                     head,

@@ -25,7 +25,7 @@ from pinkp.kinematics import KinematicModel
 from pinkp.losses import LOWER_LEGS
 from pinkp.nets import PINKP
 from pinkp.runtime.measure import Measurer
-from pinkp.runtime.network import pack
+from pinkp.runtime.network import DEFAULT_PRECISION, pack
 from pinkp.runtime.stream import DEFAULT_EPSILON, read_replay
 
 MODES = ("predicted", "refined")
@@ -37,13 +37,14 @@ def closed_loop_predictions(
     mode: str,
     steps: Sequence[int],
     epsilon: float = DEFAULT_EPSILON,
+    precision: str = DEFAULT_PRECISION,
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
     """``(s, sdot, fallbacks)``: predictions ``(windows, len(steps), n)`` at the 1-based
     horizon ``steps`` for every window of ``dataset``, and the number of steps whose
     refinement fell back to the prediction."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
-    packed = pack(net.cpu())
+    packed = pack(net.cpu(), precision)
     keep = [step - 1 for step in steps]
     m, k = dataset.window, dataset.horizon
     models: dict[str, KinematicModel] = {}

@@ -1,7 +1,9 @@
 """The trained network packed for the run-time loop: :func:`pack` hands a
 :class:`pinkp.nets.PINKP`'s weights and statistics to the Rust evaluator
 (``pinkp_kin::network``), which evaluates one window at a time without torch's per-module
-dispatch and gives the torch forward pass's outputs up to float32 summation order."""
+dispatch. With float32 weights it gives the torch forward pass's outputs up to summation order;
+with float16 weights (the default) it streams half the bytes per step (the step is bound by
+memory bandwidth), at the accuracy given at :data:`PRECISIONS`."""
 
 from __future__ import annotations
 
@@ -22,8 +24,16 @@ def _layer(block: torch.nn.Module) -> tuple[np.ndarray, np.ndarray]:
     return _f32(linear.weight), _f32(linear.bias)
 
 
-def pack(net: PINKP) -> _pinkp_kin.Network:
-    """The Rust copy of ``net`` (weights and normalisation, float32)."""
+#: Weight storage of the packed network: ``"float32"`` (torch's outputs to about 5e-6) or
+#: ``"float16"`` (half the memory traffic per step, about half the time; on the quick
+#: checkpoint the outputs move by up to 8e-4 rad and 2e-3 rad/s, a few hundredths of a degree).
+PRECISIONS = ("float32", "float16")
+#: What the run-time stream and the closed-loop evaluation use.
+DEFAULT_PRECISION = "float16"
+
+
+def pack(net: PINKP, precision: str = DEFAULT_PRECISION) -> _pinkp_kin.Network:
+    """The Rust copy of ``net`` (normalisation float32, weights as ``precision``)."""
     inputs = [net.acc_in, net.ori_in] + ([net.s_in, net.sdot_in] if net.use_buffer else [])
     standardize = [
         (_f32(getattr(net, f"{k}_mean").flatten()), _f32(getattr(net, f"{k}_std").flatten()))
@@ -36,5 +46,5 @@ def pack(net: PINKP) -> _pinkp_kin.Network:
     return _pinkp_kin.Network(
         net.window, net.acc_mean.shape[0], len(net.joints), net.horizon, net.use_buffer,
         INPUT_CLIP, OOD_K, standardize, [_layer(b) for b in inputs], [_layer(b) for b in net.trunk],
-        parts,
+        parts, precision,
     )  # fmt: skip

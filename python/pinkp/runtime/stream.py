@@ -36,7 +36,7 @@ from pinkp.kinematics import KinematicModel
 from pinkp.nets import OOD_K, OOD_WINDOW, PINKP
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
-from pinkp.runtime.network import pack
+from pinkp.runtime.network import DEFAULT_PRECISION, pack
 
 #: Largest entry of ``RᵀR - I`` accepted for an orientation (float32 sensors reach 1e-6).
 ROTATION_TOLERANCE = 1e-3
@@ -109,6 +109,7 @@ class Stream:
         backend: str = "rust",
         device: str | torch.device = "cpu",
         fps: float = FPS,
+        precision: str = DEFAULT_PRECISION,
     ):
         if refine not in REFINERS:
             raise InputError(f"refine must be one of {REFINERS}, got {refine!r}")
@@ -130,7 +131,7 @@ class Stream:
         n, d = len(self.joint_names), len(self.refine_links)
         eps = np.broadcast_to(np.asarray(epsilon, dtype=np.float64), (d,)).tolist()
         self._core = _pinkp_kin.StreamCore(
-            model._rust, pack(net) if backend == "rust" else None,
+            model._rust, pack(net, precision) if backend == "rust" else None,
             self.window, len(self.imu_links), n, self.horizon,
             frames=list(self.refine_links) if refine else None,
             epsilon=eps if refine else None, relinearizations=relinearizations,
@@ -150,7 +151,8 @@ class Stream:
         """The stream of a checkpoint written by ``python -m pinkp.train``; ``urdf`` is the
         person's model (default: the project's ``urdf/human_66dof.urdf``; ``python -m
         pinkp.humanmodel`` makes one for a height and mass). ``options`` go to the
-        constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``)."""
+        constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``,
+        ``precision`` of the packed weights: ``"float16"`` or ``"float32"``)."""
         from pinkp.evaluate import load_checkpoint
 
         net, state = load_checkpoint(path, device)
