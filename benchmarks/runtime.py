@@ -32,10 +32,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pinkp.config import Config
+from pinkp.evaluate import checkpoint_folders
 from pinkp.markdown import write_block
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
-from pinkp.runtime.network import pack
+from pinkp.runtime.network import DEFAULT_PRECISION, pack
 from pinkp.runtime.peers import linearize, solve_casadi_ipopt, solve_clarabel_python
 from pinkp.runtime.refine import Refiner
 from pinkp.runtime.stream import DEFAULT_EPSILON, read_replay
@@ -55,9 +57,44 @@ def timed(f, *args):
     return out, time.perf_counter() - start
 
 
+def precision_accuracy(stream: Stream, state_folders: list[Path], stride: int) -> dict:
+    """How far the packed network's outputs are from torch's on the checkpoint's test windows,
+    per weight precision: max |Δs| and |Δṡ| over all steps, and the change of pMAE at t = 30
+    (deg, all joints)."""
+    from pinkp.data import WindowDataset
+
+    ds = WindowDataset(state_folders, "test", stream.joint_names, stream.imu_links, stride=stride)
+    w = ds[torch.arange(len(ds))]
+    with torch.no_grad():
+        ts, tv = stream._net(w["acc"], w["ori"], w["s_buffer"], w["sdot_buffer"])
+    truth = w["s"][:, 29].numpy()
+    torch_pmae = float(np.degrees(np.abs(ts[:, 29].numpy() - truth).mean()))
+    out = {}
+    for precision in ("float32", "float16"):
+        packed = pack(stream._net, precision)
+        ds_max = dv_max = 0.0
+        s30 = []
+        for i in range(len(ds)):
+            x = [
+                w[k][i].double().numpy().ravel() for k in ("acc", "ori", "s_buffer", "sdot_buffer")
+            ]
+            s, sdot, _ = packed.forward(*x)
+            s, sdot = s.reshape(ts.shape[1:]), sdot.reshape(ts.shape[1:])
+            ds_max = max(ds_max, float(np.abs(s - ts[i].numpy()).max()))
+            dv_max = max(dv_max, float(np.abs(sdot - tv[i].numpy()).max()))
+            s30.append(s[29])
+        pmae = float(np.degrees(np.abs(np.array(s30) - truth).mean()))
+        out[precision] = {"max_ds": ds_max, "max_dsdot": dv_max, "dpMAE30_deg": pmae - torch_pmae}
+    out["windows"] = len(ds)
+    return out
+
+
 def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
     torch.set_num_threads(1)
     stream = Stream.from_checkpoint(checkpoint)
+    state = torch.load(checkpoint, weights_only=True, map_location="cpu")
+    config = Config.from_dict(state["config"])
+    accuracy = precision_accuracy(stream, checkpoint_folders(state), config.data.eval_stride)
     refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)
     core = stream._core  # the step's window comes from the stream's own state
     net = pack(stream._net)
@@ -102,6 +139,7 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
         "refine_us": percentiles(refine_s),
         "peers": {k: percentiles(v) for k, v in peers.items()},
         "agree": agree,
+        "precision": {"used": DEFAULT_PRECISION, **accuracy},
         "steps": steps,
         "peer_steps": len(peers["casadi_ipopt_us"]),
         "threads": {"rayon": os.environ["RAYON_NUM_THREADS"], "torch": torch.get_num_threads()},
@@ -127,8 +165,16 @@ def markdown(r: dict) -> str:
         rows.append(
             f"| {label} | {p['p50']:.0f} | {p['p99']:.0f} | {p['p50'] / ours['p50']:.0f}x |"
         )
+    acc = r["precision"]
     rows.append(
-        f"\n{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "
+        f"\nWeights {acc['used']}: against torch on the {acc['windows']} test windows, max "
+        f"|Δs| {acc['float16']['max_ds']:.1e} rad, |Δṡ| {acc['float16']['max_dsdot']:.1e} "
+        f"rad/s, pMAE@30 {acc['float16']['dpMAE30_deg']:+.4f} deg (float32: "
+        f"{acc['float32']['max_ds']:.1e}, {acc['float32']['max_dsdot']:.1e}, "
+        f"{acc['float32']['dpMAE30_deg']:+.5f})."
+    )
+    rows.append(
+        f"{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "
         f"agree to {r['agree']:.1e}. Written by `benchmarks/runtime.py --markdown README.md`."
     )
     return "\n".join(rows)
