@@ -1,0 +1,99 @@
+//! The run-time stream's window and buffer bookkeeping, with predictions given from outside
+//! (so the expected buffer contents are known exactly), and the refiner's fallback.
+
+use pinkp_kin::refine::{RefineOptions, RefineStatus, Refiner};
+use pinkp_kin::stream::{Measurement, StepStatus, Stream};
+use pinkp_kin::{KinError, Model, Pose};
+
+const ARM: &str = r#"<robot name="arm">
+  <link name="base"/><link name="upper"/><link name="lower"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="upper"/>
+    <axis xyz="0 0 1"/><limit lower="-0.5" upper="0.5" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="upper"/><child link="lower"/>
+    <origin xyz="1 0 0"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+</robot>"#;
+
+/// A prediction whose step k holds `base + k` for every joint.
+fn prediction(base: f64, horizon: usize, joints: usize) -> Vec<f64> {
+    (0..horizon * joints)
+        .map(|i| base + (i / joints) as f64)
+        .collect()
+}
+
+#[test]
+fn buffer_takes_first_steps_and_bridges_with_later_ones() {
+    let model = Model::from_urdf_str(ARM, None).unwrap();
+    let (window, imus, n, horizon) = (4, 1, 2, 5);
+    let mut stream = Stream::new(None, None, window, imus, n, horizon).unwrap();
+    stream.reset(&[0.5, 0.5], &[0.0, 0.0]).unwrap();
+    assert_eq!(stream.window()[2], &[0.5; 6]);
+    let (acc, ori) = (
+        [1.0, 2.0, 3.0],
+        [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+    );
+    stream.push_imu(&acc, &ori).unwrap();
+    // The first IMU frame stands for the whole window.
+    assert_eq!(stream.window()[0], &[1.0, 2.0, 3.0].repeat(window)[..]);
+    let p = prediction(10.0, horizon, n);
+    let status = stream.advance(&model, Some((&p, &p)), None).unwrap();
+    assert_eq!(status, StepStatus::Predicted);
+    assert_eq!(stream.window()[2], &[0.5, 0.5, 0.5, 0.5, 10.0, 10.0]);
+    // A gap of two frames: steps 2 and 3 of the prediction (11, 12) enter the buffer.
+    stream.bridge(2).unwrap();
+    assert_eq!(stream.window()[2], &[10.0, 10.0, 11.0, 11.0, 12.0, 12.0]);
+    assert!(matches!(
+        stream.bridge(horizon),
+        Err(KinError::InvalidValue { .. })
+    ));
+    // Wrong sizes change nothing.
+    assert!(stream.push_imu(&acc[..2], &ori).is_err());
+    assert!(stream.advance(&model, Some((&p[1..], &p)), None).is_err());
+    assert_eq!(stream.window()[2], &[10.0, 10.0, 11.0, 11.0, 12.0, 12.0]);
+    assert!(stream.reset(&[f64::NAN, 0.0], &[0.0, 0.0]).is_err());
+}
+
+#[test]
+fn refined_step_enters_the_buffer_and_fallback_keeps_the_prediction() {
+    let model = Model::from_urdf_str(ARM, None).unwrap();
+    let frames = model.frame_indices(&["lower"]).unwrap();
+    let options = RefineOptions::uniform(2, 1, 0.01);
+    let refiner = Refiner::new(&model, &frames, options).unwrap();
+    let (window, n, horizon) = (3, 2, 2);
+    let mut stream = Stream::new(None, Some(refiner), window, 1, n, horizon).unwrap();
+    stream.reset(&[0.0, 0.0], &[0.0, 0.0]).unwrap();
+    stream
+        .push_imu(&[0.0; 3], &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+        .unwrap();
+    let (s, sdot) = (vec![0.0; horizon * n], vec![1.0; horizon * n]);
+    // Measured: lower's angular velocity is (0, 0, 1) + (0, 1, 0) with ṡ = (1, 1); measure
+    // ω_z = 2, which needs ṡ1 = 2 (no limit on velocities): feasible.
+    let twist = [0.0, 0.0, 0.0, 0.0, 1.0, 2.0];
+    let mask = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+    let m = Measurement {
+        base_pose: Pose::IDENTITY,
+        base_twist: &[0.0; 6],
+        twist: &twist,
+        mask: &mask,
+    };
+    let status = stream.advance(&model, Some((&s, &sdot)), Some(&m)).unwrap();
+    assert_eq!(status, StepStatus::Refined(RefineStatus::Solved));
+    let refined = stream.prediction().1[0];
+    // |ω - measured|² <= 0.01 at the least change: ṡ1 = 2 - 0.1.
+    assert!((refined - 1.9).abs() < 1e-6, "{refined}");
+    assert!((stream.window()[3][n] - refined).abs() < 1e-12);
+    // Linear velocity of lower's origin (1 m out along x, j1 at z) is along y only: measuring
+    // 5 m/s along x is out of reach at s1 = 0 within the ±0.5 rad limit (∂v_x/∂s1 = -ṡ1).
+    let far = [5.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let x_only = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let m = Measurement {
+        twist: &far,
+        mask: &x_only,
+        ..m
+    };
+    let status = stream.advance(&model, Some((&s, &sdot)), Some(&m)).unwrap();
+    assert!(matches!(
+        status,
+        StepStatus::Refined(RefineStatus::Fallback(_))
+    ));
+    assert_eq!(stream.prediction().1[0], 1.0);
+}
