@@ -265,3 +265,30 @@ def test_trainer_step_reduces_the_loss(clean_dataset, tmp_path):
     for _ in range(30):
         last = trainer.step(batch)["total"]
     assert last < 0.5 * first
+
+
+def test_perturbed_buffers():
+    """Only the buffers of about the configured share of windows move, by offsets of the
+    configured size growing towards the newest state; targets stay; same generator, same
+    perturbation."""
+    from pinkp.config import DataConfig
+    from pinkp.train import perturb_buffers
+
+    b, m, n = 4000, 9, 31
+    batch = {
+        "s_buffer": torch.zeros(b, m, n),
+        "sdot_buffer": torch.zeros(b, m, n),
+        "s": torch.ones(b, 60, n),
+    }
+    data = DataConfig(buffer_noise=0.1, buffer_noise_sdot=0.5, buffer_noise_fraction=0.25)
+    out = perturb_buffers(batch, data, torch.Generator().manual_seed(1))
+    again = perturb_buffers(batch, data, torch.Generator().manual_seed(1))
+    assert torch.equal(out["s_buffer"], again["s_buffer"])
+    assert out["s"] is batch["s"]
+    moved = (out["s_buffer"] != 0).any(-1).any(-1)
+    assert abs(float(moved.float().mean()) - 0.25) < 0.03
+    newest, oldest = out["s_buffer"][moved, -1], out["s_buffer"][moved, 0]
+    # newest = 0.1 (offset + drift): std 0.1·√2; oldest = 0.1 (offset + drift / m).
+    assert float(newest.std()) == pytest.approx(0.1 * 2**0.5, rel=0.05)
+    assert float(oldest.std()) == pytest.approx(0.1 * (1 + 1 / m**2) ** 0.5, rel=0.05)
+    assert float(out["sdot_buffer"][moved].std()) == pytest.approx(0.5, rel=0.05)
