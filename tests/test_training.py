@@ -4,6 +4,7 @@ differentiable ops), training with checkpoints and exact resume after SIGKILL, e
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -19,7 +20,7 @@ from pinkp.body import PAPER_JOINTS, body_part
 from pinkp.config import Config
 from pinkp.data import LOSS_LINKS, WindowDataset
 from pinkp.errors import InputError
-from pinkp.evaluate import evaluate, load_checkpoint
+from pinkp.evaluate import BUFFERS, evaluate, load_checkpoint
 from pinkp.kinematics import link_poses, link_twists, physics_loss
 from pinkp.losses import PhysicsLoss, data_losses, link_mask
 from pinkp.nets import PINKP
@@ -226,8 +227,14 @@ def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
     w = test[torch.arange(len(test))]
     lower = [i for i, j in enumerate(test.joints) if body_part(j) == "lower"]
     expected = np.degrees((w["s"][:, 0, lower] - w["s_buffer"][:, -1, lower]).abs().mean().item())
-    got = evaluate(net, test, torch.device("cpu"))["tasks"]["side_stepping"]["hold"]["pMAE"]["1"]
-    assert got == pytest.approx(expected, rel=1e-6)
+    full = evaluate(net, test, torch.device("cpu"), BUFFERS)
+    side = full["tasks"]["side_stepping"]
+    assert side["hold"]["pMAE"]["1"] == pytest.approx(expected, rel=1e-6)
+    # hold means hold: its velocity error is the true velocity itself.
+    speed = np.degrees(w["sdot"][:, 29, lower].abs().mean().item())
+    assert side["hold"]["vMAE"]["30"] == pytest.approx(speed, rel=1e-5)
+    assert {"pinkp_predicted", "pinkp_refined"} <= set(side) and full["fallbacks"] == 0
+    assert all(math.isfinite(v) for m in side.values() for v in m["pMAE"].values())
 
 
 def train_set_tasks(folder):

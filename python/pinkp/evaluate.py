@@ -6,8 +6,8 @@ folders given with ``--data`` (which may be datasets the model never saw, e.g. a
 recording with only a test split): pMAE (deg) and vMAE (deg/s) at prediction steps
 t = 1, 30, 60 per task — over the lower-body joints for locomotion tasks (the manifest's
 ``locomotion_tasks``, by default the synthetic four) and all predicted joints for whole-body
-tasks (DESIGN §5) — for PINKP and two baselines on the same windows:
-``hold`` (the last buffered state, held) and ``constant_velocity`` (extrapolated from the last
+tasks (DESIGN §5) — for PINKP and two baselines on the same windows: ``hold`` (the last
+buffered state, held, at zero velocity) and ``constant_velocity`` (extrapolated from the last
 buffered state and velocity).
 
 ``--buffer`` chooses what feeds PINKP's joint-state buffer: ``truth`` (teacher forcing, method
@@ -82,7 +82,7 @@ def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
         horizon = (-1, dataset.horizon, -1)
         for method, (ps, pv) in {
             "pinkp": (s.cpu(), sdot.cpu()),
-            "hold": (last_s.expand(horizon), last_v.expand(horizon)),
+            "hold": (last_s.expand(horizon), torch.zeros_like(last_v).expand(horizon)),
             "constant_velocity": (last_s + last_v * steps, last_v.expand(horizon)),
         }.items():
             out[method][0].append(ps[:, keep])
