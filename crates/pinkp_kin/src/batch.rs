@@ -154,8 +154,9 @@ pub struct Models<'a> {
 }
 
 impl<'a> Models<'a> {
-    /// One model for every state.
-    pub fn one(model: &'a &'a Model) -> Models<'a> {
+    /// One model for every state (`model` is a reference to the caller's `&Model`, so that
+    /// the set can borrow a one-element slice of it).
+    pub(crate) fn one(model: &'a &'a Model) -> Models<'a> {
         Models {
             models: std::slice::from_ref(model),
             of_state: None,
