@@ -58,6 +58,7 @@ import io
 import json
 import os
 import resource
+import shlex
 import subprocess
 import sys
 import textwrap
@@ -1198,7 +1199,8 @@ def memory_lines(args, peers: list[str]) -> tuple[list[str], float | None]:
     return lines, pinkp_mem
 
 
-def main(argv=None) -> None:
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     if args.memory_child:
         print(json.dumps(memory_child(args)))
@@ -1239,7 +1241,10 @@ def main(argv=None) -> None:
 
     table = text_table(args, suites)
     bar_lines = bars(args, suites, pinkp_mem)
-    checks = {k: max(s.checks.get(k, 0.0) for s in suites) for s in suites for k in s.checks}
+    checks: dict[str, float] = {}
+    for suite in suites:
+        for what, err in suite.checks.items():
+            checks[what] = max(err, checks.get(what, 0.0))
     others, wall = watch.others()
     load = (
         f"other processes used {others:.1f} CPU-s of the {wall * os.cpu_count():.0f} available "
@@ -1285,7 +1290,7 @@ def main(argv=None) -> None:
         args.json.write_text(json.dumps(record, indent=1) + "\n")
     if args.markdown:
         summary = [
-            f"`python benchmarks/kinematics.py{' --quick' if args.quick else ''}`: {versions}; "
+            f"`{shlex.join(['python', 'benchmarks/kinematics.py', *argv])}`: {versions}; "
             f"{os.cpu_count()} CPUs; {load}. Microseconds per state, the best of {args.reps} "
             "calls after a warm-up call whose numbers are checked against pinkp's; ratio = peer "
             "time / pinkp time at the same thread count; each thread count in its own process "
