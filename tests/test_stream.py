@@ -174,3 +174,20 @@ def test_replay_report(net, model, tmp_path):
     assert all(np.isfinite(v) for v in report["pMAE"].values())
     assert report["latency_us"]["p50"] <= report["latency_us"]["p99"]
     assert main(["--checkpoint", str(tmp_path / "none.pt"), "--data", "x.parquet"]) == 2
+
+
+def test_link_velocity_measures_every_component(net, model):
+    """With the base state and link velocities all six components are refined against: the
+    twists the links would have within the joint limits at other joint velocities are
+    reachable, and the refined first step moves to them."""
+    acc, ori, gyro = _frames(1)[0]
+    base = dict(base_pose=np.eye(4), base_twist=np.zeros(6))
+    plain = Stream(net, IMU_LINKS, model, refine=None).step(acc, ori, gyro, **base)
+    stream = Stream(net, IMU_LINKS, model)
+    inside = np.clip(plain.s[0], *model.joint_limits.T)
+    faster = plain.sdot[0] + 0.5
+    twists = model.link_twist(stream.refine_links, np.eye(4), np.zeros(6), inside, faster)
+    pred = stream.step(acc, ori, gyro, link_velocity=twists, **base)
+    assert pred.status.startswith("solved")
+    assert np.abs(pred.sdot[0] - plain.sdot[0]).max() > 1e-2
+    np.testing.assert_array_equal(pred.s[1:], plain.s[1:])

@@ -12,9 +12,7 @@ use crate::model::Model;
 use crate::network::{Dense, Network, Part, Precision, Standardize};
 use crate::pose::{check_homogeneous, Pose};
 use crate::python::{out, slice, Array, IntoPy, PyModel};
-use crate::refine::{
-    refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner, DEFAULT_TOLERANCE,
-};
+use crate::refine::{refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner};
 use crate::stream::{closed_loop, Measurement, Sequence, StepStatus, Stream};
 
 type Array32<'py> = PyReadonlyArrayDyn<'py, f32>;
@@ -39,26 +37,33 @@ fn status_text(status: StepStatus) -> String {
     }
 }
 
-/// The refinement frames by name and the options; weights default to 1 (DESIGN §5).
-fn refine_setup(
-    model: &Model,
-    frames: &[String],
+/// A refinement's frames and options as Python passes them: one dict with every key
+/// (`pinkp.runtime.refine.refine_options` writes it); weights default to 1 (DESIGN §5).
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+struct RefineSpec {
+    frames: Vec<String>,
     epsilon: Vec<f64>,
     position_weight: Option<Vec<f64>>,
     velocity_weight: Option<Vec<f64>>,
     relinearizations: usize,
     tolerance: f64,
-) -> PyResult<(Vec<usize>, RefineOptions)> {
-    let indices = model.frame_indices(frames).py_err()?;
-    let n = model.dofs();
-    let options = RefineOptions {
-        position_weight: position_weight.unwrap_or_else(|| vec![1.0; n]),
-        velocity_weight: velocity_weight.unwrap_or_else(|| vec![1.0; n]),
-        epsilon,
-        relinearizations,
-        tolerance,
-    };
-    Ok((indices, options))
+}
+
+impl RefineSpec {
+    /// The frame indices and options for `model`.
+    fn resolve(self, model: &Model) -> PyResult<(Vec<usize>, RefineOptions)> {
+        let indices = model.frame_indices(&self.frames).py_err()?;
+        let n = model.dofs();
+        let options = RefineOptions {
+            position_weight: self.position_weight.unwrap_or_else(|| vec![1.0; n]),
+            velocity_weight: self.velocity_weight.unwrap_or_else(|| vec![1.0; n]),
+            epsilon: self.epsilon,
+            relinearizations: self.relinearizations,
+            tolerance: self.tolerance,
+        };
+        Ok((indices, options))
+    }
 }
 
 fn base_pose(a: &[f64]) -> PyResult<Pose> {
@@ -87,26 +92,9 @@ struct PyRefiner {
 #[pymethods]
 impl PyRefiner {
     #[new]
-    #[pyo3(signature = (model, frames, epsilon, position_weight=None, velocity_weight=None, relinearizations=0, tolerance=DEFAULT_TOLERANCE))]
-    fn new(
-        model: PyRef<'_, PyModel>,
-        frames: Vec<String>,
-        epsilon: Vec<f64>,
-        position_weight: Option<Vec<f64>>,
-        velocity_weight: Option<Vec<f64>>,
-        relinearizations: usize,
-        tolerance: f64,
-    ) -> PyResult<Self> {
+    fn new(model: PyRef<'_, PyModel>, refine: RefineSpec) -> PyResult<Self> {
         let model = model.inner.clone();
-        let (frames, options) = refine_setup(
-            &model,
-            &frames,
-            epsilon,
-            position_weight,
-            velocity_weight,
-            relinearizations,
-            tolerance,
-        )?;
+        let (frames, options) = refine.resolve(&model)?;
         let inner = Refiner::new(&model, &frames, options).py_err()?;
         Ok(PyRefiner { model, inner })
     }
@@ -146,16 +134,11 @@ impl PyRefiner {
 /// N independent refinements in parallel: `(s, sdot, statuses)`, flat N x n.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
-#[pyo3(signature = (model, frames, epsilon, position_weight, velocity_weight, relinearizations, tolerance, base_pose, base_twist, s, sdot, link_velocity, mask))]
+#[pyo3(signature = (model, refine, base_pose, base_twist, s, sdot, link_velocity, mask))]
 fn refine_states<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
-    frames: Vec<String>,
-    epsilon: Vec<f64>,
-    position_weight: Option<Vec<f64>>,
-    velocity_weight: Option<Vec<f64>>,
-    relinearizations: usize,
-    tolerance: f64,
+    refine: RefineSpec,
     base_pose: Array<'py>,
     base_twist: Array<'py>,
     s: Array<'py>,
@@ -164,15 +147,7 @@ fn refine_states<'py>(
     mask: Array<'py>,
 ) -> PyResult<(Vector<'py>, Vector<'py>, Vec<String>)> {
     let model = &model.inner;
-    let (frames, options) = refine_setup(
-        model,
-        &frames,
-        epsilon,
-        position_weight,
-        velocity_weight,
-        relinearizations,
-        tolerance,
-    )?;
+    let (frames, options) = refine.resolve(model)?;
     let batch = RefineBatch {
         base_pose: slice("base_pose", &base_pose)?,
         base_twist: slice("base_twist", &base_twist)?,
@@ -358,7 +333,7 @@ struct PyStream {
 impl PyStream {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (model, network, window, imus, joints, horizon, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0, tolerance=DEFAULT_TOLERANCE))]
+    #[pyo3(signature = (model, network, window, imus, joints, horizon, refine=None))]
     fn new(
         model: PyRef<'_, PyModel>,
         network: Option<PyRef<'_, PyNetwork>>,
@@ -366,27 +341,12 @@ impl PyStream {
         imus: usize,
         joints: usize,
         horizon: usize,
-        frames: Option<Vec<String>>,
-        epsilon: Option<Vec<f64>>,
-        position_weight: Option<Vec<f64>>,
-        velocity_weight: Option<Vec<f64>>,
-        relinearizations: usize,
-        tolerance: f64,
+        refine: Option<RefineSpec>,
     ) -> PyResult<Self> {
         let model = model.inner.clone();
-        let refiner = match frames {
-            Some(frames) => {
-                let epsilon =
-                    epsilon.ok_or_else(|| PyValueError::new_err("refinement needs epsilon"))?;
-                let (frames, options) = refine_setup(
-                    &model,
-                    &frames,
-                    epsilon,
-                    position_weight,
-                    velocity_weight,
-                    relinearizations,
-                    tolerance,
-                )?;
+        let refiner = match refine {
+            Some(spec) => {
+                let (frames, options) = spec.resolve(&model)?;
                 Some(Refiner::new(&model, &frames, options).py_err()?)
             }
             None => None,
@@ -478,34 +438,17 @@ impl PyStream {
 /// sequence is `(acc, ori, s_start, sdot_start, base_pose, base_twist, link_velocity, mask)`
 /// (the last four empty without refinement).
 #[pyfunction]
-#[allow(clippy::too_many_arguments)]
-#[pyo3(signature = (model, network, sequences, keep, frames=None, epsilon=None, position_weight=None, velocity_weight=None, relinearizations=0, tolerance=DEFAULT_TOLERANCE))]
+#[pyo3(signature = (model, network, sequences, keep, refine=None))]
 fn closed_loop_sequences<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
     network: PyRef<'py, PyNetwork>,
     sequences: Vec<[Array<'py>; 8]>,
     keep: Vec<usize>,
-    frames: Option<Vec<String>>,
-    epsilon: Option<Vec<f64>>,
-    position_weight: Option<Vec<f64>>,
-    velocity_weight: Option<Vec<f64>>,
-    relinearizations: usize,
-    tolerance: f64,
+    refine: Option<RefineSpec>,
 ) -> PyResult<Vec<(Vector<'py>, Vector<'py>, usize)>> {
     let model = &model.inner;
-    let setup = match frames {
-        Some(frames) => Some(refine_setup(
-            model,
-            &frames,
-            epsilon.ok_or_else(|| PyValueError::new_err("refinement needs epsilon"))?,
-            position_weight,
-            velocity_weight,
-            relinearizations,
-            tolerance,
-        )?),
-        None => None,
-    };
+    let setup = refine.map(|spec| spec.resolve(model)).transpose()?;
     const NAMES: [&str; 8] = [
         "acc",
         "ori",

@@ -26,6 +26,7 @@ from pinkp.losses import LOWER_LEGS
 from pinkp.nets import PINKP
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
+from pinkp.runtime.refine import refine_options
 from pinkp.runtime.stream import DEFAULT_EPSILON, read_replay
 
 MODES = ("predicted", "refined")
@@ -71,10 +72,8 @@ def closed_loop_predictions(
             else:
                 arrays += [np.zeros(0)] * 4
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
-        refine = (
-            dict(frames=list(links), epsilon=[epsilon] * len(links)) if mode == "refined" else {}
-        )
-        runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, **refine)
+        spec = refine_options(links, epsilon) if mode == "refined" else None
+        runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
         for index, (s, sdot, fell_back) in zip(indices, runs, strict=True):
             results[index] = (s, sdot)
             fallbacks += fell_back

@@ -22,27 +22,37 @@ def _flat(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).ravel()
 
 
-class Refiner:
-    """One refinement problem for ``model`` and the twists of ``links``, built once."""
+def refine_options(
+    links: Sequence[str],
+    epsilon: float | Sequence[float],
+    position_weight: Sequence[float] | None = None,
+    velocity_weight: Sequence[float] | None = None,
+    relinearizations: int = 0,
+    tolerance: float = 1e-8,
+) -> dict:
+    """The refinement's specification as the Rust core takes it: the twists of ``links``,
+    ``epsilon`` (one or per link, squared twist units), ``W_s`` / ``W_v`` (default 1),
+    ``relinearizations`` (0..3) and Clarabel's ``tolerance``."""
+    weights = [
+        None if w is None else [float(x) for x in w] for w in (position_weight, velocity_weight)
+    ]
+    return {
+        "frames": list(links),
+        "epsilon": np.broadcast_to(np.asarray(epsilon, dtype=np.float64), (len(links),)).tolist(),
+        "position_weight": weights[0],
+        "velocity_weight": weights[1],
+        "relinearizations": int(relinearizations),
+        "tolerance": float(tolerance),
+    }
 
-    def __init__(
-        self,
-        model: KinematicModel,
-        links: Sequence[str],
-        epsilon: float | Sequence[float],
-        position_weight: Sequence[float] | None = None,
-        velocity_weight: Sequence[float] | None = None,
-        relinearizations: int = 0,
-        tolerance: float = 1e-8,
-    ):
+
+class Refiner:
+    """One refinement problem for ``model`` and the twists of ``links``, built once; the
+    options are :func:`refine_options`'."""
+
+    def __init__(self, model: KinematicModel, links: Sequence[str], epsilon, **options):
         self.model, self.links = model, tuple(links)
-        eps = np.broadcast_to(np.asarray(epsilon, dtype=np.float64), (len(self.links),))
-        weights = [
-            None if w is None else list(map(float, w)) for w in (position_weight, velocity_weight)
-        ]
-        self._rust = _pinkp_kin.Refiner(
-            model._rust, list(self.links), eps.tolist(), *weights, relinearizations, tolerance
-        )
+        self._rust = _pinkp_kin.Refiner(model._rust, refine_options(links, epsilon, **options))
 
     def refine(self, base_pose, base_twist, s, sdot, link_velocity, mask):
         """``(s, sdot, status)``: ``base_pose (4, 4)``, ``base_twist (6,)``, the prediction
@@ -55,26 +65,19 @@ class Refiner:
 def refine_states(
     model: KinematicModel,
     links: Sequence[str],
-    epsilon: float | Sequence[float],
+    epsilon,
     base_pose,
     base_twist,
     s,
     sdot,
     link_velocity,
     mask,
-    position_weight: Sequence[float] | None = None,
-    velocity_weight: Sequence[float] | None = None,
-    relinearizations: int = 0,
-    tolerance: float = 1e-8,
+    **options,
 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """:meth:`Refiner.refine` for N states at once (``(N, ...)`` arrays), in parallel."""
     s = np.asarray(s, dtype=np.float64)
-    eps = np.broadcast_to(np.asarray(epsilon, dtype=np.float64), (len(links),)).tolist()
-    weights = [
-        None if w is None else list(map(float, w)) for w in (position_weight, velocity_weight)
-    ]
     out_s, out_sdot, status = _pinkp_kin.refine_states(
-        model._rust, list(links), eps, *weights, relinearizations, tolerance,
+        model._rust, refine_options(links, epsilon, **options),
         *map(_flat, (base_pose, base_twist, s, sdot, link_velocity, mask)),
     )  # fmt: skip
     return out_s.reshape(s.shape), out_sdot.reshape(s.shape), status

@@ -37,6 +37,7 @@ from pinkp.nets import OOD_K, OOD_WINDOW, PINKP
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
+from pinkp.runtime.refine import refine_options
 
 #: Largest entry of ``RᵀR - I`` accepted for an orientation (float32 sensors reach 1e-6).
 ROTATION_TOLERANCE = 1e-3
@@ -128,13 +129,11 @@ class Stream:
         self._measure = Measurer(model, self.imu_links, self.refine_links)
         self._net = net.to(device).eval()
         self._device = torch.device(device)
-        n, d = len(self.joint_names), len(self.refine_links)
-        eps = np.broadcast_to(np.asarray(epsilon, dtype=np.float64), (d,)).tolist()
+        n = len(self.joint_names)
+        spec = refine_options(self.refine_links, epsilon, relinearizations=relinearizations)
         self._core = _pinkp_kin.StreamCore(
             model._rust, pack(net, precision) if backend == "rust" else None,
-            self.window, len(self.imu_links), n, self.horizon,
-            frames=list(self.refine_links) if refine else None,
-            epsilon=eps if refine else None, relinearizations=relinearizations,
+            self.window, len(self.imu_links), n, self.horizon, spec if refine else None,
         )  # fmt: skip
         self._rest = (np.zeros(n), np.zeros(n))
         self.reset()
