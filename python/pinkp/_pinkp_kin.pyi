@@ -105,3 +105,97 @@ def physics_loss(
     with_twists: bool,
 ) -> list[_F64]:
     """``[fk (N), dk (N), grad_s_fk (N*n), grad_s_dk (N*n), grad_sdot_dk (N*n)]``."""
+
+# -- run time (crates/pinkp_kin/src/python_runtime.rs) ----------------------------------------
+
+_F32 = npt.NDArray[np.float32]
+_Layer = tuple[_F32, _F32]
+
+class RefineSpec(TypedDict):
+    """``pinkp.runtime.refine.refine_options``' dict."""
+
+    frames: list[str]
+    epsilon: list[float]
+    position_weight: list[float] | None
+    velocity_weight: list[float] | None
+    relinearizations: int
+    tolerance: float
+
+class Refiner:
+    def __init__(self, model: Model, refine: RefineSpec) -> None: ...
+    def refine(
+        self,
+        base_pose_: _F64,
+        base_twist: _F64,
+        s: _F64,
+        sdot: _F64,
+        link_velocity: _F64,
+        mask: _F64,
+    ) -> tuple[_F64, _F64, str]:
+        """``(s, sdot, status)``; status "solved" or "fallback: <Clarabel status>"."""
+
+def refine_states(
+    model: Model,
+    refine: RefineSpec,
+    base_pose: _F64,
+    base_twist: _F64,
+    s: _F64,
+    sdot: _F64,
+    link_velocity: _F64,
+    mask: _F64,
+) -> tuple[_F64, _F64, list[str]]: ...
+
+class Network:
+    def __init__(
+        self,
+        window: int,
+        imus: int,
+        joints: int,
+        horizon: int,
+        use_buffer: bool,
+        clip: float,
+        ood_k: float,
+        standardize: list[_Layer],
+        inputs: list[_Layer],
+        trunk: list[_Layer],
+        parts: list[tuple[_Layer, _Layer, list[int]]],
+        precision: str = "float32",
+    ) -> None: ...
+    def forward(
+        self, acc: _F64, ori: _F64, s_buffer: _F64, sdot_buffer: _F64
+    ) -> tuple[_F64, _F64, float]:
+        """``(s, sdot, ood)``, s and ṡ horizon x n flat."""
+
+class StreamCore:
+    def __init__(
+        self,
+        model: Model,
+        network: Network | None,
+        window: int,
+        imus: int,
+        joints: int,
+        horizon: int,
+        refine: RefineSpec | None = None,
+    ) -> None: ...
+    def reset(self, s: _F64, sdot: _F64) -> None: ...
+    def push_imu(self, acc: _F64, ori: _F64) -> None: ...
+    def window(self) -> list[_F64]: ...
+    def advance(
+        self,
+        prediction: tuple[_F64, _F64] | None = None,
+        base_pose: _F64 | None = None,
+        base_twist: _F64 | None = None,
+        link_velocity: _F64 | None = None,
+        mask: _F64 | None = None,
+        imu: tuple[_F64, _F64] | None = None,
+    ) -> tuple[_F64, _F64, str, float]:
+        """``(s, sdot, status, ood)``; status "predicted", "solved" or "fallback: ..."."""
+    def bridge(self, missing: int) -> None: ...
+
+def closed_loop_sequences(
+    model: Model,
+    network: Network,
+    sequences: list[list[_F64]],
+    keep: list[int],
+    refine: RefineSpec | None = None,
+) -> list[tuple[_F64, _F64, int]]: ...
