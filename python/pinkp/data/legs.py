@@ -1,52 +1,97 @@
 """The pelvis path and the legs that follow it.
 
-The pelvis follows the path a person's centre of mass would take (:func:`pelvis_path`): the
-mean progression of the foot-pinned base (:func:`pinkp.data.locomotion.place_base`, low-passed
-below the stride frequency) plus the inverted-pendulum excursion of the motion model. The feet
-get world targets (:func:`foot_targets`): a planted foot stays on its footprint, rolling over
-its heel or ball as the gait shapes pitch it; a swinging foot keeps its nominal place relative
-to the pelvis. The leg joints are then solved by inverse kinematics on these targets
+The feet's footprints come first (:func:`footprints`): where the foot-pinned base of
+:func:`pinkp.data.locomotion.place_base` puts each planted foot, averaged over its stance,
+flat on the floor and rolling over its heel or ball as the gait shapes pitch it. The pelvis
+then goes where the body's centre of mass takes it over them (:func:`pelvis_path`):
+horizontally the centre of mass is a linear inverted pendulum over the centre of pressure and
+the pelvis moves against it as the limbs swing; vertically the pelvis rides the arc the
+stance leg gives it. The leg joints are solved by inverse kinematics onto the footprints
 (:func:`adapt_legs`), so the legs adapt to the pelvis, not the other way round.
 
 Targets per frame: the pose of each Foot link (position and orientation, so the foot pitch of
-the textbook gait shapes is kept) and, with a tiny weight, the orientation of each LowerLeg:
-a leg has nine rotations for the foot's six coordinates, and the shank orientation of the
-textbook shapes fixes the other three (knee rotation and varus, the leg's swivel). The nominal
-joint angles are the initial guess; the solver is warm-started over time.
+the textbook gait shapes is kept) and, with a tiny weight, the orientations of each LowerLeg
+and UpperLeg: a leg has nine rotations for the foot's six coordinates, and the thigh and shank
+orientations of the textbook shapes fix the other three (hip and knee rotation, knee varus:
+the leg's swivel, and how its axial rotation splits between hip and knee, which a nearly
+straight knee leaves undetermined). The nominal joint angles are the initial guess; the solver
+is warm-started over time.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
+from scipy.signal import lfilter, lfilter_zi
+from scipy.special import logsumexp
 
 from pinkp.data import schema
+from pinkp.data.imu import GRAVITY
 from pinkp.data.smooth import smoothstep
 from pinkp.data.trajectory import lowpass
 from pinkp.kinematics import KinematicModel
 
 FEET = ("LeftFoot", "RightFoot")
 SHANKS = ("LeftLowerLeg", "RightLowerLeg")
-#: Low-pass cutoff (Hz) that turns the foot-pinned base into the pelvis's mean progression:
-#: below the stride frequency (0.6–1.1 Hz over the tasks), so the within-stride lurching of
-#: the pinned base goes, while starts, stops and turns (ramps of 0.8–2 s) stay.
+THIGHS = ("LeftUpperLeg", "RightUpperLeg")
+#: Low-pass cutoff (Hz) below which the centre of mass follows the foot-pinned base rather than
+#: the pendulum (:func:`pelvis_path`): below the stride frequency (0.6–1.1 Hz over the tasks),
+#: so the within-stride lurching of the pinned base goes, while starts, stops and turns (ramps
+#: of 0.8–2 s) stay.
 PROGRESSION_CUTOFF = 0.4
-#: How much lower (m) the pelvis goes than the foot-pinned base's mean height, so that the
-#: stance knee keeps some flexion at the top of the inverted-pendulum arc (mid-stance knee
-#: flexion of a few degrees: Perry & Burnfield 2010) and the legs reach their footprints.
-PELVIS_DROP = 0.025
+#: The body's segments for its centre of mass: (proximal link, distal link, share of the body
+#: mass, position of the segment's centre from the proximal towards the distal link origin),
+#: after de Leva (J Biomech 29:1223, 1996; male adults). The trunk is put at T12 and the head
+#: at its joint: they move with the pelvis; what matters is how the limbs swing.
+SEGMENTS = (
+    ("T12", "T12", 0.4346, 0.0),
+    ("Head", "Head", 0.0694, 0.0),
+    *(
+        (side + proximal, side + distal, mass, along)
+        for side in ("Left", "Right")
+        for proximal, distal, mass, along in (
+            ("UpperArm", "ForeArm", 0.0271, 0.5772),
+            ("ForeArm", "Hand", 0.0162, 0.4574),
+            ("Hand", "Hand", 0.0061, 0.0),
+            ("UpperLeg", "LowerLeg", 0.1416, 0.4095),
+            ("LowerLeg", "Foot", 0.0433, 0.4459),
+            ("Foot", "Toe", 0.0137, 0.5),
+        )
+    ),
+)
+#: The straightest knee (rad) the pelvis height asks of a leg on or near the ground: about 5 deg
+#: at initial contact and in terminal stance (Perry & Burnfield 2010). It keeps the legs off
+#: full extension, where the IK would lose them.
+KNEE_MIN = 5.0 * np.pi / 180
+#: Softness (m) of the minimum that keeps the pelvis within the legs' reach.
+HEIGHT_SOFTNESS = 0.005
+#: Low-pass cutoff (Hz) of the pelvis height: it keeps the vault over each step (about 2 Hz)
+#: and rounds off the corners where the legs' reach takes over around heel strike (a real
+#: step-to-step transition spreads over the double support, about 0.1 s). Measured on the
+#: default dataset: the pelvis IMU's vertical free acceleration is then 2.1 m/s² RMS in forward
+#: walking (imported real walking: 2.3–2.7, benchmarks/real_motion.py --statistics).
+VERTICAL_CUTOFF = 4.0
 #: Foot pitch (the z component of the foot's forward axis) over which the pivot of a planted
 #: foot passes from the heel (toes up) to the ball (heel off).
 PIVOT_SCALE = 0.03
-#: Stance weight at which a foot starts to be planted, and the weight range over which it
-#: becomes fully planted (:func:`planted`): from late terminal swing to loading response.
-PLANT_FROM, PLANT_RAMP = 0.005, 0.3
+#: Stance weights at which a foot starts to be planted and is fully planted (:func:`planted`),
+#: on a log scale: from terminal swing to loading response (and back from pre-swing to initial
+#: swing), about 150 ms at the normal cadence, so the hand-over stays below the 8 Hz of
+#: :data:`pinkp.data.synth.SMOOTHING_CUTOFF`.
+PLANT_FROM, PLANT_FULL = 1e-3, 0.3
+#: Foot pitch (rad) within which a planted foot lies flat (a smooth dead zone): the nominal
+#: gait shapes tilt the foot by a few degrees in mid-stance, where a real foot is flat on the
+#: floor (foot flat from about 8 to 30 % of the cycle: Perry & Burnfield 2010).
+FLAT_PITCH = 3.0 * np.pi / 180
 #: Softness (m) of the floor under a swinging foot: it keeps the swing height it has under the
 #: foot-pinned base (where that base lets a toe-off dip below the floor, it stays on top).
 CLEARANCE_SOFTNESS = 0.01
-#: Weight of the shank-orientation targets relative to the feet's (squared radians vs squared
-#: metres and radians): enough to fix the leg's redundant rotations, too small to pull a foot.
-SHANK_WEIGHT = 1e-3
+#: Weight of the shank- and thigh-orientation targets relative to the feet's (squared radians
+#: vs squared metres and radians): enough to fix the leg's redundant rotations, too small to
+#: pull a foot.
+SEGMENT_WEIGHT = 1e-3
 #: Distance (rad) from a joint limit at which :func:`within_limits` starts to bend.
 LIMIT_KNEE = 5.0 * np.pi / 180
 #: Distance (rad) that :func:`fit_limits` keeps from a joint limit.
@@ -55,24 +100,25 @@ LIMIT_MARGIN = 1e-6
 REGULARIZATION = 1e-4
 
 
-def pelvis_path(pinned: np.ndarray, excursion: np.ndarray, fps: float) -> np.ndarray:
-    """Base poses ``(T, 4, 4)``: the orientation of the foot-pinned poses ``pinned``, their
-    position low-passed to the mean progression (:data:`PROGRESSION_CUTOFF`), lowered by
-    :data:`PELVIS_DROP`, plus the centre-of-mass-like ``excursion (T, 3)`` of the motion model
-    (:meth:`pinkp.data.motion.MotionModel.trajectories`)."""
-    pose = pinned.copy()
-    pose[:, :3, 3] = lowpass(pinned[:, :3, 3], fps, PROGRESSION_CUTOFF) + excursion
-    pose[:, 2, 3] -= PELVIS_DROP
-    return pose
-
-
-def _yaw(R: np.ndarray) -> np.ndarray:
-    return np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+def _heading(R: np.ndarray) -> np.ndarray:
+    """Heading (rad, unwrapped) of feet with rotations ``R (T, 3, 3)``: the yaw of their
+    lateral axis, which pitching the foot (steeply at toe-off) leaves alone."""
+    return np.unwrap(np.arctan2(-R[:, 0, 1], R[:, 1, 1]))
 
 
 def _rot_z(yaw: np.ndarray) -> np.ndarray:
     c, s, z, o = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
     return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*yaw.shape, 3, 3)
+
+
+def _rot_y(a: np.ndarray) -> np.ndarray:
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([c, z, s, z, o, z, -s, z, c], -1).reshape(*a.shape, 3, 3)
+
+
+def _rot_x(a: np.ndarray) -> np.ndarray:
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([o, z, z, z, c, -s, z, s, c], -1).reshape(*a.shape, 3, 3)
 
 
 def sole_points(model: KinematicModel) -> tuple[np.ndarray, np.ndarray]:
@@ -83,19 +129,20 @@ def sole_points(model: KinematicModel) -> tuple[np.ndarray, np.ndarray]:
     return np.array([0.0, 0.0, ball[2]]), np.array([ball[0], 0.0, ball[2]])
 
 
-def footprint_path(values: np.ndarray, contact: np.ndarray) -> np.ndarray:
-    """``values (T, k)`` held at their mean over each contact run (a footprint), and carried
-    from one footprint to the next across each gap (swing) along a quintic smooth step, the
-    minimum-jerk profile of a point-to-point movement (Flash & Hogan, J Neurosci 5:1688,
-    1985); before the first and after the last run, the nearest footprint."""
+def footprint_path(values: np.ndarray, contact: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``values (T, k)`` held at their mean over each contact run (a footprint), weighted by
+    ``weights (T,)``, and carried from one footprint to the next across each gap (swing)
+    along a quintic smooth step, the minimum-jerk profile of a point-to-point movement (Flash
+    & Hogan, J Neurosci 5:1688, 1985); before the first and after the last run, the nearest
+    footprint."""
     count = len(contact)
     run = np.cumsum(np.diff(contact.astype(int), prepend=0) == 1)  # runs so far
     if run[-1] == 0:  # never on the ground: the nominal path
         return values.copy()
     runs = run * contact
-    total = np.bincount(runs, minlength=run[-1] + 1)
-    means = np.stack([np.bincount(runs, weights=v) for v in values.T], -1)
-    means = means / np.maximum(total, 1)[:, None]
+    total = np.bincount(runs, weights=weights, minlength=run[-1] + 1)
+    means = np.stack([np.bincount(runs, weights=weights * v) for v in values.T], -1)
+    means = means / np.maximum(total, 1e-12)[:, None]
     frame = np.arange(count)
     last_on = np.maximum.accumulate(np.where(contact, frame, -1))
     next_on = np.minimum.accumulate(np.where(contact, frame, count)[::-1])[::-1]
@@ -108,22 +155,31 @@ def footprint_path(values: np.ndarray, contact: np.ndarray) -> np.ndarray:
     return (1 - blend) * means[before] + blend * means[after]
 
 
-def planted_offset(R: np.ndarray, yaw: np.ndarray, sole) -> tuple[np.ndarray, np.ndarray]:
-    """The foot's rotation with the pitch and roll of ``R (T, 3, 3)`` and heading ``yaw``,
-    and the offset ``(T, 3)`` of its origin from where it is when flat: it rolls over its
-    heel (toes up) or ball (heel off), so the pivot stays on the floor."""
+def rolling_foot(R: np.ndarray, sole) -> np.ndarray:
+    """The point ``(T, 3)`` of the sole (Foot frame) that a planted foot with the orientation
+    ``R (T, 3, 3)`` rolls over: the heel while the toes are up, the ball once the heel is off
+    (smoothly, over :data:`PIVOT_SCALE` of foot pitch)."""
     heel, ball = sole
-    flat = _rot_z(yaw)
-    rotation = flat @ _rot_z(-_yaw(R)) @ R
-    toes_down = 0.5 - 0.5 * np.tanh(rotation[:, 2, 0] / PIVOT_SCALE)
-    pivot = heel + toes_down[:, None] * (ball - heel)
-    return rotation, np.einsum("tij,tj->ti", flat - rotation, pivot)
+    toes_down = 0.5 - 0.5 * np.tanh(R[:, 2, 0] / PIVOT_SCALE)
+    return heel + toes_down[:, None] * (ball - heel)
 
 
 def planted(weights: np.ndarray) -> np.ndarray:
     """How firmly each foot stays on its footprint, ``(T, 2)`` in [0, 1], from its stance
-    weight: 0 in swing, 1 once it carries :data:`PLANT_FROM` + :data:`PLANT_RAMP` (C2)."""
-    return smoothstep(torch.as_tensor((weights - PLANT_FROM) / PLANT_RAMP)).numpy()
+    weight: 0 in swing, 1 once it carries :data:`PLANT_FULL` (C2 in the log of the weight)."""
+    ramp = np.log(np.maximum(weights, 1e-300) / PLANT_FROM) / np.log(PLANT_FULL / PLANT_FROM)
+    return smoothstep(torch.as_tensor(ramp)).numpy()
+
+
+def _planted_tilt(R: np.ndarray, plant: np.ndarray) -> np.ndarray:
+    """A foot's rotation ``R (T, 3, 3)`` without heading (roll, then pitch about the foot's
+    lateral axis) as it is on the ground, by how firmly it is planted: flat across (the
+    nominal roll is the subtalar joint's, which the shank takes up on a foot that is down)
+    and flat along within :data:`FLAT_PITCH`, so it rolls over the heel and the ball only."""
+    roll = np.arcsin(np.clip(R[:, 2, 1], -1.0, 1.0))
+    pitch = np.arctan2(-R[:, 2, 0], R[:, 2, 2])
+    pitch = pitch - plant * FLAT_PITCH * np.tanh(pitch / FLAT_PITCH)
+    return _rot_x((1 - plant) * roll) @ _rot_y(pitch)
 
 
 def _soft_positive(x: np.ndarray, softness: float) -> np.ndarray:
@@ -131,32 +187,150 @@ def _soft_positive(x: np.ndarray, softness: float) -> np.ndarray:
     return softness * np.logaddexp(0.0, x / softness)
 
 
-def foot_targets(model, s, pinned, pose, weights) -> np.ndarray:
-    """World poses ``(T, 4, 4, 4)`` of the feet and the shanks for the legs under ``pose``.
+@dataclass(frozen=True)
+class Footprints:
+    """Where the feet go, ``(T, 2, ...)`` for the left and right foot (:func:`footprints`)."""
 
-    A planted foot (:func:`planted`) stays on its footprint: where the foot-pinned base
-    ``pinned`` put it, averaged over the stance, with its heading, rolling with the nominal
-    pitch over heel or ball (:func:`planted_offset`). A swinging foot keeps its nominal
-    place relative to the pelvis horizontally (the joint angles ``s`` under ``pose``) and
-    its height under the foot-pinned base, above the floor (:data:`CLEARANCE_SOFTNESS`), and
-    turns from one
-    footprint's heading to the next (:func:`footprint_path`: a person turning re-aims the
-    foot in swing). The shank targets are nominal.
-    """
-    targets = model.forward_kinematics([*FEET, *SHANKS], pose, s)
+    pose: np.ndarray  # (T, 2, 4, 4) the Foot link's world pose while planted
+    pivot: np.ndarray  # (T, 2, 3) the point on the floor it rolls over (its centre of pressure)
+    swing: np.ndarray  # (T, 2) height (m) of its origin above the planted pose's in swing
+    plant: np.ndarray  # (T, 2) how firmly it is planted (:func:`planted`)
+
+
+def footprints(model: KinematicModel, s, pinned, weights) -> Footprints:
+    """The feet's footprints under the foot-pinned base ``pinned``: a planted foot stays where
+    that base put it, averaged over the stance, with its heading, rolling with the nominal
+    pitch of the joint angles ``s`` over heel or ball (:func:`rolling_foot`); between
+    stances the footprint is carried to the next one and the heading turns with it
+    (:func:`footprint_path`: a person turning re-aims the foot in swing). A swinging foot
+    keeps its height under the foot-pinned base, above the floor
+    (:data:`CLEARANCE_SOFTNESS`). ``weights``: stance weights ``(T, 2)``."""
     placed = model.forward_kinematics(list(FEET), pinned, s)
     plant, sole = planted(weights), sole_points(model)
+    pose, pivot, swing = placed.copy(), np.zeros((len(s), 2, 3)), np.zeros((len(s), 2))
     for f in range(len(FEET)):
-        R, weight = targets[:, f, :3, :3], plant[:, f, None]
-        footprint = np.c_[placed[:, f, :2, 3], _yaw(R)]
-        footprint = footprint_path(footprint, plant[:, f] > 0)
-        rotation, offset = planted_offset(R, footprint[:, 2], sole)
-        held = np.c_[footprint[:, :2], np.full(len(R), -sole[0][2])] + offset
-        targets[:, f, :2, 3] = weight * held[:, :2] + (1 - weight) * targets[:, f, :2, 3]
-        lift = _soft_positive(placed[:, f, 2, 3] - held[:, 2], CLEARANCE_SOFTNESS)
-        targets[:, f, 2, 3] = held[:, 2] + (1 - weight[:, 0]) * lift
-        targets[:, f, :3, :3] = rotation
+        R = placed[:, f, :3, :3]
+        # Averaged by stance weight: where the foot is while it carries the body, not where
+        # the foot-pinned base lets it slide as the weight comes and goes.
+        nominal = np.c_[placed[:, f, :2, 3], _heading(R)]
+        footprint = footprint_path(nominal, plant[:, f] > 0.5, weights[:, f])
+        flat = _rot_z(footprint[:, 2])
+        rotation = flat @ _planted_tilt(_rot_z(-_heading(R)) @ R, plant[:, f])
+        sole_point = rolling_foot(rotation, sole)
+        # The pivot is where the sole point is when the foot is flat on the floor (z = 0).
+        pivot[:, f, :2] = footprint[:, :2] + np.einsum("tij,tj->ti", flat, sole_point)[:, :2]
+        pose[:, f, :3, :3] = rotation
+        pose[:, f, :3, 3] = pivot[:, f] - np.einsum("tij,tj->ti", rotation, sole_point)
+        swing[:, f] = _soft_positive(placed[:, f, 2, 3] - pose[:, f, 2, 3], CLEARANCE_SOFTNESS)
+    return Footprints(pose, pivot, swing, plant)
+
+
+def foot_targets(model: KinematicModel, s, pose, feet: Footprints) -> np.ndarray:
+    """World poses ``(T, 6, 4, 4)`` of the feet, shanks and thighs for the legs under the base
+    poses ``pose``: a planted foot on its footprint (:func:`footprints`); a swinging one keeps
+    its nominal place relative to the pelvis horizontally (the joint angles ``s`` under
+    ``pose``), its swing height and the footprints' heading. The shank and thigh targets are
+    nominal, turned with the foot."""
+    targets = model.forward_kinematics([*FEET, *SHANKS, *THIGHS], pose, s)
+    weight = feet.plant[..., None]
+    held = feet.pose[..., :3, 3]
+    targets[:, :2, :2, 3] = weight * held[..., :2] + (1 - weight) * targets[:, :2, :2, 3]
+    targets[:, :2, 2, 3] = held[..., 2] + (1 - feet.plant) * feet.swing
+    for f in range(len(FEET)):
+        # A foot turned away from its nominal heading turns the whole leg with it: the hip
+        # takes up the turn, not the knee (whose axial rotation the segment targets would
+        # otherwise leave to it, up to its limits).
+        turn = _rot_z(_heading(feet.pose[:, f, :3, :3]) - _heading(targets[:, f, :3, :3]))
+        for segment in (2 + f, 4 + f):
+            targets[:, segment, :3, :3] = turn @ targets[:, segment, :3, :3]
+    targets[:, :2, :3, :3] = feet.pose[..., :3, :3]
     return targets
+
+
+def body_centre(model: KinematicModel, pose: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The whole-body centre of mass ``(T, 3)`` of the person with base poses ``pose`` and
+    joint angles ``s``, from the segments of :data:`SEGMENTS`."""
+    links = list(dict.fromkeys(name for segment in SEGMENTS for name in segment[:2]))
+    origin = model.forward_kinematics(links, pose, s)[..., :3, 3]
+    index = {name: i for i, name in enumerate(links)}
+    centre = np.zeros((len(s), 3))
+    for proximal, distal, mass, along in SEGMENTS:
+        a, b = origin[:, index[proximal]], origin[:, index[distal]]
+        centre += mass * (a + along * (b - a))
+    return centre
+
+
+def pendulum(cop: np.ndarray, height: float, fps: float) -> np.ndarray:
+    """The horizontal path ``(T, 2)`` of a linear inverted pendulum of ``height`` (m) over the
+    centre of pressure ``cop (T, 2)``: the bounded solution of ``ẍ = ω² (x - c)``,
+    ``ω² = g / height`` (Kajita et al., IROS 2001; Hof et al., J Biomech 38:1, 2005), which
+    is the convolution of ``c`` with ``(ω/2) exp(-ω|t|)``: here a first-order recursive filter
+    run forwards and backwards."""
+    decay = np.exp(-np.sqrt(-GRAVITY[2] / height) / fps)
+    b, a = [1 - decay], [1, -decay]
+
+    def causal(x):  # started at rest on the first sample
+        return lfilter(b, a, x, axis=0, zi=lfilter_zi(b, a)[:, None] * x[:1])[0]
+
+    forward, backward = causal(cop), causal(cop[::-1])[::-1]
+    # Both passes count the sample itself: the symmetric kernel decay^|k| (1 - decay) / (1 + decay).
+    return (forward + backward - (1 - decay) * cop) / (1 + decay)
+
+
+def _leg_lengths(model: KinematicModel) -> tuple[float, float]:
+    """Lengths (m) of the thigh (hip to knee) and the shank (knee to ankle)."""
+    T = model.forward_kinematics([THIGHS[0], SHANKS[0], FEET[0]], np.eye(4), np.zeros(model.dofs))
+    return tuple(float(np.linalg.norm(T[i + 1, :3, 3] - T[i, :3, 3])) for i in range(2))
+
+
+def base_height(model: KinematicModel, s, pose, feet: Footprints, weights) -> np.ndarray:
+    """Base heights ``(T,)`` over the feet's targets (:func:`foot_targets`) with the base at
+    the horizontal positions and rotations of ``pose``: where the stance legs, with their
+    nominal knee flexion (the joint angles ``s``, weighted by the stance ``weights``), put
+    the hips, which makes the pelvis vault over the stance leg (the inverted pendulum) and
+    sink in loading response (the stance knee flexion of Saunders et al., J Bone Joint Surg
+    35:543, 1953); but never so high that a leg, planted or about to land, needs a knee
+    straighter than :data:`KNEE_MIN` (a smooth minimum, :data:`HEIGHT_SOFTNESS`). So the
+    pelvis is lowest in double support, with both legs long."""
+    level = pose.copy()
+    level[:, 2, 3] = 0.0
+    T = model.forward_kinematics([*THIGHS, *FEET], level, s)
+    hip = T[:, :2, :3, 3]
+    target = foot_targets(model, s, level, feet)[:, :2, :3, 3]
+    across = np.linalg.norm(hip[..., :2] - target[..., :2], axis=-1)
+
+    def height(length):  # of the base when the hips are ``length`` from the ankles
+        return target[..., 2] + np.sqrt(np.maximum(length**2 - across**2, 0.0)) - hip[..., 2]
+
+    thigh, shank = _leg_lengths(model)
+    longest = np.sqrt(thigh**2 + shank**2 + 2 * thigh * shank * np.cos(KNEE_MIN))
+    nominal = height(np.linalg.norm(hip - T[:, 2:, :3, 3], axis=-1))
+    heights = np.c_[(weights * nominal).sum(-1), height(longest)]
+    return -HEIGHT_SOFTNESS * logsumexp(-heights / HEIGHT_SOFTNESS, axis=-1)
+
+
+def pelvis_path(model, s, body, pinned, feet: Footprints, weights, sway, fps: float) -> np.ndarray:
+    """Base poses ``(T, 4, 4)``: the orientation of the foot-pinned poses ``pinned``;
+    horizontally, the base where the body's centre of mass (:func:`body_centre` with the
+    joint angles ``body``) follows a linear inverted pendulum over the feet's centre of
+    pressure (:func:`pendulum`; the footprints' pivots weighted by the stance ``weights``)
+    within each stride and the foot-pinned base's progression on average (below
+    :data:`PROGRESSION_CUTOFF`), plus the postural ``sway (T, 2)``; vertically the height
+    the legs give (:func:`base_height`)."""
+    pose = pinned.copy()
+    cop = np.einsum("tf,tfi->ti", weights, feet.pivot[..., :2])
+    # Where the centre of mass is relative to the base, as the limbs swing and the trunk turns.
+    level = pinned.copy()
+    level[:, :3, 3] = 0.0
+    centre = body_centre(model, level, body)
+    height = lowpass(pinned[:, 2, 3] + centre[:, 2], fps, PROGRESSION_CUTOFF).mean()
+    vault = pendulum(cop, height, fps)
+    # On average the centre of mass goes where the foot-pinned base carries it: the footprints
+    # are placed for that progression, through starts, stops and turns.
+    offset = lowpass(pinned[:, :2, 3] + centre[:, :2] - vault, fps, PROGRESSION_CUTOFF)
+    pose[:, :2, 3] = vault + offset - centre[:, :2] + sway
+    pose[:, 2, 3] = lowpass(base_height(model, s, pose, feet, weights), fps, VERTICAL_CUTOFF)
+    return pose
 
 
 def within_limits(s: np.ndarray, limits: np.ndarray, margin: float = LIMIT_KNEE) -> np.ndarray:
@@ -189,20 +363,19 @@ def leg_joints(model: KinematicModel) -> np.ndarray:
     return np.array([i for i, n in enumerate(model.joint_names) if any(k in n for k in keys)])
 
 
-def adapt_legs(
-    model: KinematicModel, s: np.ndarray, pinned: np.ndarray, pose: np.ndarray, weights
-) -> tuple[np.ndarray, np.ndarray]:
+def adapt_legs(model: KinematicModel, s: np.ndarray, pose: np.ndarray, feet: Footprints):
     """Joint positions ``(T, n)``: ``s`` with the leg joints re-solved so that, with the base
-    at ``pose``, the feet follow :func:`foot_targets` (``weights``: stance weights ``(T, 2)``
-    of the left and right foot); and the feet's distance from their targets ``(T, 2)`` (m)."""
-    frames = [*FEET, *SHANKS]
-    targets = foot_targets(model, s, pinned, pose, weights)
+    at ``pose``, the feet follow :func:`foot_targets`; and the feet's distance from their
+    targets ``(T, 2)`` (m)."""
+    frames = [*FEET, *SHANKS, *THIGHS]
+    targets = foot_targets(model, s, pose, feet)
+    guide = [SEGMENT_WEIGHT] * (len(frames) - len(FEET))
     result = model.inverse_kinematics(
         frames,
         positions=targets[..., :3, 3],
         orientations=targets[..., :3, :3],
-        position_weights=np.array([1.0, 1.0, 0.0, 0.0]),
-        orientation_weights=np.array([1.0, 1.0, SHANK_WEIGHT, SHANK_WEIGHT]),
+        position_weights=np.array([1.0, 1.0, *[0.0] * len(guide)]),
+        orientation_weights=np.array([1.0, 1.0, *guide]),
         base_pose=pose,
         initial_s=s[0],
         regularization=REGULARIZATION,

@@ -45,21 +45,19 @@ DEG = math.pi / 180
 CM = 0.01
 #: Gait-cycle phase of peak hip flexion (terminal swing).
 HIP_PEAK, HIP_AMPLITUDE = 0.95, 21.0
-KNEE_SWING = (0.75, 5.0)
+#: Swing knee flexion: (phase of the peak, sharpness of the bump, amplitude in deg). Peak
+#: about 60 deg at 72 % of the cycle, already 35–40 deg at toe-off (60 %) and nearly straight
+#: again at initial contact (Perry & Burnfield 2010; Winter 2009): the trailing foot leaves
+#: the floor well behind the body, which sets the step length.
+KNEE_SWING = (0.72, 2.6, 52.0)
 #: Stance-weight hand-over between the feet, (centre, sharpness, power) of
 #: :func:`_stance_weights`, for walking and for side stepping. Chosen (by measuring foot skate
 #: and 60 Hz signal consistency on generated data) so the weight passes to the leading foot
 #: when the two feet move alike, and gradually enough for the base acceleration.
 STANCE_WALKING, STANCE_SIDE = (0.3, 2.0, 2), (0.3, 2.0, 2)
-#: Forward surge of the pelvis about its mean progression (m), twice a stride: the speed
-#: drops by about ±0.1 m/s at mid-stance as the body vaults over the stance leg (inverted
-#: pendulum: Saunders et al. 1953; Perry & Burnfield 2010).
-SURGE = 0.9 * CM
-#: How much lower (m) the pelvis travels in walking than the foot-pinned base's mean height
-#: (at the task's speed level), so the legs reach the footprints at heel strike with a
-#: nearly straight knee (measured on generated data: the swing foot overreached by up to
-#: 3 cm without it).
-WALKING_DROP = 0.0
+#: Gait amplitude (share of the task's speed level) below which the stance weights pass from
+#: alternating to even: starting and stopping take the weight off and onto both feet.
+STANDING_LEVEL = 0.3
 #: Share of the trunk's counter-rotation, lateral bending and flexion taken by each spinal
 #: joint, lumbar to thoracic (the thoracic spine rotates most: Stokes et al. 1989).
 SPINE = (("jL5S1", 0.15), ("jL4L3", 0.15), ("jL1T12", 0.3), ("jT9T8", 0.4))
@@ -135,11 +133,6 @@ class GaitStyle:
     2010)."""
     head_pitch: float = 0.0
     """Head posture, flexion positive, ±5 deg."""
-    vertical: float = 2.0 * CM
-    """Pelvis (centre-of-mass) vertical excursion amplitude: 4–5 cm peak to peak at
-    free speed (Perry & Burnfield 2010; Saunders et al., J Bone Joint Surg 35:543, 1953)."""
-    lateral: float = 2.0 * CM
-    """Pelvis lateral excursion amplitude: about 4 cm peak to peak (Perry & Burnfield 2010)."""
 
     @staticmethod
     def random(rng: np.random.Generator) -> GaitStyle:
@@ -160,8 +153,6 @@ class GaitStyle:
             trunk_lean=float(u(0.0, 6.0)),
             knee_flexion=float(u(2.0, 6.0)),
             head_pitch=float(u(-5.0, 5.0)),
-            vertical=float(u(1.6, 2.5)) * CM,
-            lateral=float(u(1.5, 2.5)) * CM,
         )
 
 
@@ -313,14 +304,13 @@ def _mirror(side: str) -> float:
 
 
 class MotionModel:
-    """Joint angles, pelvis orientation and pelvis excursion of one subject performing one task.
+    """Joint angles, pelvis orientation and postural sway of one subject performing one task.
 
-    Call :meth:`trajectories` with times ``(T,)``; it returns ``(s, R_B, weights, excursion)``:
+    Call :meth:`trajectories` with times ``(T,)``; it returns ``(s, R_B, weights, sway)``:
     joint positions in ``joint_names`` order, the pelvis rotation, the stance weights of the
-    left and right foot ``(T, 2)``, which sum to one, and the centre-of-mass-like excursion of
-    the pelvis ``(T, 3)`` in the world (vertical bounce, lateral sway, forward surge, and
-    postural sway while standing) that :mod:`pinkp.data.locomotion` adds to the smooth
-    progression. All are smooth torch functions of time.
+    left and right foot ``(T, 2)``, which sum to one, and the postural sway of the pelvis
+    ``(T, 2)`` that :func:`pinkp.data.legs.pelvis_path` adds to its centre-of-mass path. All
+    are smooth torch functions of time.
     """
 
     def __init__(
@@ -372,13 +362,16 @@ class MotionModel:
             if name in self.index:
                 columns[self.index[name]] = value + torch.zeros_like(t)
         s = torch.stack(columns, -1)
-        weights = _stance_weights(phase, self.profile.direction == "side")
+        # A person standing still stands on both feet: the weights even out as the gait stops.
+        walking = smoothstep(amp / (STANDING_LEVEL * self.profile.speed))[..., None]
+        stepping = _stance_weights(phase, self.profile.direction == "side")
+        weights = walking * stepping + (1 - walking) * 0.5
         heading = self.heading(t, e_integral)
         return (
             s,
             self._pelvis(heading, pelvis),
             weights,
-            self._excursion(t, heading, phase, amp),
+            self._sway(t, heading),
         )
 
     # -- legs -------------------------------------------------------------------------------
@@ -393,7 +386,8 @@ class MotionModel:
             a = amp * gain * style.step_scale
             mirror = _mirror(side)
             hip_flexion = 10 + HIP_AMPLITUDE * torch.cos(TAU * (p - HIP_PEAK))
-            knee_flexion = 4 + 13 * bump(p, 0.13, 10) + 56 * bump(p, KNEE_SWING[0], KNEE_SWING[1])
+            swing_peak, swing_sharpness, swing = KNEE_SWING
+            knee_flexion = 4 + 13 * bump(p, 0.13, 10) + swing * bump(p, swing_peak, swing_sharpness)
             dorsiflexion = -5 * bump(p, 0.05, 10) + 10 * bump(p, 0.42, 6) - 20 * bump(p, 0.63, 12)
             # Kadaba et al. 1990: adduction peaks in loading response, abduction in swing;
             # internal rotation in early stance.
@@ -616,22 +610,12 @@ class MotionModel:
         rotation, obliquity, tilt = angles
         return rot_z(heading + rotation) @ rot_y(tilt) @ rot_x(obliquity)
 
-    def _excursion(self, t, heading, phase, amp) -> torch.Tensor:
-        """The pelvis's centre-of-mass-like oscillation in the world: an inverted pendulum,
-        lowest in double support and highest in mid-stance (twice a stride), swaying
-        towards the stance leg (once a stride) and surging fastest in double support (Perry
-        & Burnfield 2010; Saunders et al. 1953), plus quiet-standing sway (Prieto 1996)."""
-        style, sch = self.style, self.schedule
-        side = self.profile.direction == "side"
-        bounce = _wave(phase, style.vertical * (0.5 if side else 1.0), 0.05, 2)
-        vertical = -amp * (WALKING_DROP + bounce)
-        lateral = amp * _wave(phase, 0.3 * style.lateral if side else style.lateral, 0.3)
-        surge = amp * _wave(phase, SURGE, 0.175, 2)
-        forward, left = surge + sch.sway[0](t), lateral + sch.sway[1](t)
-        if side:  # the surge runs along the direction of travel
-            forward, left = lateral + sch.sway[0](t), surge + sch.sway[1](t)
+    def _sway(self, t, heading) -> torch.Tensor:
+        """Quiet-standing sway of the pelvis ``(T, 2)`` in the world, forward and lateral
+        (Prieto et al. 1996); it goes on while walking, where it is lost in the gait."""
+        forward, left = (sway(t) for sway in self.schedule.sway)
         c, s = torch.cos(heading), torch.sin(heading)
-        return torch.stack([c * forward - s * left, s * forward + c * left, vertical], -1)
+        return torch.stack([c * forward - s * left, s * forward + c * left], -1)
 
 
 def _stance_weights(phase: torch.Tensor, side_stepping: bool) -> torch.Tensor:

@@ -32,7 +32,7 @@ from pinkp.data import schema
 from pinkp.data.columns import STORED_LINKS, sequence_columns
 from pinkp.data.folders import output_folder
 from pinkp.data.imu import ImuNoise
-from pinkp.data.legs import adapt_legs, fit_limits, pelvis_path, within_limits
+from pinkp.data.legs import adapt_legs, fit_limits, footprints, pelvis_path, within_limits
 from pinkp.data.locomotion import BaseMotion, place_base
 from pinkp.data.motion import (
     CLAP_POSTURE,
@@ -55,11 +55,15 @@ FPS = 60
 DEFAULT_NOISE = ImuNoise()
 GENERATOR = "pinkp.data.synth"
 #: Bumped whenever the synthesis changes, so a cached default dataset is regenerated.
-GENERATOR_VERSION = 4
-#: Low-pass cutoff (Hz) applied to the joint trajectories after the leg IK: the feet's
-#: hand-over between swing and footprint takes about 50 ms; this keeps it out of the
-#: 60 Hz signals' differences (Winter 2009, §3.4, recommends 6 Hz for gait kinematics).
+GENERATOR_VERSION = 5
+#: Low-pass cutoff (Hz) applied to the joint trajectories after the leg IK, and to the pelvis
+#: path with them: it keeps what the IK adds above the gait's harmonics (where a leg runs near
+#: full extension or into a limit) out of the 60 Hz signals' differences (Winter 2009, §3.4,
+#: recommends 6 Hz for gait kinematics).
 SMOOTHING_CUTOFF = 8.0
+#: Passes of pelvis path and leg IK: the legs the IK solves move the body's centre of mass,
+#: whose path the pelvis is placed under, so the second pass places it with the first's legs.
+CENTRE_PASSES = 2
 #: Seconds synthesised before and after each sequence and cropped away (filter transients).
 MARGIN_SECONDS = 4.0
 
@@ -156,8 +160,8 @@ def synthesize_motion(
     """The joint trajectories of one sequence of ``task`` and the base under them.
 
     The nominal motion (exact derivatives) first places a base that pins the stance foot;
-    that fixes the feet's world trajectories. The pelvis then follows a centre-of-mass-like
-    path over them and the legs are re-solved by IK to keep the feet where they were
+    that fixes the footprints. The pelvis then goes where the body's centre of mass takes it
+    over them and the legs are re-solved by IK to keep the feet on their footprints
     (:mod:`pinkp.data.legs`). The samples are made smooth again by
     :func:`pinkp.data.trajectory.resample` (low-pass, cubic spline), so the stored velocities
     and accelerations are derivatives of the stored positions.
@@ -171,14 +175,20 @@ def synthesize_motion(
     schedule = Schedule.random(rng, count * dt, PROFILES[task].speed)
     motion = MotionModel(model.joint_names, task, style, schedule, clap_azimuth=clap)
     values, rates, accels = time_derivatives(motion.trajectories, t)
-    (s, R, w, excursion), (sd, Rd, wd, _), (sdd, Rdd, wdd, _) = (
+    (s, R, w, sway), (sd, Rd, wd, _), (sdd, Rdd, wdd, _) = (
         tuple(x.numpy() for x in triple) for triple in (values, rates, accels)
     )
     pinned = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd)).pose
-    pose = pelvis_path(pinned, excursion, FPS)
-    s, _ = adapt_legs(model, s, pinned, pose, w)
+    feet = footprints(model, s, pinned, w)
+    legs = s
+    for _ in range(CENTRE_PASSES):
+        pose = pelvis_path(model, s, legs, pinned, feet, w, sway, FPS)
+        legs, _ = adapt_legs(model, s, pose, feet)
+    s = legs
     limits = model.joint_limits
     s = fit_limits(lowpass(within_limits(s, limits), FPS, SMOOTHING_CUTOFF), limits)
+    # The pelvis through the same filter, so a planted foot stays where the legs put it.
+    pose[:, :3, 3] = lowpass(pose[:, :3, 3], FPS, SMOOTHING_CUTOFF)
     # Already smooth: the resampling only fits the splines (its cutoff is at Nyquist).
     times, (s, sd, sdd), base = resample(t.numpy(), s, pose[:, :3, 3], pose[:, :3, :3], FPS, FPS)
     keep = slice(margin, margin + count)
