@@ -216,7 +216,8 @@ def _sole_motion(frame, model):
 def test_stance_foot_does_not_slide(clean_dataset):
     """The stance foot is still: per walking frame of the locomotion tasks, the slowest of the
     two ankles and two balls of the feet (a real foot rolls over heel and ball, so one of them
-    is at rest) moves at a median below 5 cm/s. No sole point goes through the floor."""
+    is at rest) moves at a median below 2 cm/s (imported real walking: about 3). No sole point
+    goes through the floor."""
     slowest, per_task = [], {}
     for record, frame in _sequences(clean_dataset):
         if record["task"] not in LOCOMOTION_TASKS:
@@ -227,8 +228,8 @@ def test_stance_foot_does_not_slide(clean_dataset):
         slowest.append(slow)
         per_task[record["task"]] = float(np.median(slow))
         assert heights.min() > -0.02, record["task"]
-    assert np.median(np.concatenate(slowest)) < 0.05, per_task
-    assert max(per_task.values()) < 0.08, per_task
+    assert np.median(np.concatenate(slowest)) < 0.02, per_task
+    assert max(per_task.values()) < 0.04, per_task
 
 
 def test_every_predicted_joint_moves_in_every_sequence(clean_dataset):
@@ -238,6 +239,18 @@ def test_every_predicted_joint_moves_in_every_sequence(clean_dataset):
         s = np.degrees(frame.select([f"s/{j}" for j in PAPER_JOINTS]).to_numpy())
         still = [j for j, sd in zip(PAPER_JOINTS, s.std(0), strict=True) if sd < 0.5]
         assert not still, (record["task"], still)
+
+
+def test_knee_rotation_is_smooth_and_anatomical(clean_dataset):
+    """The knee's axial rotation, which the leg IK solves, stays within the ±20 deg a flexed
+    knee allows and moves no faster than about 4 rad/s (no jumps where the knee straightens or
+    a foot turns)."""
+    for record, frame in _sequences(clean_dataset):
+        for side in ("Left", "Right"):
+            rotation = np.degrees(frame[f"s/j{side}Knee_rotz"].to_numpy())
+            rate = np.degrees(frame[f"sdot/j{side}Knee_rotz"].to_numpy())
+            assert np.abs(rotation).max() < 20, (record["task"], side, np.abs(rotation).max())
+            assert np.abs(rate).max() < 250, (record["task"], side, np.abs(rate).max())
 
 
 def _heading_frame(frame, vectors):
@@ -252,7 +265,8 @@ def _heading_frame(frame, vectors):
 def test_pelvis_moves_like_a_walking_person(clean_dataset):
     """Steady walking (normal and fast, up to 1.5 m/s): the pelvis IMU's free acceleration
     has an RMS of at most 4 m/s² per axis (real walking: 1.3–3.5 horizontal, 1.7–3.7
-    vertical), the pelvis bounces a few cm, and its tilt and list vary by 2–6 deg (std)."""
+    vertical) and, forward and vertically, no less than the calmest real walking, the pelvis
+    bounces a few cm, and its tilt and list vary by 2–6 deg (std)."""
     for record, frame in _sequences(clean_dataset):
         acc, R = _heading_frame(
             frame, schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])
@@ -265,7 +279,7 @@ def test_pelvis_moves_like_a_walking_person(clean_dataset):
         walking, speed = _walking(frame)
         steady = walking & (speed < 1.5)
         rms = np.sqrt(np.mean(acc[steady] ** 2, axis=0))
-        assert np.all(rms < 4.0) and rms[2] > 0.5, (record["task"], rms)
+        assert np.all(rms < 4.0) and np.all(rms[[0, 2]] > 1.2), (record["task"], rms)
         height = schema.read_block(frame, schema.vector_columns("base/p"))[steady, 2]
         assert 0.02 < np.ptp(height) < 0.12, record["task"]
 
