@@ -70,8 +70,10 @@ HEIGHT_SOFTNESS = 0.005
 #: Low-pass cutoff (Hz) of the pelvis height: it keeps the vault over each step (about 2 Hz)
 #: and rounds off the corners where the legs' reach takes over around heel strike (a real
 #: step-to-step transition spreads over the double support, about 0.1 s). Measured on the
-#: default dataset: the pelvis IMU's vertical free acceleration is then 2.1 m/s² RMS in forward
-#: walking (imported real walking: 2.3–2.7, benchmarks/real_motion.py --statistics).
+#: default dataset: the pelvis IMU's vertical free acceleration is then 1.9 m/s² RMS in normal
+#: forward walking (imported real walking, a little faster: 2.3–2.7; benchmarks/real_motion.py
+#: --statistics) and at most 3.7 in steady walking up to 1.5 m/s; at 5 Hz, subjects with long
+#: steps walking fast pass 4.
 VERTICAL_CUTOFF = 4.0
 #: Foot pitch (the z component of the foot's forward axis) over which the pivot of a planted
 #: foot passes from the heel (toes up) to the ball (heel off).

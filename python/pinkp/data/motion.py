@@ -45,11 +45,13 @@ DEG = math.pi / 180
 CM = 0.01
 #: Gait-cycle phase of peak hip flexion (terminal swing).
 HIP_PEAK, HIP_AMPLITUDE = 0.95, 21.0
-#: Swing knee flexion: (phase of the peak, sharpness of the bump, amplitude in deg). Peak
-#: about 60 deg at 72 % of the cycle, already 35–40 deg at toe-off (60 %) and nearly straight
-#: again at initial contact (Perry & Burnfield 2010; Winter 2009): the trailing foot leaves
-#: the floor well behind the body, which sets the step length.
-KNEE_SWING = (0.72, 2.6, 52.0)
+#: Knee flexion waves on top of 4 deg, (phase of the peak, sharpness of the bump, amplitude in
+#: deg) (Perry & Burnfield 2010; Winter 2009). Loading response: about 17 deg at 15 % of the
+#: cycle, back to about 5 deg only by terminal stance (40 %), so the pelvis rises smoothly over
+#: the stance leg. Swing: about 60 deg at 72 %, already 35–40 deg at toe-off (60 %) and nearly
+#: straight again at initial contact: the trailing foot leaves the floor well behind the body,
+#: which sets the step length.
+KNEES = ((0.15, 4.0, 13.0), (0.72, 2.6, 52.0))
 #: Stance-weight hand-over between the feet, (centre, sharpness, power) of
 #: :func:`_stance_weights`, for walking and for side stepping. Chosen (by measuring foot skate
 #: and 60 Hz signal consistency on generated data) so the weight passes to the leading foot
@@ -386,8 +388,7 @@ class MotionModel:
             a = amp * gain * style.step_scale
             mirror = _mirror(side)
             hip_flexion = 10 + HIP_AMPLITUDE * torch.cos(TAU * (p - HIP_PEAK))
-            swing_peak, swing_sharpness, swing = KNEE_SWING
-            knee_flexion = 4 + 13 * bump(p, 0.13, 10) + swing * bump(p, swing_peak, swing_sharpness)
+            knee_flexion = 4 + sum(size * bump(p, peak, sharp) for peak, sharp, size in KNEES)
             dorsiflexion = -5 * bump(p, 0.05, 10) + 10 * bump(p, 0.42, 6) - 20 * bump(p, 0.63, 12)
             # Kadaba et al. 1990: adduction peaks in loading response, abduction in swing;
             # internal rotation in early stance.
