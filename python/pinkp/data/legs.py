@@ -20,7 +20,7 @@ is warm-started over time.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -197,6 +197,10 @@ class Footprints:
     pivot: np.ndarray  # (T, 2, 3) the point on the floor it rolls over (its centre of pressure)
     swing: np.ndarray  # (T, 2) height (m) of its origin above the planted pose's in swing
     plant: np.ndarray  # (T, 2) how firmly it is planted (:func:`planted`)
+
+    def __getitem__(self, frames) -> Footprints:
+        """The footprints at ``frames`` (an index or slice of time)."""
+        return Footprints(*(getattr(self, f.name)[frames] for f in fields(self)))
 
 
 def footprints(model: KinematicModel, s, pinned, weights) -> Footprints:

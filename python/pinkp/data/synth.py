@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.interpolate import interp1d
 from tqdm import tqdm
 
 from pinkp.data import schema
@@ -61,9 +62,6 @@ GENERATOR_VERSION = 5
 #: full extension or into a limit) out of the 60 Hz signals' differences (Winter 2009, §3.4,
 #: recommends 6 Hz for gait kinematics).
 SMOOTHING_CUTOFF = 8.0
-#: Passes of pelvis path and leg IK: the legs the IK solves move the body's centre of mass,
-#: whose path the pelvis is placed under, so the second pass places it with the first's legs.
-CENTRE_PASSES = 2
 #: Seconds synthesised before and after each sequence and cropped away (filter transients).
 MARGIN_SECONDS = 4.0
 
@@ -180,11 +178,14 @@ def synthesize_motion(
     )
     pinned = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd)).pose
     feet = footprints(model, s, pinned, w)
-    legs = s
-    for _ in range(CENTRE_PASSES):
-        pose = pelvis_path(model, s, legs, pinned, feet, w, sway, FPS)
-        legs, _ = adapt_legs(model, s, pose, feet)
-    s = legs
+    # The legs the IK solves move the body's centre of mass, under which the pelvis goes: a
+    # first pass at half the frame rate finds them (enough for the centre of mass), the
+    # second places the pelvis with them and solves the legs for good.
+    pose = pelvis_path(model, s, s, pinned, feet, w, sway, FPS)
+    coarse, _ = adapt_legs(model, s[::2], pose[::2], feet[::2])
+    legs = interp1d(t[::2].numpy(), coarse, axis=0, fill_value="extrapolate")(t.numpy())
+    pose = pelvis_path(model, s, legs, pinned, feet, w, sway, FPS)
+    s, _ = adapt_legs(model, s, pose, feet)
     limits = model.joint_limits
     s = fit_limits(lowpass(within_limits(s, limits), FPS, SMOOTHING_CUTOFF), limits)
     # The pelvis through the same filter, so a planted foot stays where the legs put it.
