@@ -205,8 +205,9 @@ class Footprints:
 
 def footprints(model: KinematicModel, s, pinned, weights) -> Footprints:
     """The feet's footprints under the foot-pinned base ``pinned``: a planted foot stays where
-    that base put it, averaged over the stance, with its heading, rolling with the nominal
-    pitch of the joint angles ``s`` over heel or ball (:func:`rolling_foot`); between
+    that base put it, averaged over the stance, with its heading, flat on the floor
+    (:func:`_planted_tilt`) but for the nominal pitch of the joint angles ``s`` with which it
+    rolls over heel or ball (:func:`rolling_foot`); between
     stances the footprint is carried to the next one and the heading turns with it
     (:func:`footprint_path`: a person turning re-aims the foot in swing). A swinging foot
     keeps its height under the foot-pinned base, above the floor
@@ -329,8 +330,7 @@ def pelvis_path(model, s, body, pinned, feet: Footprints, weights, sway, fps: fl
     level = pinned.copy()
     level[:, :3, 3] = 0.0
     centre = body_centre(model, level, body)
-    height = lowpass(pinned[:, 2, 3] + centre[:, 2], fps, PROGRESSION_CUTOFF).mean()
-    vault = pendulum(cop, height, fps)
+    vault = pendulum(cop, (pinned[:, 2, 3] + centre[:, 2]).mean(), fps)
     # On average the centre of mass goes where the foot-pinned base carries it: the footprints
     # are placed for that progression, through starts, stops and turns.
     offset = lowpass(pinned[:, :2, 3] + centre[:, :2] - vault, fps, PROGRESSION_CUTOFF)
