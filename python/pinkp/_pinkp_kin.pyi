@@ -1,6 +1,8 @@
 """Type stubs of the Rust extension (crates/pinkp_kin/src/python.rs). Arrays are flat,
 C-contiguous float64; `pinkp.kinematics.KinematicModel` does the shaping."""
 
+from typing import TypedDict
+
 import numpy as np
 import numpy.typing as npt
 
