@@ -21,7 +21,8 @@ class DataConfig:
     ``buffer_noise_fraction`` of the windows get their joint-state buffer perturbed (a random
     offset plus a random drift per joint, :func:`pinkp.train.perturb_buffers`) while the targets
     stay true, so the network learns to correct a buffer that is not ground truth, as in the
-    closed loop where it holds the network's own first steps. 0 turns it off."""
+    closed loop where it holds the network's own first steps (defaults: the quick config's;
+    0 turns it off, as configs/paper.toml does)."""
 
     folder: str = ""
     folders: list[str] = field(default_factory=list)
@@ -29,8 +30,8 @@ class DataConfig:
     horizon: int = 60
     stride: int = 2
     eval_stride: int = 15
-    buffer_noise: float = 0.0
-    buffer_noise_sdot: float = 0.0
+    buffer_noise: float = 0.1
+    buffer_noise_sdot: float = 0.5
     buffer_noise_fraction: float = 0.5
 
 
