@@ -112,7 +112,6 @@ def evaluate(net, dataset: WindowDataset, device, buffers: Sequence[str] = ("tru
             predictions[f"pinkp_{mode}"] = (s, sdot)
             if mode == "refined":
                 extra["fallbacks"] = fallbacks
-    net.to(device)
     ood_result = {}
     truth = dataset[torch.arange(len(dataset))]
     keep = step_indices(dataset.horizon)

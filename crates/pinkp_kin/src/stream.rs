@@ -280,14 +280,12 @@ impl Stream {
             });
         }
         let n = self.joints;
-        let (acc_width, ori_width) = (3 * self.imus, 9 * self.imus);
         for k in 1..=missing {
             shift_in(&mut self.s_buffer, &self.s[k * n..(k + 1) * n]);
             shift_in(&mut self.sdot_buffer, &self.sdot[k * n..(k + 1) * n]);
-            let last = self.acc[self.acc.len() - acc_width..].to_vec();
-            shift_in(&mut self.acc, &last);
-            let last = self.ori[self.ori.len() - ori_width..].to_vec();
-            shift_in(&mut self.ori, &last);
+            // Shifting left by one frame leaves the last frame in the last slot: repeated.
+            self.acc.copy_within(3 * self.imus.., 0);
+            self.ori.copy_within(9 * self.imus.., 0);
         }
         Ok(())
     }

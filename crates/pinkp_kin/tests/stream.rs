@@ -38,9 +38,18 @@ fn buffer_takes_first_steps_and_bridges_with_later_ones() {
     let status = stream.advance(&model, Some((&p, &p)), None).unwrap();
     assert_eq!(status, StepStatus::Predicted);
     assert_eq!(stream.window()[2], &[0.5, 0.5, 0.5, 0.5, 10.0, 10.0]);
-    // A gap of two frames: steps 2 and 3 of the prediction (11, 12) enter the buffer.
+    stream.push_imu(&[4.0, 5.0, 6.0], &ori).unwrap();
+    // A gap of two frames: steps 2 and 3 of the prediction (11, 12) enter the buffer, and
+    // the IMU window repeats its last frame.
     stream.bridge(2).unwrap();
     assert_eq!(stream.window()[2], &[10.0, 10.0, 11.0, 11.0, 12.0, 12.0]);
+    let repeated = [
+        [1.0, 2.0, 3.0],
+        [4.0, 5.0, 6.0],
+        [4.0, 5.0, 6.0],
+        [4.0, 5.0, 6.0],
+    ];
+    assert_eq!(stream.window()[0], &repeated.concat()[..]);
     assert!(matches!(
         stream.bridge(horizon),
         Err(KinError::InvalidValue { .. })

@@ -45,7 +45,7 @@ def closed_loop_predictions(
     refinement fell back to the prediction."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
-    packed = pack(net.cpu(), precision)
+    packed = pack(net, precision)  # copies the weights to host memory; net stays put
     keep = [step - 1 for step in steps]
     m, k = dataset.window, dataset.horizon
     models: dict[str, KinematicModel] = {}

@@ -135,7 +135,6 @@ class Stream:
             model._rust, pack(net, precision) if backend == "rust" else None,
             self.window, len(self.imu_links), n, self.horizon, spec if refine else None,
         )  # fmt: skip
-        self._rest = (np.zeros(n), np.zeros(n))
         self.reset()
 
     @classmethod
@@ -173,8 +172,8 @@ class Stream:
         frames of that history (else the first step's frame stands for it)."""
         n, m, i = len(self.joint_names), self.window, len(self.imu_links)
         arrays = []
-        for name, value, rest in (("s", s, self._rest[0]), ("sdot", sdot, self._rest[1])):
-            value = rest if value is None else np.asarray(value, dtype=np.float64)
+        for name, value in (("s", s), ("sdot", sdot)):
+            value = np.zeros(n) if value is None else np.asarray(value, dtype=np.float64)
             shape = (n,) if value.ndim == 1 else (m - 1, n)
             arrays.append(_array(name, value, shape))
         history = None
