@@ -31,13 +31,14 @@ import polars as pl
 import torch
 
 from pinkp.body import PAPER_JOINTS
+from pinkp.checkpoint import load_checkpoint
 from pinkp.config import Config
 from pinkp.data import schema
 from pinkp.data.importer import import_recordings
 from pinkp.data.legs import stance_speed
 from pinkp.data.synth import ensure_default_dataset
 from pinkp.data.windows import WindowDataset
-from pinkp.evaluate import evaluate, load_checkpoint
+from pinkp.evaluate import evaluate
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import write_block
 

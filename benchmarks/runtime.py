@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pinkp.checkpoint import checkpoint_folders
 from pinkp.config import Config
-from pinkp.evaluate import checkpoint_folders
 from pinkp.markdown import write_block
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream

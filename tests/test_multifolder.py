@@ -17,8 +17,9 @@ import pytest
 import torch
 from conftest import ROOT
 
+from pinkp.body import LOSS_LINKS
 from pinkp.config import Config
-from pinkp.data import LOSS_LINKS, WindowDataset, schema
+from pinkp.data import WindowDataset, schema
 from pinkp.data.synth import generate
 from pinkp.data.windows import STATISTICS, combine_statistics, training_statistics
 from pinkp.errors import InputError

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import IMU_LINKS, PAPER_JOINTS, URDF_66, random_base_pose
 
-from pinkp.data.windows import LOSS_LINKS
+from pinkp.body import LOSS_LINKS
 from pinkp.errors import InputError, UnknownNameError
 from pinkp.kinematics import KinematicModel
 from pinkp.runtime.peers import linearize, solve_clarabel_python

@@ -12,8 +12,8 @@ import polars as pl
 import pytest
 from conftest import ROOT
 
+from pinkp.body import ARM_TASKS, LOCOMOTION_TASKS
 from pinkp.data import WindowDataset, schema
-from pinkp.data.motion import ARM_TASKS, LOCOMOTION_TASKS
 from pinkp.data.synth import FPS, GENERATOR_VERSION
 from pinkp.errors import ResourceNotFoundError
 from pinkp.resources import ROOT as RESOURCES

@@ -8,6 +8,7 @@ import pytest
 import torch
 from conftest import IMU_LINKS, PAPER_JOINTS
 
+from pinkp.body import task_links
 from pinkp.data import Normalization, WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
@@ -61,14 +62,11 @@ def test_packed_network_matches_torch(net, precision, atol):
 def test_replay_equals_the_closed_loop_evaluation(net, refine):
     """Replaying a test sequence through Stream gives the batched closed-loop evaluation's
     predictions (the same Rust code, so to rounding)."""
-    from pinkp.data.windows import LOSS_LINKS
-    from pinkp.losses import LOWER_LEGS
-
     folder = sample_dataset()
     ds = WindowDataset(
         folder, "test", PAPER_JOINTS, IMU_LINKS, stride=1, tasks=["forward_walking_normal"]
     )
-    links = LOWER_LEGS if "forward_walking_normal" in ds.locomotion_tasks else LOSS_LINKS
+    links = task_links("forward_walking_normal", ds.locomotion_tasks)
     model_of_subject = KinematicModel.from_urdf(ds.subject_urdfs[0], joints=PAPER_JOINTS)
     stream = Stream(net, IMU_LINKS, model_of_subject, refine=refine, refine_links=links)
     preds = list(stream.replay(folder / SAMPLE))

@@ -9,14 +9,11 @@ import numpy as np
 import polars as pl
 import pytest
 
-from pinkp.body import PAPER_JOINTS
+from pinkp.body import ARM_TASKS, LOCOMOTION_TASKS, PAPER_JOINTS, TASKS
 from pinkp.data import schema
 from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
 from pinkp.data.motion import (
-    ARM_TASKS,
-    LOCOMOTION_TASKS,
-    TASKS,
     GaitStyle,
     MotionModel,
     Schedule,

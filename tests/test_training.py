@@ -16,11 +16,12 @@ import pytest
 import torch
 from conftest import ROOT
 
-from pinkp.body import PAPER_JOINTS, body_part
+from pinkp.body import LOSS_LINKS, PAPER_JOINTS, body_part
+from pinkp.checkpoint import load_checkpoint
 from pinkp.config import Config
-from pinkp.data import LOSS_LINKS, WindowDataset
+from pinkp.data import WindowDataset
 from pinkp.errors import InputError
-from pinkp.evaluate import BUFFERS, evaluate, load_checkpoint
+from pinkp.evaluate import BUFFERS, evaluate
 from pinkp.kinematics import link_poses, link_twists, physics_loss
 from pinkp.losses import PhysicsLoss, data_losses, link_mask
 from pinkp.nets import PINKP

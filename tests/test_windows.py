@@ -11,7 +11,8 @@ import polars as pl
 import pytest
 import torch
 
-from pinkp.data import LOSS_LINKS, WindowDataset, schema
+from pinkp.body import LOSS_LINKS
+from pinkp.data import WindowDataset, schema
 from pinkp.data.windows import STATISTICS, compute_statistics
 from pinkp.errors import DatasetError, DatasetNotFoundError, InputError
 

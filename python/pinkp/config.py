@@ -37,8 +37,17 @@ class DataConfig:
 
 @dataclass
 class ModelConfig:
+    """``kind``: ``pinkp`` (the paper's network: ``hidden``, ``trunk``) or one of the learned
+    baselines ``lstm``, ``tcn``, ``tip`` (:mod:`pinkp.nets.sequence`: ``width``, ``layers``
+    — 0 for the kind's default: 2, 4, 2 — and, for ``tip``, ``heads``). ``use_buffer = false``
+    is the ablation without the joint-state buffer."""
+
+    kind: str = "pinkp"
     hidden: int = 256
     trunk: int = 512
+    width: int = 256
+    layers: int = 0
+    heads: int = 4
     use_buffer: bool = True
 
 

@@ -30,33 +30,19 @@ import numpy as np
 import torch
 
 from pinkp.body import body_part
+from pinkp.checkpoint import checkpoint_folders, load_checkpoint
 from pinkp.config import Config
-from pinkp.data import Normalization, WindowDataset
+from pinkp.data import WindowDataset
 from pinkp.data.synth import FPS
-from pinkp.errors import DatasetError, InputError, PinkpError
+from pinkp.errors import DatasetError, PinkpError
 from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
 from pinkp.runtime.closed_loop import closed_loop_predictions
-from pinkp.train import CHECKPOINT_FORMAT, build_network, pick_device
+from pinkp.train import pick_device
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
 BUFFERS = ("truth", "predicted", "refined")
-
-
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu"):
-    """The network of a checkpoint (in eval mode) and the checkpoint dict."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"no checkpoint {path}")
-    state = torch.load(path, weights_only=True, map_location=device)
-    if state.get("format") != CHECKPOINT_FORMAT:
-        raise InputError(f"{path} is not a pinkp checkpoint")
-    config = Config.from_dict(state["config"])
-    normalization = Normalization.from_dict(state["normalization"])
-    net = build_network(config, state["joints"], normalization, len(state["imu_links"]))
-    net.load_state_dict(state["weights"])
-    return net.to(device).eval(), state
 
 
 def step_indices(horizon: int) -> list[int]:
@@ -188,13 +174,6 @@ def markdown_table(result: dict) -> str:
             f"{ood:.0%} |"
         )
     return "\n".join(lines)
-
-
-def checkpoint_folders(state: dict) -> list[Path]:
-    """The dataset folders a checkpoint was trained on."""
-    if "datasets" in state:
-        return [Path(f) for f in state["datasets"]]
-    return [Path(state["dataset"])]  # checkpoints written before several folders
 
 
 def plot(

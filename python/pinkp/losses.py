@@ -21,12 +21,10 @@ from dataclasses import dataclass
 
 import torch
 
-from pinkp.data.motion import LOCOMOTION_TASKS
+from pinkp.body import LOCOMOTION_TASKS, LOWER_LEGS
 from pinkp.data.windows import PHYSICS_KEYS, WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, physics_loss
-
-LOWER_LEGS = ("LeftLowerLeg", "RightLowerLeg")
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,8 @@ and (when validation improves) ``best.pt`` written atomically, a line of ``metri
 ``loss_curve.png``. ``--resume`` continues from ``last.pt`` exactly as an uninterrupted run
 would (shuffling is a function of seed and epoch).
 
-A checkpoint is self-describing — weights, config, joint and link lists, normalisation
-statistics, the dataset folders (absolute) and the subjects' URDF hashes — and loads with
-``torch.load(path, weights_only=True)``.
+``[model] kind`` picks the network (PINKP or a baseline, :mod:`pinkp.nets`); the checkpoint
+format is :mod:`pinkp.checkpoint`.
 """
 
 from __future__ import annotations
@@ -26,16 +25,15 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from pinkp.body import PAPER_JOINTS
+from pinkp.body import LOSS_LINKS, PAPER_JOINTS
+from pinkp.checkpoint import describe, read_checkpoint, save_checkpoint
 from pinkp.config import Config, DataConfig
-from pinkp.data import LOSS_LINKS, Normalization, WindowDataset
+from pinkp.data import WindowDataset
 from pinkp.data.synth import ensure_default_dataset
-from pinkp.data.windows import subject_records
 from pinkp.errors import InputError, PinkpError
 from pinkp.losses import LossWeights, PhysicsLoss, data_losses
-from pinkp.nets import PINKP
+from pinkp.nets import build_network
 
-CHECKPOINT_FORMAT = "pinkp-checkpoint/1"
 TERMS = ("pos", "vel", "fk", "dk")
 
 
@@ -54,19 +52,6 @@ def dataset_folders(config: Config) -> tuple[Path, ...]:
     if d.folders:
         return tuple(Path(f) if f else ensure_default_dataset() for f in d.folders)
     return (Path(d.folder),) if d.folder else (ensure_default_dataset(),)
-
-
-def build_network(config: Config, joints, normalization: Normalization, imus: int) -> PINKP:
-    return PINKP(
-        joints,
-        normalization,
-        imus=imus,
-        window=config.data.window,
-        horizon=config.data.horizon,
-        hidden=config.model.hidden,
-        trunk=config.model.trunk,
-        use_buffer=config.model.use_buffer,
-    )
 
 
 def to_device(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
@@ -188,19 +173,9 @@ class Trainer:
 
     def checkpoint(self) -> dict:
         return {
-            "format": CHECKPOINT_FORMAT,
+            **describe(self.config, self.train_set, self.folders),
             "epoch": self.epoch,
             "weights": self.net.state_dict(),
-            "config": self.config.as_dict(),
-            "joints": list(self.train_set.joints),
-            "imu_links": list(self.train_set.imu_links),
-            "links": list(self.train_set.links),
-            "normalization": self.train_set.normalization.as_dict(),
-            "urdf_sha256": {
-                name: record.get("urdf_sha256", "")
-                for name, (_, record) in subject_records(self.folders).items()
-            },
-            "datasets": [str(f.resolve()) for f in self.folders],
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "best": self.best,
@@ -208,16 +183,13 @@ class Trainer:
         }
 
     def save(self, name: str) -> None:
-        path = self.out / name
-        tmp = path.with_suffix(".tmp")
-        torch.save(self.checkpoint(), tmp)
-        os.replace(tmp, path)  # atomic: a kill never leaves a half-written checkpoint
+        save_checkpoint(self.out / name, self.checkpoint())
 
     def resume(self) -> None:
         path = self.out / "last.pt"
         if not path.is_file():
             raise InputError(f"--resume: no checkpoint {path}")
-        state = torch.load(path, weights_only=True, map_location=self.device)
+        state = read_checkpoint(path, self.device)
         if state["config"] != self.config.as_dict():
             raise InputError(f"--resume: {path} was trained with another configuration")
         self.net.load_state_dict(state["weights"])

@@ -16,6 +16,6 @@ training windows.
   normalisation statistics
 """
 
-from pinkp.data.windows import LOSS_LINKS, Normalization, WindowDataset
+from pinkp.data.windows import Normalization, WindowDataset
 
-__all__ = ["LOSS_LINKS", "Normalization", "WindowDataset"]
+__all__ = ["Normalization", "WindowDataset"]

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pinkp.body import TASKS
 from pinkp.data.smooth import TAU, bump, ramps, rot_x, rot_y, rot_z, smoothstep
 from pinkp.errors import InputError
 
@@ -84,19 +85,6 @@ CLAP_POSTURE = {
 }
 #: Slow random components (count) of the stride variability, gaze and postural sway.
 SLOW_TERMS = 3
-
-LOCOMOTION_TASKS = (
-    "forward_walking_normal",
-    "forward_walking_fast",
-    "backward_walking",
-    "side_stepping",
-)
-ARM_TASKS = (
-    "forward_walking_lifting_arms",
-    "forward_walking_waving_arms",
-    "forward_walking_clapping_hands",
-)
-TASKS = LOCOMOTION_TASKS + ARM_TASKS
 
 
 @dataclass(frozen=True)

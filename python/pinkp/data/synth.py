@@ -29,6 +29,7 @@ import torch
 from scipy.interpolate import interp1d
 from tqdm import tqdm
 
+from pinkp.body import TASKS
 from pinkp.data import schema
 from pinkp.data.columns import STORED_LINKS, sequence_columns
 from pinkp.data.folders import output_folder
@@ -39,7 +40,6 @@ from pinkp.data.motion import (
     CLAP_POSTURE,
     DEG,
     PROFILES,
-    TASKS,
     GaitStyle,
     MotionModel,
     Schedule,

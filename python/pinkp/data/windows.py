@@ -34,16 +34,13 @@ import numpy as np
 import polars as pl
 import torch
 
-from pinkp.body import IMU_LINKS, PAPER_JOINTS
+from pinkp.body import IMU_LINKS, LOCOMOTION_TASKS, LOSS_LINKS, PAPER_JOINTS
 from pinkp.data import schema
-from pinkp.data.motion import LOCOMOTION_TASKS
 from pinkp.errors import DatasetError, InputError
 from pinkp.kinematics import KinematicModel
 
 STATISTICS = "normalization.json"
 SPLITS = ("train", "val", "test")
-#: Links of the physics losses for whole-body tasks (DESIGN §5): lower legs and forearms.
-LOSS_LINKS = ("LeftForeArm", "RightForeArm", "LeftLowerLeg", "RightLowerLeg")
 
 Folders = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 

@@ -19,10 +19,10 @@ import numpy as np
 import torch
 
 from pinkp import _pinkp_kin
-from pinkp.data.windows import LOSS_LINKS, WindowDataset
+from pinkp.body import task_links
+from pinkp.data.windows import WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
-from pinkp.losses import LOWER_LEGS
 from pinkp.nets import PINKP
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
@@ -53,7 +53,7 @@ def closed_loop_predictions(
     fallbacks = 0
     groups: dict[tuple[str, tuple[str, ...]], list[int]] = {}
     for index, (_, key, record) in enumerate(dataset.records):
-        links = LOWER_LEGS if record["task"] in dataset.locomotion_tasks else LOSS_LINKS
+        links = task_links(record["task"], dataset.locomotion_tasks)
         groups.setdefault((key, links), []).append(index)
     for (key, links), indices in groups.items():
         if key not in models:

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from pinkp import _pinkp_kin
+from pinkp.errors import InputError
 from pinkp.nets import INPUT_CLIP, OOD_K, PINKP
 
 
@@ -34,6 +35,10 @@ DEFAULT_PRECISION = "float16"
 
 def pack(net: PINKP, precision: str = DEFAULT_PRECISION) -> _pinkp_kin.Network:
     """The Rust copy of ``net`` (normalisation float32, weights as ``precision``)."""
+    if not isinstance(net, PINKP):
+        raise InputError(
+            f"the Rust network packs PINKP only, not {type(net).__name__} (use backend='torch')"
+        )
     inputs = [net.acc_in, net.ori_in] + ([net.s_in, net.sdot_in] if net.use_buffer else [])
     standardize = [
         (_f32(getattr(net, f"{k}_mean").flatten()), _f32(getattr(net, f"{k}_std").flatten()))

@@ -5,8 +5,9 @@ from the IMU window and the joint-state buffer, refines the first predicted step
 measured link velocities (a cone program solved by Clarabel, :mod:`pinkp_kin::refine`) and
 pushes it into the buffer that feeds the next step. Window, buffer, network (packed weights,
 :mod:`pinkp.runtime.network`) and refinement live in Rust (``pinkp._pinkp_kin.StreamCore``) and
-run with the GIL released; with ``backend="torch"`` (e.g. ``device="cuda"``) the network runs in
-torch and the rest stays the same.
+run with the GIL released; with ``backend="torch"`` (e.g. ``device="cuda"``, and the default
+for the baselines of :mod:`pinkp.nets.sequence`, which the Rust network does not pack) the
+network runs in torch and the rest stays the same.
 
 Inputs are checked before anything changes: a bad frame raises :class:`pinkp.errors.InputError`
 naming the argument and leaves the stream as it was. Rotations must be orthonormal to
@@ -28,12 +29,13 @@ import numpy as np
 import torch
 
 from pinkp import _pinkp_kin
+from pinkp.body import LOSS_LINKS
+from pinkp.checkpoint import load_checkpoint
 from pinkp.data import schema
 from pinkp.data.synth import FPS
-from pinkp.data.windows import LOSS_LINKS
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
-from pinkp.nets import OOD_K, OOD_WINDOW, PINKP
+from pinkp.nets import OOD_K, OOD_WINDOW, PINKP, WindowNet
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
@@ -100,20 +102,22 @@ class Stream:
 
     def __init__(
         self,
-        net: PINKP,
+        net: WindowNet,
         imu_links: Sequence[str],
         model: KinematicModel,
         refine: str | None = "clarabel",
         refine_links: Sequence[str] = LOSS_LINKS,
         epsilon: float | Sequence[float] = DEFAULT_EPSILON,
         relinearizations: int = 0,
-        backend: str = "rust",
+        backend: str | None = None,
         device: str | torch.device = "cpu",
         fps: float = FPS,
         precision: str = DEFAULT_PRECISION,
     ):
         if refine not in REFINERS:
             raise InputError(f"refine must be one of {REFINERS}, got {refine!r}")
+        if backend is None:
+            backend = "rust" if isinstance(net, PINKP) else "torch"
         if backend not in ("rust", "torch"):
             raise InputError(f"backend must be 'rust' or 'torch', got {backend!r}")
         self.joint_names: tuple[str, ...] = tuple(net.joints)
@@ -151,8 +155,6 @@ class Stream:
         pinkp.humanmodel`` makes one for a height and mass). ``options`` go to the
         constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``,
         ``precision`` of the packed weights: ``"float16"`` or ``"float32"``)."""
-        from pinkp.evaluate import load_checkpoint
-
         net, state = load_checkpoint(path, device)
         model = KinematicModel.from_urdf(urdf or default_urdf(), joints=state["joints"])
         return cls(net, state["imu_links"], model, refine=refine, device=device, **options)

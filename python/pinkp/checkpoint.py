@@ -1,0 +1,79 @@
+"""The checkpoint format, shared by training, evaluation, the experiments and the run-time
+stream.
+
+A checkpoint is one ``torch.save`` dict that loads with ``torch.load(path, weights_only=True)``
+and describes itself: ``format``, the weights, the run's config (which names the network's
+kind and sizes), the joint, IMU and physics-link lists, the normalisation statistics, the
+dataset folders (absolute) and the subjects' URDF hashes. Training adds its optimiser,
+scheduler, epoch and history so that ``--resume`` continues exactly.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from pinkp.config import Config
+from pinkp.data import Normalization, WindowDataset
+from pinkp.data.windows import subject_records
+from pinkp.errors import InputError
+from pinkp.nets import build_network
+
+FORMAT = "pinkp-checkpoint/1"
+
+
+def describe(config: Config, dataset: WindowDataset, folders: Sequence[Path]) -> dict:
+    """The self-describing part of a checkpoint of a network trained with ``config`` on
+    ``dataset`` (read from ``folders``)."""
+    return {
+        "format": FORMAT,
+        "config": config.as_dict(),
+        "joints": list(dataset.joints),
+        "imu_links": list(dataset.imu_links),
+        "links": list(dataset.links),
+        "normalization": dataset.normalization.as_dict(),
+        "urdf_sha256": {
+            name: record.get("urdf_sha256", "")
+            for name, (_, record) in subject_records(folders).items()
+        },
+        "datasets": [str(Path(f).resolve()) for f in folders],
+    }
+
+
+def save_checkpoint(path: Path, state: dict) -> None:
+    """Writes ``state`` atomically: a kill never leaves a half-written checkpoint."""
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dict:
+    """The checkpoint dict at ``path`` (``weights_only``), checked to be one of ours."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"no checkpoint {path}")
+    state = torch.load(path, weights_only=True, map_location=device)
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise InputError(f"{path} is not a pinkp checkpoint")
+    return state
+
+
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[nn.Module, dict]:
+    """The network of a checkpoint (in eval mode, on ``device``) and the checkpoint dict."""
+    state = read_checkpoint(path, device)
+    config = Config.from_dict(state["config"])
+    normalization = Normalization.from_dict(state["normalization"])
+    net = build_network(config, state["joints"], normalization, len(state["imu_links"]))
+    net.load_state_dict(state["weights"])
+    return net.to(device).eval(), state
+
+
+def checkpoint_folders(state: dict) -> list[Path]:
+    """The dataset folders a checkpoint was trained on."""
+    if "datasets" in state:
+        return [Path(f) for f in state["datasets"]]
+    return [Path(state["dataset"])]  # checkpoints written before several folders

@@ -1,0 +1,90 @@
+"""What every network of :mod:`pinkp.nets` shares: the inputs and outputs of DESIGN §5.
+
+Inputs are the acc and ori windows of the IMUs ``(B, M, I, 3)``, ``(B, M, I, 9)`` and the
+joint-state buffers ``(B, M-1, n)`` of ``s`` and ``ṡ``; outputs are ``s`` and ``ṡ`` of the
+``n`` joints for the next ``K`` steps, each ``(B, K, n)``. Inputs are normalised inside the
+network with the training split's statistics (stored in the checkpoint with the weights;
+standard deviations floored at physical scales, pinkp.data.windows.STD_FLOORS) and clipped to
+±:data:`INPUT_CLIP` standard deviations, so an input the training data never showed cannot
+drive the network arbitrarily far. :meth:`WindowNet.ood_score` says how much of a window lies
+beyond :data:`OOD_K` standard deviations. With the buffer, joint positions are predicted as
+offsets from the last buffered state; without it (the ``use_buffer=False`` ablation)
+absolutely.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from pinkp.data.windows import Normalization
+
+#: Normalised inputs are clipped to this many standard deviations of the training data.
+INPUT_CLIP = 8.0
+#: A normalised input feature beyond this many standard deviations is out of distribution.
+OOD_K = 4.0
+#: A window is out of distribution when more than this fraction of its features are.
+OOD_WINDOW = 0.05
+
+
+class WindowNet(nn.Module):
+    """Normalisation, out-of-distribution score and output decoding; subclasses map the
+    normalised inputs to ``(B, K, 2, n)`` (standardised ``s`` offsets and ``ṡ``)."""
+
+    def __init__(
+        self,
+        joints: Sequence[str],
+        normalization: Normalization,
+        window: int,
+        horizon: int,
+        use_buffer: bool,
+    ):
+        super().__init__()
+        self.joints, self.window, self.horizon, self.use_buffer = (
+            tuple(joints),
+            window,
+            horizon,
+            use_buffer,
+        )
+        for name, (mean, std) in vars(normalization).items():
+            self.register_buffer(f"{name}_mean", torch.as_tensor(mean, dtype=torch.float32))
+            self.register_buffer(f"{name}_std", torch.as_tensor(std, dtype=torch.float32))
+
+    def standard_scores(self, acc, ori, s_buffer, sdot_buffer) -> list[torch.Tensor]:
+        """The inputs the network reads, in training standard deviations and in their input
+        shapes (acc, ori, and with the buffer s and ṡ), before clipping."""
+        scores = [(acc - self.acc_mean) / self.acc_std, (ori - self.ori_mean) / self.ori_std]
+        if self.use_buffer:
+            scores.append((s_buffer - self.s_mean) / self.s_std)
+            scores.append((sdot_buffer - self.sdot_mean) / self.sdot_std)
+        return scores
+
+    def forward(
+        self,
+        acc: torch.Tensor,
+        ori: torch.Tensor,
+        s_buffer: torch.Tensor,
+        sdot_buffer: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, M, I, 3), (B, M, I, 9), (B, M-1, n), (B, M-1, n) -> s, ṡ`` each ``(B, K, n)``."""
+        scores = self.standard_scores(acc, ori, s_buffer, sdot_buffer)
+        out = self.predict([x.clamp(-INPUT_CLIP, INPUT_CLIP) for x in scores])
+        origin = s_buffer[:, -1:] if self.use_buffer else self.s_mean
+        s = origin + out[:, :, 0] * self.s_std
+        sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
+        return s, sdot
+
+    def predict(self, inputs: list[torch.Tensor]) -> torch.Tensor:
+        """Clipped standard scores (as :meth:`standard_scores`) -> ``(B, K, 2, n)``."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def ood_score(self, acc, ori, s_buffer, sdot_buffer) -> torch.Tensor:
+        """``(B,)``: the fraction of each window's input features beyond :data:`OOD_K`
+        standard deviations of the training statistics (a window is out of distribution when
+        it exceeds :data:`OOD_WINDOW`)."""
+        scores = self.standard_scores(acc, ori, s_buffer, sdot_buffer)
+        flat = torch.cat([x.flatten(1) for x in scores], -1)
+        return (flat.abs() > OOD_K).float().mean(-1)
