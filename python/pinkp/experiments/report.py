@@ -1,0 +1,164 @@
+"""``report.md`` from ``results.json`` alone (``python -m pinkp.experiments --report DIR``
+rewrites it): the paper's tables, one per task and metric, t = 1/30/60, the best value of a
+column in bold; where PINKP is not best, said plainly; the physics ablation's link-space
+errors; the no-straw-men check of every learned baseline against holding the last state;
+parameter counts, training time and inference time per model; the figures."""
+
+from __future__ import annotations
+
+from pinkp.evaluate import STEPS
+
+#: metric -> (heading, unit)
+METRICS = {
+    "pMAE": ("joint position MAE", "deg"),
+    "vMAE": ("joint velocity MAE", "deg/s"),
+    "pRMSE": ("link position RMSE", "m"),
+    "oRMSE": ("link orientation RMSE", "deg"),
+    "vRMSE_lin": ("link linear velocity RMSE", "m/s"),
+    "vRMSE_ang": ("link angular velocity RMSE", "deg/s"),
+}
+
+#: The learned baselines that must beat holding the last state by this share at t = 30.
+STRAW_MAN_BAR = 0.30
+BASELINES = ("lstm", "tcn", "tip")
+
+
+def _fmt(value: float) -> str:
+    return f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}"
+
+
+def metric_table(methods: dict[str, dict], metric: str) -> list[str]:
+    """Rows: methods; columns: t = 1/30/60; the smallest value of each column bold."""
+    keys = [str(t) for t in STEPS]
+    rows = {m: v[metric] for m, v in methods.items() if metric in v}
+    best = {k: min(r[k] for r in rows.values()) for k in keys}
+    lines = ["| method | " + " | ".join(f"t = {k}" for k in keys) + " |", "|---|---|---|---|"]
+    for method, values in rows.items():
+        cells = [
+            f"**{_fmt(values[k])}**" if values[k] == best[k] else _fmt(values[k]) for k in keys
+        ]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def not_best(results: dict) -> list[str]:
+    """The cells (task, metric, step) in which PINKP (truth buffer) is not the best method,
+    with the method that is."""
+    out = []
+    for task, methods in results["tasks"].items():
+        if "pinkp" not in methods:
+            continue
+        for metric in METRICS:
+            for k in (str(t) for t in STEPS):
+                values = {m: v[metric][k] for m, v in methods.items() if metric in v}
+                if metric not in methods["pinkp"]:
+                    continue
+                winner = min(values, key=values.get)
+                if winner != "pinkp":
+                    out.append(
+                        f"{task}, {metric} at t = {k}: {winner} {_fmt(values[winner])} vs "
+                        f"PINKP {_fmt(values['pinkp'])}"
+                    )
+    return out
+
+
+def straw_men(results: dict) -> list[str]:
+    """Every learned baseline's pMAE at t = 30 against hold, per task, with the bar."""
+    present = [b for b in BASELINES if b in next(iter(results["tasks"].values()))]
+    lines = [
+        "| task | hold | " + " | ".join(present) + " |",
+        "|---|---|" + "---|" * len(present),
+    ]
+    for task, methods in results["tasks"].items():
+        hold = methods["hold"]["pMAE"]["30"]
+        cells = []
+        for b in present:
+            change = methods[b]["pMAE"]["30"] / hold - 1
+            mark = "" if change <= -STRAW_MAN_BAR else " (bar missed)"
+            cells.append(f"{methods[b]['pMAE']['30']:.2f} ({100 * change:+.0f} %){mark}")
+        lines.append(f"| {task} | {hold:.2f} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def physics_ablation(results: dict) -> list[str]:
+    """PINKP vs PINKP without physics terms: pRMSE and vRMSE at t = 1/30/60 per task."""
+    keys = [str(t) for t in STEPS]
+    cols = [(metric, k) for metric in ("pRMSE", "vRMSE_lin", "vRMSE_ang") for k in keys]
+    lines = [
+        "| task | method | " + " | ".join(f"{m} t={k}" for m, k in cols) + " |",
+        "|---|---|" + "---|" * len(cols),
+    ]
+    for task, methods in results["tasks"].items():
+        for method in ("pinkp", "pinkp_no_physics", "pinkp_fk_only", "pinkp_dk_only"):
+            if method in methods and "pRMSE" in methods[method]:
+                cells = [_fmt(methods[method][m][k]) for m, k in cols]
+                lines.append(f"| {task} | {method} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def models_table(results: dict) -> list[str]:
+    lines = [
+        "| model | parameters | epochs | minutes (train + eval) | inference, torch (µs) "
+        "| inference, packed Rust float16 (µs) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for method, params in results["params"].items():
+        us = results["inference_us"][method]
+        packed = f"{us['packed']:.0f}" if "packed" in us else "–"
+        lines.append(
+            f"| {method} | {params / 1e6:.2f} M | {results['epochs'][method]} | "
+            f"{results['minutes_per_model'][method]:.1f} | {us['torch']:.0f} | {packed} |"
+        )
+    return lines
+
+
+def write_report(results: dict) -> str:
+    """The whole report, Markdown."""
+    lines = [
+        f"# PINKP experiments — preset `{results['preset']}`",
+        "",
+        f"{results['windows']} test windows (test subjects only), {results['minutes']:.1f} "
+        "minutes in all (training and evaluation, summed over the models). Joint errors over "
+        "the lower-body joints for locomotion tasks and all predicted joints for whole-body "
+        "tasks; link errors over the physics links (lower legs; plus forearms for whole-body "
+        "tasks), from forward/differential kinematics of the predicted joints with the true "
+        "base. `_predicted` / `_refined`: closed loop, the buffer fed with the network's own "
+        "first steps, raw or refined against the IMUs' angular velocities. Lower is better; "
+        "the best value of each column is bold.",
+        "",
+        "## Models",
+        "",
+        *models_table(results),
+        "",
+        "Inference: one forward pass at batch 1 on one thread (median).",
+        "",
+        "## Figures",
+        "",
+        "![error vs prediction step](figures/error_vs_step.png)",
+        "",
+        "![buffer ablation](figures/buffer_ablation.png)",
+        "",
+        "## Where PINKP is not best",
+        "",
+    ]
+    cells = not_best(results)
+    lines += [f"- {c}" for c in cells] or ["PINKP is best in every cell."]
+    lines += [
+        "",
+        f"## Learned baselines against hold (pMAE at t = 30, deg; bar: "
+        f"{100 * STRAW_MAN_BAR:.0f} % better)",
+        "",
+        *straw_men(results),
+        "",
+        "## Physics terms: link-space errors with and without them",
+        "",
+        *physics_ablation(results),
+        "",
+    ]
+    for task, methods in results["tasks"].items():
+        lines += [f"## {task}", "", f"![{task}](figures/{task}.png)", ""]
+        for metric, (heading, unit) in METRICS.items():
+            if any(metric in v for v in methods.values()):
+                lines += [f"**{heading} ({metric}, {unit})**", "", *metric_table(methods, metric)]
+                lines.append("")
+    return "\n".join(lines)

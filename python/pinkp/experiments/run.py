@@ -1,0 +1,209 @@
+"""Runs the comparison: trains every model of :data:`pinkp.experiments.models.MODELS` (a
+finished one is not retrained, an interrupted one resumes), evaluates each on the test
+subjects (truth buffer; PINKP networks also in closed loop, with and without refinement),
+times one inference per model, and collects everything into ``results.json``.
+
+Per model, ``OUT/models/METHOD/`` holds the training run (``best.pt``, ``last.pt``,
+``metrics.jsonl``, ``loss_curve.png``) and ``summary.json`` (its metrics, error curve,
+parameter count, inference time, training and evaluation seconds), written once the model
+is evaluated; a rerun reads it instead of evaluating again.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pinkp.checkpoint import load_checkpoint, read_checkpoint
+from pinkp.config import Config
+from pinkp.data import WindowDataset
+from pinkp.evaluate import BUFFERS, evaluate, evaluation_joints
+from pinkp.experiments.models import MODELS, REFERENCE_METHODS, is_pinkp, model_config
+from pinkp.nets import WindowNet, parameter_count
+from pinkp.train import Trainer, pick_device
+
+INPUTS = ("acc", "ori", "s_buffer", "sdot_buffer")
+
+
+def train(config: Config, folder: Path, progress: bool) -> float:
+    """Trains (or resumes, or skips a finished) run in ``folder``; its seconds this time."""
+    last = folder / "last.pt"
+    if last.is_file() and read_checkpoint(last)["epoch"] >= config.optim.epochs:
+        return 0.0
+    start = time.perf_counter()
+    trainer = Trainer(config, folder, progress=progress)
+    if last.is_file():
+        trainer.resume()
+    trainer.run()
+    return time.perf_counter() - start
+
+
+def test_set(state: dict, folders: Sequence[Path], stride: int | None = None) -> WindowDataset:
+    """The test windows of ``folders`` for a checkpoint's joints and IMUs."""
+    config = Config.from_dict(state["config"])
+    return WindowDataset(
+        folders, "test", state["joints"], state["imu_links"], state["links"],
+        window=config.data.window, horizon=config.data.horizon,
+        stride=stride or config.data.eval_stride,
+    )  # fmt: skip
+
+
+@torch.no_grad()
+def error_curves(net: WindowNet, dataset: WindowDataset, batch_size: int = 1024) -> dict:
+    """pMAE (deg) at every prediction step 1..K, over all test windows (each window's
+    evaluation joints: lower body for locomotion, all for whole-body tasks), of ``net`` (key
+    ``"net"``) and of the hold and constant-velocity baselines."""
+    k = dataset.horizon
+    masks = torch.stack([_joint_mask(dataset, task) for task in dataset.tasks])
+    steps = torch.arange(1, k + 1, dtype=torch.float32)[None, :, None] / 60.0
+    sums = {m: torch.zeros(k, dtype=torch.float64) for m in ("net", *REFERENCE_METHODS)}
+    weight = 0.0
+    for index in torch.arange(len(dataset)).split(batch_size):
+        w = dataset[index]
+        s, _ = net(*(w[key] for key in INPUTS))
+        last_s, last_v = w["s_buffer"][:, -1:], w["sdot_buffer"][:, -1:]
+        mask = masks[w["task"]][:, None, :]  # (B, 1, n)
+        for method, pred in (
+            ("net", s),
+            ("hold", last_s.expand_as(s)),
+            ("constant_velocity", last_s + last_v * steps),
+        ):
+            err = ((pred - w["s"]).abs() * mask).sum(-1) / mask.sum(-1)
+            sums[method] += err.sum(0).double()
+        weight += len(index)
+    return {m: [math.degrees(float(v) / weight) for v in total] for m, total in sums.items()}
+
+
+def _joint_mask(dataset: WindowDataset, task: str) -> torch.Tensor:
+    mask = torch.zeros(len(dataset.joints))
+    mask[evaluation_joints(dataset, task)] = 1.0
+    return mask
+
+
+def inference_us(net: WindowNet, dataset: WindowDataset, repeats: int = 200) -> dict:
+    """Median microseconds of one forward pass at batch 1 on one thread: torch eager, and
+    for PINKP networks the run-time's packed Rust network (float16 weights)."""
+    from pinkp.nets import PINKP
+    from pinkp.runtime.network import pack
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        w = dataset[torch.arange(1)]
+        x = [w[key] for key in INPUTS]
+        out = {"torch": _median_us(lambda: net(*x), repeats)}
+        if isinstance(net, PINKP):
+            packed = pack(net)
+            flat = [a[0].double().numpy().ravel() for a in x]
+            out["packed"] = _median_us(lambda: packed.forward(*flat), repeats)
+    finally:
+        torch.set_num_threads(threads)
+    return out
+
+
+@torch.no_grad()
+def _median_us(f, repeats: int, warmup: int = 20) -> float:
+    for _ in range(warmup):
+        f()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        f()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times) * 1e6)
+
+
+def evaluate_model(method: str, folder: Path, folders: Sequence[Path], device) -> dict:
+    """``summary.json`` of a trained model (computed once, then read)."""
+    path = folder / "summary.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    start = time.perf_counter()
+    net, state = load_checkpoint(folder / "best.pt", device)
+    dataset = test_set(state, folders)
+    buffers = BUFFERS if is_pinkp(method) else ("truth",)
+    result = evaluate(net, dataset, device, buffers, name=method)
+    curves = error_curves(net.cpu(), dataset)
+    summary = {
+        "method": method,
+        "tasks": result["tasks"],
+        "ood": result["ood"],
+        "fallbacks": result.get("fallbacks"),
+        "curves": {method: curves["net"], **{m: curves[m] for m in REFERENCE_METHODS}},
+        "params": parameter_count(net),
+        "inference_us": inference_us(net, dataset),
+        "windows": len(dataset),
+        "epochs": state["epoch"],
+    }
+    summary["eval_seconds"] = time.perf_counter() - start
+    path.write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def run_experiments(
+    preset: str,
+    out: Path,
+    folders: Sequence[Path] = (),
+    methods: Sequence[str] = tuple(MODELS),
+    optim: dict[str, int] | None = None,
+    device: str = "auto",
+    progress: bool = True,
+) -> dict:
+    """Trains and evaluates ``methods`` under ``preset`` into ``out``; returns the results
+    (also written to ``out/results.json``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    dev = pick_device(device)
+    summaries, seconds = {}, {}
+    for i, method in enumerate(methods, 1):
+        config = model_config(preset, method, folders, optim)
+        config.run.device = device
+        folder = out / "models" / method
+        print(f"[{i}/{len(methods)}] {method}: training -> {folder}", file=sys.stderr)
+        trained = train(config, folder, progress)
+        record = folder / "train_seconds.json"
+        total = trained + (json.loads(record.read_text()) if record.is_file() else 0.0)
+        record.write_text(json.dumps(total))
+        print(f"[{i}/{len(methods)}] {method}: evaluating", file=sys.stderr)
+        test_folders = [Path(f) for f in read_checkpoint(folder / "best.pt")["datasets"]]
+        summaries[method] = evaluate_model(method, folder, test_folders, dev)
+        seconds[method] = total + summaries[method]["eval_seconds"]
+    results = collect(preset, summaries, seconds)
+    (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    return results
+
+
+def collect(preset: str, summaries: dict[str, dict], seconds: dict[str, float]) -> dict:
+    """``results.json`` from the models' summaries."""
+    first = next(iter(summaries.values()))
+    tasks: dict[str, dict] = {task: {} for task in first["tasks"]}
+    curves = {}
+    for method, summary in summaries.items():
+        for task, metrics in summary["tasks"].items():
+            tasks[task].update(metrics)
+        curves[method] = summary["curves"][method]
+    for reference in REFERENCE_METHODS:
+        curves[reference] = first["curves"][reference]
+        for task in tasks:  # the references last, after the learned models
+            tasks[task][reference] = tasks[task].pop(reference)
+    return {
+        "preset": preset,
+        "minutes": sum(seconds.values()) / 60.0,
+        "minutes_per_model": {m: s / 60.0 for m, s in seconds.items()},
+        "params": {m: s["params"] for m, s in summaries.items()},
+        "inference_us": {m: s["inference_us"] for m, s in summaries.items()},
+        "epochs": {m: s["epochs"] for m, s in summaries.items()},
+        "windows": first["windows"],
+        "fallbacks": {
+            m: s["fallbacks"] for m, s in summaries.items() if s["fallbacks"] is not None
+        },
+        "ood": first["ood"],
+        "tasks": tasks,
+        "curves": curves,
+    }
