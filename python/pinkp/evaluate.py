@@ -10,6 +10,18 @@ tasks (DESIGN §5) — for PINKP and two baselines on the same windows: ``hold``
 buffered state, held, at zero velocity) and ``constant_velocity`` (extrapolated from the last
 buffered state and velocity).
 
+Link-space metrics at the same steps (:func:`link_metrics`), over the physics links of the task
+(:func:`pinkp.body.task_links`: the lower legs for locomotion tasks, plus the forearms for
+whole-body tasks) and the windows of the task, each an RMS over (window, link) pairs:
+``pRMSE`` (m) of the link origin positions ``|p̃ - p|``, ``oRMSE`` (deg) of the geodesic angle
+between predicted and true link orientation (the angle of ``Rᵀ R̃``), ``vRMSE_lin`` (m/s) and
+``vRMSE_ang`` (deg/s) of ``|ṽ - v|`` for the linear and angular parts of the MIXED link twist
+(world-frame linear velocity of the link origin, world-frame angular velocity). The predicted
+link poses and twists come from forward and differential kinematics of each subject's model
+at ``(true base pose, predicted s)`` and ``(true base twist, predicted ṡ)`` of that future
+step, the non-predicted joints that move the links (the context joints) at their recorded
+values, as in the physics losses (:mod:`pinkp.losses`); the true ones are the dataset's.
+
 ``--buffer`` chooses what feeds PINKP's joint-state buffer: ``truth`` (teacher forcing, method
 ``pinkp``), ``predicted`` (closed loop on its own first steps, ``pinkp_predicted``),
 ``refined`` (closed loop on the first steps refined against the IMUs' angular velocities,
@@ -29,20 +41,24 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pinkp.body import body_part
+from pinkp.body import body_part, task_links
 from pinkp.checkpoint import checkpoint_folders, load_checkpoint
 from pinkp.config import Config
 from pinkp.data import WindowDataset
 from pinkp.data.synth import FPS
 from pinkp.errors import DatasetError, PinkpError
+from pinkp.kinematics import KinematicModel
 from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
+from pinkp.rotations import rotation_angle
 from pinkp.runtime.closed_loop import closed_loop_predictions
 from pinkp.train import pick_device
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
 BUFFERS = ("truth", "predicted", "refined")
+#: The link-space metrics (:func:`link_metrics`) and their units.
+LINK_METRICS = {"pRMSE": "m", "oRMSE": "deg", "vRMSE_lin": "m/s", "vRMSE_ang": "deg/s"}
 
 
 def step_indices(horizon: int) -> list[int]:
@@ -51,11 +67,11 @@ def step_indices(horizon: int) -> list[int]:
 
 
 @torch.no_grad()
-def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
-    """PINKP's predictions and the two baselines for every window at :data:`STEPS` (method ->
-    (s, ṡ), each ``(windows, steps, n)``), and each window's out-of-distribution score
-    (:meth:`pinkp.nets.PINKP.ood_score`)."""
-    out = {m: ([], []) for m in METHODS}
+def predict(net, dataset: WindowDataset, device, batch_size: int = 1024, name: str = "pinkp"):
+    """The network's predictions (method ``name``) and the two baselines for every window at
+    :data:`STEPS` (method -> (s, ṡ), each ``(windows, steps, n)``), and each window's
+    out-of-distribution score (:meth:`pinkp.nets.PINKP.ood_score`)."""
+    out = {m: ([], []) for m in (name, *METHODS[1:])}
     keep = step_indices(dataset.horizon)
     ood = []
     steps = torch.arange(1, dataset.horizon + 1, dtype=torch.float32)[None, :, None] / FPS
@@ -67,7 +83,7 @@ def predict(net, dataset: WindowDataset, device, batch_size: int = 1024):
         last_s, last_v = w["s_buffer"][:, -1:], w["sdot_buffer"][:, -1:]
         horizon = (-1, dataset.horizon, -1)
         for method, (ps, pv) in {
-            "pinkp": (s.cpu(), sdot.cpu()),
+            name: (s.cpu(), sdot.cpu()),
             "hold": (last_s.expand(horizon), torch.zeros_like(last_v).expand(horizon)),
             "constant_velocity": (last_s + last_v * steps, last_v.expand(horizon)),
         }.items():
@@ -83,23 +99,132 @@ def evaluation_joints(dataset: WindowDataset, task: str) -> torch.Tensor:
     return torch.arange(len(dataset.joints))
 
 
-def evaluate(net, dataset: WindowDataset, device, buffers: Sequence[str] = ("truth",)) -> dict:
-    """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}}}}, "ood": {task:
-    {"windows": fraction of windows out of distribution, "features": mean fraction of
-    features}}}``, with ``"fallbacks"`` (refinements that kept the prediction) when the
-    refined closed loop ran. ``buffers``: any of :data:`BUFFERS`."""
-    predictions, ood = predict(net, dataset, device)
+def link_errors(
+    dataset: WindowDataset,
+    s: torch.Tensor,
+    sdot: torch.Tensor,
+    truth: dict[str, torch.Tensor] | None = None,
+    models: dict[int, KinematicModel] | None = None,
+) -> dict[str, np.ndarray]:
+    """Squared link errors of the predictions ``s``, ``sdot`` ``(windows, len(STEPS), n)``
+    (every window of ``dataset``, at :data:`STEPS`) for each link of ``dataset.links``, each
+    ``(windows, steps, links)``: ``"p"`` position (m²), ``"o"`` geodesic orientation angle
+    (rad²), ``"lin"`` / ``"ang"`` linear (m²/s²) and angular (rad²/s²) part of the MIXED twist.
+
+    The predicted poses and twists are FK / DK of each subject's loss model
+    (:meth:`WindowDataset.loss_models`, passed as ``models`` to reuse them) at the true base
+    pose and twist of the step, the predicted joints and the recorded context joints; the true
+    ones are the window's ``link_p``, ``link_R``, ``link_v``. One batched call per subject.
+    ``truth``: ``dataset[all windows]``, if already at hand."""
+    if truth is None:
+        truth = dataset[torch.arange(len(dataset))]
+    if models is None:
+        models = dataset.loss_models()
+    keep = step_indices(dataset.horizon)
+    links = list(dataset.links)
+    shape = (len(s), len(keep), len(links))
+    out = {k: np.full(shape, np.nan) for k in ("p", "o", "lin", "ang")}
+    n = len(dataset.joints)
+    for subject in truth["subject"].unique().tolist():
+        rows = (truth["subject"] == subject).nonzero().squeeze(1)
+        model = models[subject]
+        columns = [dataset.context_joints.index(j) for j in model.joint_names[n:]]
+
+        def future(key: str, rows=rows) -> np.ndarray:
+            return truth[key][rows][:, keep].double().numpy()
+
+        q = np.concatenate([s[rows].double().numpy(), future("s_context")[..., columns]], -1)
+        qd = np.concatenate([sdot[rows].double().numpy(), future("sdot_context")[..., columns]], -1)
+        base_pose = future("base_pose")
+        poses = model.forward_kinematics(links, base_pose, q)  # (R, S, L, 4, 4)
+        twists = model.link_twist(links, base_pose, future("base_twist"), q, qd)  # (R, S, L, 6)
+        true_p, true_r, true_v = future("link_p"), future("link_R"), future("link_v")
+        rows = rows.numpy()
+        out["p"][rows] = np.square(poses[..., :3, 3] - true_p).sum(-1)
+        relative = np.swapaxes(true_r, -1, -2) @ poses[..., :3, :3]
+        out["o"][rows] = np.square(rotation_angle(relative))
+        out["lin"][rows] = np.square(twists[..., :3] - true_v[..., :3]).sum(-1)
+        out["ang"][rows] = np.square(twists[..., 3:] - true_v[..., 3:]).sum(-1)
+    return out
+
+
+def link_metrics(
+    dataset: WindowDataset,
+    s: torch.Tensor,
+    sdot: torch.Tensor,
+    truth: dict[str, torch.Tensor] | None = None,
+    models: dict[int, KinematicModel] | None = None,
+) -> dict[str, dict[str, dict[str, float | None]]]:
+    """``{task: {"pRMSE": {"1": m, "30": m, "60": m}, "oRMSE": {...: deg}, "vRMSE_lin":
+    {...: m/s}, "vRMSE_ang": {...: deg/s}}}`` of the predictions ``s``, ``sdot`` ``(windows,
+    len(STEPS), n)`` of every window of ``dataset``: RMS over the task's windows and its physics
+    links (:func:`pinkp.body.task_links` among ``dataset.links``) of the errors of
+    :func:`link_errors` — link position, geodesic orientation angle, linear and angular twist.
+    ``None`` for a task none of whose physics links the dataset holds."""
+    if truth is None:
+        truth = dataset[torch.arange(len(dataset))]
+    errors = link_errors(dataset, s, sdot, truth, models)
+    scale = {"p": 1.0, "o": math.degrees(1.0), "lin": 1.0, "ang": math.degrees(1.0)}
+    names = dict(zip(("p", "o", "lin", "ang"), LINK_METRICS, strict=True))
+    result = {}
+    for t, task in enumerate(dataset.tasks):
+        rows = (truth["task"] == t).nonzero().squeeze(1).numpy()
+        if len(rows) == 0:
+            continue
+        wanted = task_links(task, dataset.locomotion_tasks)
+        columns = [i for i, link in enumerate(dataset.links) if link in wanted]
+        result[task] = {}
+        for key, name in names.items():
+            block = errors[key][rows][..., columns]  # (windows, steps, links)
+            result[task][name] = {
+                str(step): float(math.sqrt(block[:, i].mean()) * scale[key]) if columns else None
+                for i, step in enumerate(STEPS)
+            }
+    return result
+
+
+def evaluate(
+    net,
+    dataset: WindowDataset,
+    device,
+    buffers: Sequence[str] = ("truth",),
+    name: str = "pinkp",
+) -> dict:
+    """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}, "pRMSE": {...},
+    "oRMSE": {...}, "vRMSE_lin": {...}, "vRMSE_ang": {...}}}}, "ood": {task: {"windows":
+    fraction of windows out of distribution, "features": mean fraction of features}}}``, with
+    ``"fallbacks"`` (refinements that kept the prediction) when the refined closed loop ran.
+    Every metric is given at the prediction steps :data:`STEPS` (keys ``"1"``, ``"30"``,
+    ``"60"``).
+
+    Joint space: pMAE (deg) and vMAE (deg/s), the mean absolute error of the joint positions
+    and velocities over the task's evaluation joints (:func:`evaluation_joints`). Link space
+    (:func:`link_metrics`): pRMSE (m) of the link origins, oRMSE (deg) of the geodesic angle
+    between predicted and true link orientation, vRMSE_lin (m/s) and vRMSE_ang (deg/s) of the
+    linear and angular parts of the MIXED link twist, each an RMS over the task's windows and
+    physics links (:func:`pinkp.body.task_links`), the predicted links from FK / DK of the
+    predicted joints with the true base pose and twist and the recorded context joints.
+
+    ``buffers``: any of :data:`BUFFERS`. ``name``: the network's method key, ``name`` with
+    the true buffer and ``f"{name}_predicted"`` / ``f"{name}_refined"`` in closed loop; the
+    baselines are ``hold`` and ``constant_velocity``."""
+    predictions, ood = predict(net, dataset, device, name=name)
     if "truth" not in buffers:
-        del predictions["pinkp"]
+        del predictions[name]
     extra = {}
     for mode in ("predicted", "refined"):
         if mode in buffers:
             s, sdot, fallbacks = closed_loop_predictions(net, dataset, mode, STEPS)
-            predictions[f"pinkp_{mode}"] = (s, sdot)
+            predictions[f"{name}_{mode}"] = (s, sdot)
             if mode == "refined":
                 extra["fallbacks"] = fallbacks
     ood_result = {}
     truth = dataset[torch.arange(len(dataset))]
+    models = dataset.loss_models()
+    links = {
+        method: link_metrics(dataset, s, sdot, truth, models)
+        for method, (s, sdot) in predictions.items()
+    }
     keep = step_indices(dataset.horizon)
     result = {}
     for t, task in enumerate(dataset.tasks):
@@ -119,22 +244,49 @@ def evaluate(net, dataset: WindowDataset, device, buffers: Sequence[str] = ("tru
                 dv = (sdot[rows, i][:, joints] - truth["sdot"][rows, k][:, joints]).abs().mean()
                 metrics["pMAE"][str(step)] = math.degrees(float(ds))
                 metrics["vMAE"][str(step)] = math.degrees(float(dv))
-            result[task][method] = metrics
+            result[task][method] = metrics | links[method][task]
     return {"tasks": result, "ood": ood_result, **extra}
 
 
-def format_table(result: dict) -> str:
-    head = f"{'task':32s} {'method':18s}" + "".join(f"  pMAE@{t:<3d}" for t in STEPS)
-    head += "".join(f"  vMAE@{t:<3d}" for t in STEPS)
+def _block(result: dict, columns: Sequence[tuple[str, str, int]]) -> list[str]:
+    """Table lines: a row per task and method, for each ``(metric, label, decimals)`` of
+    ``columns`` a column per step of :data:`STEPS`."""
+    head = f"{'task':32s} {'method':18s}"
+    head += "".join(f"  {f'{label}@{t}':>9s}" for _, label, _ in columns for t in STEPS)
     lines = [head, "-" * len(head)]
     for task, methods in result["tasks"].items():
         for i, (method, m) in enumerate(methods.items()):
             row = f"{task if i == 0 else '':32s} {method:18s}"
-            row += "".join(f"  {m['pMAE'][str(t)]:8.2f}" for t in STEPS)
-            row += "".join(f"  {m['vMAE'][str(t)]:8.2f}" for t in STEPS)
+            for metric, _, decimals in columns:
+                for t in STEPS:
+                    value = m.get(metric, {}).get(str(t))
+                    row += f"  {value:9.{decimals}f}" if value is not None else f"  {'-':>9s}"
             lines.append(row)
+    return lines
+
+
+#: The link blocks' legend in :func:`format_table`.
+_LINK_LEGEND = [
+    "pRMSE in m, oRMSE (geodesic angle) in deg, vLin = vRMSE_lin in m/s, vAng = vRMSE_ang in",
+    "deg/s (MIXED link twist): RMS over windows and physics links (lower legs for locomotion",
+    "tasks, plus forearms for whole-body tasks), FK/DK of the predicted joints at the true base.",
+]
+
+
+def format_table(result: dict) -> str:
+    """The metrics of :func:`evaluate` as text: a joint-space block (pMAE, vMAE), then
+    link-space blocks of the poses (pRMSE, oRMSE) and the twists (vRMSE_lin, vRMSE_ang) where
+    the result has them."""
+    lines = _block(result, [("pMAE", "pMAE", 2), ("vMAE", "vMAE", 2)])
     lines.append("pMAE in deg, vMAE in deg/s, at prediction steps t (60 Hz); lower-body joints for")
     lines.append("locomotion tasks, all predicted joints for whole-body tasks; test subjects only.")
+    methods = [m for methods in result["tasks"].values() for m in methods.values()]
+    if methods and all("pRMSE" in m for m in methods):
+        lines.append("")
+        lines += _block(result, [("pRMSE", "pRMSE", 4), ("oRMSE", "oRMSE", 2)])
+        lines.append("")
+        lines += _block(result, [("vRMSE_lin", "vLin", 3), ("vRMSE_ang", "vAng", 2)])
+        lines += _LINK_LEGEND
     ood = result.get("ood", {})
     if ood:
         lines.append(
