@@ -13,7 +13,7 @@ from pinkp.errors import PinkpError
 from pinkp.experiments import figures
 from pinkp.experiments.models import MODELS, PRESETS
 from pinkp.experiments.report import write_report
-from pinkp.experiments.run import run_experiments, test_set
+from pinkp.experiments.run import evaluation_set, run_experiments
 
 
 def write_outputs(results: dict, out: Path) -> None:
@@ -30,7 +30,7 @@ def write_trajectories(out: Path, methods: list[str]) -> None:
         net, state = load_checkpoint(out / "models" / method / "best.pt")
         nets[method] = net
         if dataset is None:
-            dataset = test_set(state, [Path(f) for f in state["datasets"]])
+            dataset = evaluation_set(state, [Path(f) for f in state["datasets"]])
     figures.trajectories(nets, dataset, out / "figures")
 
 

@@ -45,7 +45,9 @@ def train(config: Config, folder: Path, progress: bool) -> float:
     return time.perf_counter() - start
 
 
-def test_set(state: dict, folders: Sequence[Path], stride: int | None = None) -> WindowDataset:
+def evaluation_set(
+    state: dict, folders: Sequence[Path], stride: int | None = None
+) -> WindowDataset:
     """The test windows of ``folders`` for a checkpoint's joints and IMUs."""
     config = Config.from_dict(state["config"])
     return WindowDataset(
@@ -127,7 +129,7 @@ def evaluate_model(method: str, folder: Path, folders: Sequence[Path], device) -
         return json.loads(path.read_text())
     start = time.perf_counter()
     net, state = load_checkpoint(folder / "best.pt", device)
-    dataset = test_set(state, folders)
+    dataset = evaluation_set(state, folders)
     buffers = BUFFERS if is_pinkp(method) else ("truth",)
     result = evaluate(net, dataset, device, buffers, name=method)
     curves = error_curves(net.cpu(), dataset)
