@@ -91,6 +91,25 @@ def test_truth_as_prediction_has_no_link_error(dataset, truth, future):
                 assert 0 <= value * TO_SI[name] < 1e-6, (task, name, value)
 
 
+def _one_leg_changed(dataset, truth, result, angle, norm):
+    """Checks a change of the left lower leg alone, on the locomotion task (2 links) and the
+    whole-body task (4 links): ``angle = (metric, a)``, the same angle ``a`` (rad or rad/s)
+    on every window, is RMS ``a/√links`` in degrees; ``norm = (metric, values)`` per window
+    and step (SI) is RMS over the task's windows and links. Yields (metrics, step key)
+    for further checks."""
+    (angle_metric, a), (norm_metric, values) = angle, norm
+    for task, n_links in ((LOCOMOTION, 2), (WHOLE_BODY, 4)):
+        rows = _rows(dataset, truth, task)
+        metrics = result[task]
+        for i, step in enumerate(STEPS):
+            key = str(step)
+            expected = math.degrees(a) / math.sqrt(n_links)
+            assert metrics[angle_metric][key] == pytest.approx(expected, rel=1e-5)
+            expected = math.sqrt(np.square(values[rows, i]).sum() / (rows.sum() * n_links))
+            assert metrics[norm_metric][key] == pytest.approx(expected, rel=1e-5)
+            yield metrics, key
+
+
 def test_joint_angle_perturbation(dataset, truth, future):
     """jLeftHip_roty off by δ: the left lower leg (below it) turns by exactly |δ| and nothing
     else moves, so oRMSE = |δ|/√2 over the 2 links of the locomotion task and |δ|/2 over the
@@ -108,17 +127,11 @@ def test_joint_angle_perturbation(dataset, truth, future):
         axis=-1,
     )  # (windows, steps), metres
     assert moved.min() > 0.03  # the knee sits ~0.4 m below the hip: a real displacement
-    for task, n_links in ((LOCOMOTION, 2), (WHOLE_BODY, 4)):
-        rows = _rows(dataset, truth, task)
-        metrics = result[task]
-        for i, step in enumerate(STEPS):
-            key = str(step)
-            expected_o = math.degrees(delta) / math.sqrt(n_links)
-            assert metrics["oRMSE"][key] == pytest.approx(expected_o, rel=1e-5)
-            expected_p = math.sqrt(np.square(moved[rows, i]).sum() / (rows.sum() * n_links))
-            assert metrics["pRMSE"][key] == pytest.approx(expected_p, rel=1e-5)
-            # the leg's twist changes with its pose, but only through this one joint
-            assert metrics["vRMSE_lin"][key] > 0 and metrics["vRMSE_ang"][key] > 0
+    for metrics, key in _one_leg_changed(
+        dataset, truth, result, ("oRMSE", delta), ("pRMSE", moved)
+    ):
+        # the leg's twist changes with its pose, but only through this one joint
+        assert metrics["vRMSE_lin"][key] > 0 and metrics["vRMSE_ang"][key] > 0
 
 
 def test_joint_velocity_perturbation(dataset, truth, future):
@@ -139,17 +152,11 @@ def test_joint_velocity_perturbation(dataset, truth, future):
     np.testing.assert_allclose(np.linalg.norm(change[..., 3:], axis=-1), omega, rtol=1e-12)
     linear = np.linalg.norm(change[..., :3], axis=-1)
     assert linear.min() > 0.03  # ω × (knee - hip axis): the knee swings
-    for task, n_links in ((LOCOMOTION, 2), (WHOLE_BODY, 4)):
-        rows = _rows(dataset, truth, task)
-        metrics = result[task]
-        for i, step in enumerate(STEPS):
-            key = str(step)
-            expected_ang = math.degrees(omega) / math.sqrt(n_links)
-            assert metrics["vRMSE_ang"][key] == pytest.approx(expected_ang, rel=1e-5)
-            expected_lin = math.sqrt(np.square(linear[rows, i]).sum() / (rows.sum() * n_links))
-            assert metrics["vRMSE_lin"][key] == pytest.approx(expected_lin, rel=1e-5)
-            assert metrics["pRMSE"][key] * TO_SI["pRMSE"] < 1e-6
-            assert metrics["oRMSE"][key] * TO_SI["oRMSE"] < 1e-6
+    for metrics, key in _one_leg_changed(
+        dataset, truth, result, ("vRMSE_ang", omega), ("vRMSE_lin", linear)
+    ):
+        assert metrics["pRMSE"][key] * TO_SI["pRMSE"] < 1e-6
+        assert metrics["oRMSE"][key] * TO_SI["oRMSE"] < 1e-6
 
 
 def test_evaluate_json_has_link_metrics_for_every_method(dataset):

@@ -12,16 +12,20 @@ from pinkp.checkpoint import load_checkpoint
 from pinkp.errors import PinkpError
 from pinkp.experiments import figures
 from pinkp.experiments.models import MODELS, PRESETS
-from pinkp.experiments.report import write_report
+from pinkp.experiments.report import summary_table, write_report
 from pinkp.experiments.run import evaluation_set, run_experiments
+from pinkp.markdown import write_block
 
 
-def write_outputs(results: dict, out: Path) -> None:
-    """report.md and the figures that come from results.json."""
+def write_outputs(results: dict, out: Path, markdown: Path | None = None) -> None:
+    """report.md and the figures that come from results.json; with ``markdown``, the summary
+    table into that file's ``<!-- experiments -->`` block."""
     (out / "figures").mkdir(parents=True, exist_ok=True)
     figures.error_vs_step(results, out / "figures" / "error_vs_step.png")
     figures.buffer_ablation(results, out / "figures" / "buffer_ablation.png")
     (out / "report.md").write_text(write_report(results) + "\n")
+    if markdown:
+        write_block(markdown, "experiments", summary_table(results))
 
 
 def write_trajectories(out: Path, methods: list[str]) -> None:
@@ -61,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         "--report", type=Path, default=None, metavar="DIR",
         help="only rewrite DIR/report.md and figures from DIR/results.json",
     )  # fmt: skip
+    parser.add_argument(
+        "--markdown", type=Path, default=None,
+        help="write the summary table into this Markdown file's <!-- experiments --> block",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -68,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             path = args.report / "results.json"
             if not path.is_file():
                 raise PinkpError(f"no {path}")
-            write_outputs(json.loads(path.read_text()), args.report)
+            write_outputs(json.loads(path.read_text()), args.report, args.markdown)
             print(f"wrote {args.report / 'report.md'}")
             return 0
         optim = {}
@@ -80,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         results = run_experiments(
             args.preset, out, args.data, args.methods, optim, args.device, not args.no_progress
         )
-        write_outputs(results, out)
+        write_outputs(results, out, args.markdown)
         write_trajectories(out, args.methods)
         print(f"wrote {out / 'report.md'} ({results['minutes']:.1f} minutes)")
     except (PinkpError, FileNotFoundError) as e:

@@ -112,6 +112,35 @@ def models_table(results: dict) -> list[str]:
     return lines
 
 
+def summary_table(results: dict) -> str:
+    """The README's table: pMAE at t = 30 (deg) per task and method, best bold, and the
+    preset's time and PINKP-vs-no-physics pRMSE at t = 30."""
+    tasks = results["tasks"]
+    methods = list(next(iter(tasks.values())))
+    lines = [
+        "| task | " + " | ".join(m.replace("_", " ") for m in methods) + " |",
+        "|---|" + "---|" * len(methods),
+    ]
+    for task, values in tasks.items():
+        best = min(values[m]["pMAE"]["30"] for m in methods)
+        cells = [
+            f"**{values[m]['pMAE']['30']:.2f}**"
+            if values[m]["pMAE"]["30"] == best
+            else f"{values[m]['pMAE']['30']:.2f}"
+            for m in methods
+        ]
+        lines.append(f"| {task.replace('_', ' ')} | " + " | ".join(cells) + " |")
+    missed = len(not_best(results))
+    lines += [
+        "",
+        f"Preset `{results['preset']}`: {results['minutes']:.1f} minutes for all "
+        f"{len(results['params'])} models (training and evaluation); PINKP is not best in "
+        f"{missed} of the report's cells (task x metric x step; the report lists them). "
+        "Written by `python -m pinkp.experiments ... --markdown README.md`.",
+    ]
+    return "\n".join(lines)
+
+
 def write_report(results: dict) -> str:
     """The whole report, Markdown."""
     lines = [
