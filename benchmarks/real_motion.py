@@ -127,6 +127,21 @@ def transfer_table(results: dict[str, dict[str, dict]]) -> str:
     return "\n".join(lines)
 
 
+def guards_line(results: dict[str, dict[str, dict]]) -> str:
+    """Issue 9's guard: per checkpoint, the largest pMAE of a single evaluated window (any of
+    t = 1/30/60, any content) and the windows with a non-finite prediction."""
+    parts = []
+    labels = list(next(iter(results.values())))
+    for label in labels:
+        methods = [
+            m["pinkp"] for by_label in results.values() for m in by_label[label]["tasks"].values()
+        ]
+        worst = max(m["worst_window_pMAE"] for m in methods)
+        nonfinite = sum(m["nonfinite_windows"] for m in methods)
+        parts.append(f"{label}: worst window {worst:.1f} deg, {nonfinite} non-finite")
+    return "Every evaluated real window (bar: finite, pMAE <= 90 deg): " + "; ".join(parts) + "."
+
+
 # ---------------------------------------------------------------------------------------------
 # Statistics of the synthetic person against real walking.
 
@@ -211,6 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         "brackets the change against holding the last state; OOD: windows out of "
         f"distribution for {list(checkpoints)[-1]}.\n\n" + transfer_table(results)
     )
+    text += "\n\n" + guards_line(results)
     if args.statistics:
         text += "\n\n" + statistics_table(folders)
     print(text)

@@ -236,6 +236,24 @@ def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
     assert side["hold"]["vMAE"]["30"] == pytest.approx(speed, rel=1e-5)
     assert {"pinkp_predicted", "pinkp_refined"} <= set(side) and full["fallbacks"] == 0
     assert all(math.isfinite(v) for m in side.values() for v in m["pMAE"].values())
+    # The guards: hold's worst window is the largest per-window change, from the raw windows.
+    steps = [0, 29, 59]
+    change = (w["s"][:, steps][..., lower] - w["s_buffer"][:, -1:, lower]).abs().mean(-1)
+    worst = np.degrees(change.max().item())
+    assert side["hold"]["worst_window_pMAE"] == pytest.approx(worst, rel=1e-6)
+    assert all(m["nonfinite_windows"] == 0 for m in side.values())
+
+    class Broken(torch.nn.Module):  # a network that returns NaN for every other window
+        def forward(self, acc, ori, s_buffer, sdot_buffer):
+            s, sdot = net(acc, ori, s_buffer, sdot_buffer)
+            s[::2] = float("nan")
+            return s, sdot
+
+        def ood_score(self, *inputs):
+            return net.ood_score(*inputs)
+
+    broken = evaluate(Broken(), test, torch.device("cpu"))["tasks"]["side_stepping"]["pinkp"]
+    assert broken["nonfinite_windows"] == (len(test) + 1) // 2
 
 
 def train_set_tasks(folder):

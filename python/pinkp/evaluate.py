@@ -125,8 +125,12 @@ def link_errors(
     shape = (len(s), len(keep), len(links))
     out = {k: np.full(shape, np.nan) for k in ("p", "o", "lin", "ang")}
     n = len(dataset.joints)
+    # A window with a non-finite prediction keeps NaN errors (kinematics refuses NaN input).
+    finite = torch.isfinite(s).flatten(1).all(1) & torch.isfinite(sdot).flatten(1).all(1)
     for subject in truth["subject"].unique().tolist():
-        rows = (truth["subject"] == subject).nonzero().squeeze(1)
+        rows = ((truth["subject"] == subject) & finite).nonzero().squeeze(1)
+        if len(rows) == 0:
+            continue
         model = models[subject]
         columns = [dataset.context_joints.index(j) for j in model.joint_names[n:]]
 
@@ -204,6 +208,8 @@ def evaluate(
     linear and angular parts of the MIXED link twist, each an RMS over the task's windows and
     physics links (:func:`pinkp.body.task_links`), the predicted links from FK / DK of the
     predicted joints with the true base pose and twist and the recorded context joints.
+    Guards: ``worst_window_pMAE`` (deg), the largest pMAE of a single window at any of the
+    steps, and ``nonfinite_windows``, the windows with a non-finite prediction.
 
     ``buffers``: any of :data:`BUFFERS`. ``name``: the network's method key, ``name`` with
     the true buffer and ``f"{name}_predicted"`` / ``f"{name}_refined"`` in closed loop; the
@@ -239,11 +245,17 @@ def evaluate(
         result[task] = {}
         for method, (s, sdot) in predictions.items():
             metrics = {"pMAE": {}, "vMAE": {}}
-            for i, (step, k) in enumerate(zip(STEPS, keep, strict=True)):
-                ds = (s[rows, i][:, joints] - truth["s"][rows, k][:, joints]).abs().mean()
-                dv = (sdot[rows, i][:, joints] - truth["sdot"][rows, k][:, joints]).abs().mean()
-                metrics["pMAE"][str(step)] = math.degrees(float(ds))
-                metrics["vMAE"][str(step)] = math.degrees(float(dv))
+            per_window = (s[rows][..., joints] - truth["s"][rows][:, keep][..., joints]).abs()
+            per_window = per_window.mean(-1)  # (windows, steps)
+            for i, step in enumerate(STEPS):
+                dv = (sdot[rows, i][:, joints] - truth["sdot"][rows, keep[i]][:, joints]).abs()
+                metrics["pMAE"][str(step)] = math.degrees(float(per_window[:, i].mean()))
+                metrics["vMAE"][str(step)] = math.degrees(float(dv.mean()))
+            finite = torch.isfinite(s[rows]).all(-1).all(-1) & torch.isfinite(sdot[rows]).all(
+                -1
+            ).all(-1)
+            metrics["worst_window_pMAE"] = math.degrees(float(per_window.max()))
+            metrics["nonfinite_windows"] = int((~finite).sum())
             result[task][method] = metrics | links[method][task]
     return {"tasks": result, "ood": ood_result, **extra}
 
