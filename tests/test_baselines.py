@@ -133,3 +133,61 @@ def test_a_baseline_streams_through_the_torch_backend(windows, tmp_path):
             torch.zeros(1, m - 1, n),
         )
     np.testing.assert_allclose(pred.s, s[0].numpy(), atol=1e-5)
+
+
+def _zero_heads(net) -> None:
+    """Zero outputs: the last linear layer(s) of every head."""
+    heads = [net.upper_head, net.lower_head] if hasattr(net, "upper_head") else [net.head[-1]]
+    for head in heads:
+        torch.nn.init.zeros_(head.weight)
+        torch.nn.init.zeros_(head.bias)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_decoding_priors(windows, kind):
+    """With zero outputs the constant-velocity prior is constant-velocity extrapolation of the
+    last buffered state, and the hold prior holds it (with the training-mean velocity); the
+    position scale of step k is min(s_std, k dt ṡ_std)."""
+    ds, w = windows
+    s_last, v_last = w["s_buffer"][:, -1:], w["sdot_buffer"][:, -1:]
+    ahead = torch.arange(1, ds.horizon + 1)[None, :, None] / 60.0
+    for prior in ("constant_velocity", "hold"):
+        net = _net(kind, ds, prior=prior)
+        _zero_heads(net)
+        s, sdot = net(*_inputs(w))
+        if prior == "constant_velocity":
+            torch.testing.assert_close(s, s_last + ahead * v_last)
+            torch.testing.assert_close(sdot, v_last.expand_as(sdot))
+        else:
+            torch.testing.assert_close(s, s_last.expand_as(s))
+            torch.testing.assert_close(sdot, net.sdot_mean.expand_as(sdot))
+    scale = net.output_scale()
+    expected = torch.minimum(net.s_std, ahead[0] * net.sdot_std)
+    torch.testing.assert_close(scale, expected)
+    assert (scale[0] < net.s_std).all()  # a frame's motion is far below the posture spread
+    assert torch.equal(_net(kind, ds, step_scale=False).output_scale(), net.s_std.expand(60, -1))
+    with pytest.raises(InputError, match="prior must be one of"):
+        _net(kind, ds, prior="linear")
+
+
+def test_checkpoints_without_a_prior_load_as_hold(windows, tmp_path):
+    """A checkpoint written before the priors (no prior/step_scale in its config) decodes as
+    it was trained: offsets from the last state at the posture scale."""
+    ds, w = windows
+    net = _net("pinkp", ds, prior="hold", step_scale=False)
+    config = Config()
+    config.model.prior, config.model.step_scale = "hold", False
+    state = {
+        "format": "pinkp-checkpoint/1",
+        "config": config.as_dict(),
+        "joints": list(ds.joints),
+        "imu_links": list(ds.imu_links),
+        "normalization": ds.normalization.as_dict(),
+        "weights": net.state_dict(),
+    }
+    del state["config"]["model"]["prior"], state["config"]["model"]["step_scale"]
+    torch.save(state, tmp_path / "old.pt")
+    loaded, _ = load_checkpoint(tmp_path / "old.pt")
+    assert loaded.prior == "hold" and not loaded.step_scale
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(*_inputs(w))[0], net(*_inputs(w))[0])
