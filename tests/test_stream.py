@@ -3,8 +3,6 @@ evaluation, timestamps and gaps, and bad input that must neither crash nor touch
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 import torch
@@ -44,15 +42,10 @@ def model():
 
 
 @pytest.mark.parametrize("precision, atol", [("float32", 1e-5), ("float16", 5e-3)])
-@pytest.mark.parametrize("prior", ["constant_velocity", "hold"])
-def test_packed_network_matches_torch(net, precision, atol, prior):
+def test_packed_network_matches_torch(net, precision, atol):
     """float32 weights: torch's outputs up to summation order; float16: within the rounding
-    of the weights (2^-11 relative), measured on this network's outputs of size ~1-10; both
-    output priors (the hold one at the posture scale, as checkpoints before the priors)."""
+    of the weights (2^-11 relative), measured on this network's outputs of size ~1-10."""
     rng = np.random.default_rng(1)
-    if prior == "hold":
-        net = copy.deepcopy(net)
-        net.prior, net.step_scale = "hold", False
     packed = pack(net, precision)
     for scale in (1.0, 30.0):  # 30: far beyond the clip, and out of distribution
         x = [rng.normal(size=s) * scale for s in ((10, 5, 3), (10, 5, 9), (9, 31), (9, 31))]

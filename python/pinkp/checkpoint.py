@@ -65,10 +65,6 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[nn.Module, dict]:
     """The network of a checkpoint (in eval mode, on ``device``) and the checkpoint dict."""
     state = read_checkpoint(path, device)
-    # Checkpoints written before the output priors decoded against the last state alone.
-    model = state["config"].setdefault("model", {})
-    model.setdefault("prior", "hold")
-    model.setdefault("step_scale", False)
     config = Config.from_dict(state["config"])
     normalization = Normalization.from_dict(state["normalization"])
     net = build_network(config, state["joints"], normalization, len(state["imu_links"]))

@@ -40,8 +40,7 @@ class ModelConfig:
     """``kind``: ``pinkp`` (the paper's network: ``hidden``, ``trunk``) or one of the learned
     baselines ``lstm``, ``tcn``, ``tip`` (:mod:`pinkp.nets.sequence`: ``width``, ``layers``
     — 0 for the kind's default: 2, 4, 2 — and, for ``tip``, ``heads``). ``use_buffer = false``
-    is the ablation without the joint-state buffer. ``prior`` (``constant_velocity`` or
-    ``hold``) and ``step_scale``: how the outputs are decoded (:mod:`pinkp.nets.base`)."""
+    is the ablation without the joint-state buffer."""
 
     kind: str = "pinkp"
     hidden: int = 256
@@ -50,8 +49,6 @@ class ModelConfig:
     layers: int = 0
     heads: int = 4
     use_buffer: bool = True
-    prior: str = "constant_velocity"
-    step_scale: bool = True
 
 
 @dataclass

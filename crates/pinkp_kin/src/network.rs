@@ -19,12 +19,9 @@
 //! The graph is the one of `PINKP.forward`: standard scores of the four inputs (acc, ori and,
 //! with the buffer, s and ṡ; time flattened) clipped to `±clip`, one dense + ELU block each,
 //! concatenated, the two-layer trunk, the upper- and lower-body blocks with their linear heads,
-//! scattered into `(K, 2, n)` and decoded as in `WindowNet.forward` ([`Decoding`]): `s_k =
-//! origin + out_s · scale_k` (origin the last buffered state — extrapolated with the last
-//! buffered velocity over `k + 1` frames under the constant-velocity prior — or the training
-//! mean without the buffer) and `ṡ = origin_ṡ + out_ṡ · ṡ_std` (origin the last buffered
-//! velocity under that prior, else the training mean). On the way it counts the standard
-//! scores beyond `ood_k` (`PINKP.ood_score`).
+//! scattered into `(K, 2, n)`; `s = origin + out_s · s_std` (origin the last buffered state,
+//! or the training mean without the buffer) and `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it
+//! counts the standard scores beyond `ood_k` (`PINKP.ood_score`).
 
 use crate::error::{KinError, Result};
 
@@ -257,16 +254,6 @@ pub struct Part {
     pub joints: Vec<usize>,
 }
 
-/// How the heads' outputs become states (`pinkp.nets.base.WindowNet.output_scale`).
-#[derive(Debug, Clone)]
-pub struct Decoding {
-    /// `K x n`: the standard deviation that multiplies each step's position output.
-    pub s_scale: Vec<f32>,
-    /// The frame period of the constant-velocity prior, or `None` (offsets from the last
-    /// state, velocities from the training mean).
-    pub velocity_dt: Option<f32>,
-}
-
 /// The network's shape and weights (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct Network {
@@ -284,7 +271,6 @@ pub struct Network {
     pub inputs: Vec<Dense>,
     pub trunk: Vec<Dense>,
     pub parts: Vec<Part>,
-    pub decoding: Decoding,
 }
 
 /// Per-evaluation buffers, allocated once per stream.
@@ -351,20 +337,6 @@ impl Network {
                 return Err(shape_error("trunk", format!("a layer must read {width}")));
             }
             width = layer.outputs;
-        }
-        if self.decoding.s_scale.len() != self.horizon * n
-            || self.decoding.s_scale.iter().any(|v| !(v.is_finite() && *v > 0.0))
-        {
-            return Err(shape_error(
-                "decoding",
-                "s_scale needs K x n finite values > 0".into(),
-            ));
-        }
-        if self.decoding.velocity_dt.is_some() && !self.use_buffer {
-            return Err(shape_error(
-                "decoding",
-                "the constant-velocity prior needs the buffer".into(),
-            ));
         }
         let mut covered = vec![false; n];
         for part in &self.parts {
@@ -499,8 +471,8 @@ impl Network {
             std::mem::swap(&mut x, &mut y);
         }
         let n = self.joints;
+        let s_std = &self.standardize[2].std;
         let (sdot_mean, sdot_std) = (&self.standardize[3].mean, &self.standardize[3].std);
-        let scale = &self.decoding.s_scale;
         for part in &self.parts {
             let hidden = &mut ws.part[..part.block.outputs];
             part.block.apply(&x[..width], hidden);
@@ -509,21 +481,14 @@ impl Network {
             let count = part.joints.len();
             for k in 0..self.horizon {
                 for (c, &j) in part.joints.iter().enumerate() {
-                    let (origin, sdot_origin) = match (self.use_buffer, self.decoding.velocity_dt) {
-                        (true, Some(dt)) => {
-                            let v = sdot_buffer[sdot_buffer.len() - n + j];
-                            let ahead = f64::from(dt) * (k + 1) as f64;
-                            (s_buffer[s_buffer.len() - n + j] + ahead * v, v)
-                        }
-                        (true, None) => (s_buffer[s_buffer.len() - n + j], f64::from(sdot_mean[j])),
-                        (false, _) => (
-                            f64::from(self.standardize[2].mean[j]),
-                            f64::from(sdot_mean[j]),
-                        ),
+                    let origin = if self.use_buffer {
+                        s_buffer[s_buffer.len() - n + j]
+                    } else {
+                        f64::from(self.standardize[2].mean[j])
                     };
                     let row = 2 * count * k;
-                    s[k * n + j] = origin + f64::from(out[row + c] * scale[k * n + j]);
-                    sdot[k * n + j] = sdot_origin + f64::from(out[row + count + c] * sdot_std[j]);
+                    s[k * n + j] = origin + f64::from(out[row + c] * s_std[j]);
+                    sdot[k * n + j] = f64::from(sdot_mean[j] + out[row + count + c] * sdot_std[j]);
                 }
             }
         }

@@ -9,7 +9,7 @@ use pyo3::prelude::*;
 
 use crate::error::KinError;
 use crate::model::Model;
-use crate::network::{Decoding, Dense, Network, Part, Precision, Standardize};
+use crate::network::{Dense, Network, Part, Precision, Standardize};
 use crate::pose::{check_homogeneous, Pose};
 use crate::python::{out, slice, Array, IntoPy, PyModel};
 use crate::refine::{refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner};
@@ -205,7 +205,7 @@ struct PyNetwork {
 impl PyNetwork {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts, s_scale, velocity_dt=None, precision="float32"))]
+    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts, precision="float32"))]
     fn new(
         window: usize,
         imus: usize,
@@ -218,8 +218,6 @@ impl PyNetwork {
         inputs: Vec<Layer<'_>>,
         trunk: Vec<Layer<'_>>,
         parts: Vec<(Layer<'_>, Layer<'_>, Vec<usize>)>,
-        s_scale: Array32<'_>,
-        velocity_dt: Option<f32>,
         precision: &str,
     ) -> PyResult<Self> {
         let precision = match precision {
@@ -294,10 +292,6 @@ impl PyNetwork {
             inputs,
             trunk,
             parts,
-            decoding: Decoding {
-                s_scale: slice32("s_scale", &s_scale)?.to_vec(),
-                velocity_dt,
-            },
         };
         inner.validate().py_err()?;
         Ok(PyNetwork { inner })

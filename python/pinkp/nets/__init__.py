@@ -27,10 +27,7 @@ def build_network(
 ) -> WindowNet:
     """The (untrained) network ``config`` describes, for ``joints`` and ``imus`` IMUs."""
     m, d = config.model, config.data
-    common = dict(
-        imus=imus, window=d.window, horizon=d.horizon, use_buffer=m.use_buffer, prior=m.prior,
-        step_scale=m.step_scale,
-    )  # fmt: skip
+    common = dict(imus=imus, window=d.window, horizon=d.horizon, use_buffer=m.use_buffer)
     if m.kind == "pinkp":
         return PINKP(joints, normalization, hidden=m.hidden, trunk=m.trunk, **common)
     sequence = {"lstm": LSTMNet, "tcn": TCNNet, "tip": TIPNet}.get(m.kind)

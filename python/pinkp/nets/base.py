@@ -7,18 +7,9 @@ network with the training split's statistics (stored in the checkpoint with the 
 standard deviations floored at physical scales, pinkp.data.windows.STD_FLOORS) and clipped to
 ±:data:`INPUT_CLIP` standard deviations, so an input the training data never showed cannot
 drive the network arbitrarily far. :meth:`WindowNet.ood_score` says how much of a window lies
-beyond :data:`OOD_K` standard deviations.
-
-Outputs are decoded against a prior (``prior``): with ``"constant_velocity"`` (the default)
-step ``k`` of ``s`` is an offset from the last buffered state extrapolated with the last
-buffered velocity over ``k`` frames, and ``ṡ`` an offset from the last buffered velocity; with
-``"hold"`` (checkpoints before it) ``s`` is an offset from the last buffered state and ``ṡ``
-absolute. With ``step_scale`` the position offset of step ``k`` is scaled by
-``min(s_std, k · dt · ṡ_std)`` rather than by ``s_std``: a joint moves about ``k · dt · ṡ``
-in ``k`` frames, so the first steps — which the closed loop feeds back into the buffer — are
-resolved as finely as the later ones (without it the first step's error was 10–40x that of
-constant-velocity extrapolation, 1.2 against 0.03–0.13 degrees). Without the buffer (the
-``use_buffer=False`` ablation) ``s`` and ``ṡ`` are absolute.
+beyond :data:`OOD_K` standard deviations. With the buffer, joint positions are predicted as
+offsets from the last buffered state; without it (the ``use_buffer=False`` ablation)
+absolutely.
 """
 
 from __future__ import annotations
@@ -29,12 +20,6 @@ import torch
 from torch import nn
 
 from pinkp.data.windows import Normalization
-from pinkp.errors import InputError
-
-#: The frame rate of every dataset (DESIGN §4).
-FPS = 60.0
-#: The output priors.
-PRIORS = ("constant_velocity", "hold")
 
 #: Normalised inputs are clipped to this many standard deviations of the training data.
 INPUT_CLIP = 8.0
@@ -55,19 +40,14 @@ class WindowNet(nn.Module):
         window: int,
         horizon: int,
         use_buffer: bool,
-        prior: str = "constant_velocity",
-        step_scale: bool = True,
     ):
         super().__init__()
-        if prior not in PRIORS:
-            raise InputError(f"[model] prior must be one of {', '.join(PRIORS)}, got {prior!r}")
         self.joints, self.window, self.horizon, self.use_buffer = (
             tuple(joints),
             window,
             horizon,
             use_buffer,
         )
-        self.prior, self.step_scale = prior, step_scale
         for name, (mean, std) in vars(normalization).items():
             self.register_buffer(f"{name}_mean", torch.as_tensor(mean, dtype=torch.float32))
             self.register_buffer(f"{name}_std", torch.as_tensor(std, dtype=torch.float32))
@@ -91,29 +71,10 @@ class WindowNet(nn.Module):
         """``(B, M, I, 3), (B, M, I, 9), (B, M-1, n), (B, M-1, n) -> s, ṡ`` each ``(B, K, n)``."""
         scores = self.standard_scores(acc, ori, s_buffer, sdot_buffer)
         out = self.predict([x.clamp(-INPUT_CLIP, INPUT_CLIP) for x in scores])
-        s_origin, sdot_origin = self.s_mean, self.sdot_mean
-        if self.use_buffer:
-            s_origin = s_buffer[:, -1:]
-            if self.velocity_dt is not None:
-                sdot_origin = sdot_buffer[:, -1:]
-                ahead = torch.arange(1, self.horizon + 1, device=acc.device) * self.velocity_dt
-                s_origin = s_origin + ahead[:, None].to(acc) * sdot_origin
-        s = s_origin + out[:, :, 0] * self.output_scale()
-        sdot = sdot_origin + out[:, :, 1] * self.sdot_std
+        origin = s_buffer[:, -1:] if self.use_buffer else self.s_mean
+        s = origin + out[:, :, 0] * self.s_std
+        sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
         return s, sdot
-
-    @property
-    def velocity_dt(self) -> float | None:
-        """The frame period of the constant-velocity prior, or None (no such prior)."""
-        return 1.0 / FPS if self.use_buffer and self.prior == "constant_velocity" else None
-
-    def output_scale(self) -> torch.Tensor:
-        """``(K, n)``: the standard deviation each step's position output is scaled by."""
-        scale = self.s_std.expand(self.horizon, -1)
-        if self.use_buffer and self.step_scale:
-            steps = torch.arange(1, self.horizon + 1, device=scale.device)[:, None] / FPS
-            scale = torch.minimum(scale, steps.to(scale) * self.sdot_std)
-        return scale
 
     def predict(self, inputs: list[torch.Tensor]) -> torch.Tensor:
         """Clipped standard scores (as :meth:`standard_scores`) -> ``(B, K, 2, n)``."""

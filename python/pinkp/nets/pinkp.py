@@ -35,10 +35,8 @@ class PINKP(WindowNet):
         hidden: int = 256,
         trunk: int = 512,
         use_buffer: bool = True,
-        prior: str = "constant_velocity",
-        step_scale: bool = True,
     ):
-        super().__init__(joints, normalization, window, horizon, use_buffer, prior, step_scale)
+        super().__init__(joints, normalization, window, horizon, use_buffer)
         n = len(self.joints)
         parts = [body_part(j) for j in self.joints]
         self.register_buffer(

@@ -36,10 +36,8 @@ class SequenceNet(WindowNet):
         horizon: int = 60,
         width: int = 256,
         use_buffer: bool = True,
-        prior: str = "constant_velocity",
-        step_scale: bool = True,
     ):
-        super().__init__(joints, normalization, window, horizon, use_buffer, prior, step_scale)
+        super().__init__(joints, normalization, window, horizon, use_buffer)
         n = len(self.joints)
         token = imus * 12 + (2 * n + 1 if use_buffer else 0)
         self.embed = nn.Sequential(nn.Linear(token, width), nn.ELU())

@@ -51,5 +51,5 @@ def pack(net: PINKP, precision: str = DEFAULT_PRECISION) -> _pinkp_kin.Network:
     return _pinkp_kin.Network(
         net.window, net.acc_mean.shape[0], len(net.joints), net.horizon, net.use_buffer,
         INPUT_CLIP, OOD_K, standardize, [_layer(b) for b in inputs], [_layer(b) for b in net.trunk],
-        parts, _f32(net.output_scale().flatten()), net.velocity_dt, precision,
+        parts, precision,
     )  # fmt: skip
