@@ -91,6 +91,12 @@ def test_rerun_resumes_without_retraining(experiment, clean_dataset):
     assert after == stamps
 
 
+def test_another_configuration_in_the_same_folder_is_refused(experiment, clean_dataset):
+    done = _run("--data", clean_dataset, "--out", experiment, "--epochs", 2, "--max-steps", 2,
+                "--methods", "tcn", timeout=300)  # fmt: skip
+    assert done.returncode == 2 and "another configuration" in done.stderr
+
+
 def test_table_bold_and_not_best_cells():
     methods = {
         "pinkp": {"pMAE": {"1": 1.0, "30": 5.0, "60": 9.0}},

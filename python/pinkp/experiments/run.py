@@ -24,6 +24,7 @@ import torch
 from pinkp.checkpoint import load_checkpoint, read_checkpoint
 from pinkp.config import Config
 from pinkp.data import WindowDataset
+from pinkp.errors import InputError
 from pinkp.evaluate import BUFFERS, evaluate, evaluation_joints
 from pinkp.experiments.models import MODELS, REFERENCE_METHODS, is_pinkp, model_config
 from pinkp.nets import WindowNet, parameter_count
@@ -35,8 +36,15 @@ INPUTS = ("acc", "ori", "s_buffer", "sdot_buffer")
 def train(config: Config, folder: Path, progress: bool) -> float:
     """Trains (or resumes, or skips a finished) run in ``folder``; its seconds this time."""
     last = folder / "last.pt"
-    if last.is_file() and read_checkpoint(last)["epoch"] >= config.optim.epochs:
-        return 0.0
+    if last.is_file():
+        state = read_checkpoint(last)
+        if state["config"] != config.as_dict():
+            raise InputError(
+                f"{folder} holds a model trained with another configuration (another preset, "
+                "data or budget): use another --out"
+            )
+        if state["epoch"] >= config.optim.epochs:
+            return 0.0
     start = time.perf_counter()
     trainer = Trainer(config, folder, progress=progress)
     if last.is_file():
