@@ -98,7 +98,7 @@ def physics_ablation(results: dict) -> list[str]:
 
 def models_table(results: dict) -> list[str]:
     lines = [
-        "| model | parameters | epochs | minutes (train + eval) | inference, torch (µs) "
+        "| model | parameters | epochs (best) | minutes (train + eval) | inference, torch (µs) "
         "| inference, packed Rust float16 (µs) |",
         "|---|---|---|---|---|---|",
     ]
@@ -106,37 +106,44 @@ def models_table(results: dict) -> list[str]:
         us = results["inference_us"][method]
         packed = f"{us['packed']:.0f}" if "packed" in us else "–"
         lines.append(
-            f"| {method} | {params / 1e6:.2f} M | {results['epochs'][method]} | "
+            f"| {method} | {params / 1e6:.2f} M | {results['epochs'][method]} "
+            f"({results['best_epoch'][method]}) | "
             f"{results['minutes_per_model'][method]:.1f} | {us['torch']:.0f} | {packed} |"
         )
     return lines
 
 
-def summary_table(results: dict) -> str:
-    """The README's table: pMAE at t = 30 (deg) per task and method, best bold, and the
-    preset's time and PINKP-vs-no-physics pRMSE at t = 30."""
-    tasks = results["tasks"]
-    methods = list(next(iter(tasks.values())))
-    lines = [
-        "| task | " + " | ".join(m.replace("_", " ") for m in methods) + " |",
-        "|---|" + "---|" * len(methods),
-    ]
+def _at30_table(tasks: dict, methods: list[str], heads: list[str]) -> list[str]:
+    """pMAE at t = 30 per task (rows) and method (columns), the best of a row bold."""
+    lines = ["| task | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
     for task, values in tasks.items():
-        best = min(values[m]["pMAE"]["30"] for m in methods)
-        cells = [
-            f"**{values[m]['pMAE']['30']:.2f}**"
-            if values[m]["pMAE"]["30"] == best
-            else f"{values[m]['pMAE']['30']:.2f}"
-            for m in methods
-        ]
+        row = [values[m]["pMAE"]["30"] for m in methods]
+        cells = [f"**{v:.2f}**" if v == min(row) else f"{v:.2f}" for v in row]
         lines.append(f"| {task.replace('_', ' ')} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def summary_table(results: dict) -> str:
+    """The README's tables: pMAE at t = 30 (deg) per task of every model with the true buffer
+    and of the PINKP networks in closed loop, and the preset's time."""
+    tasks = results["tasks"]
+    first = next(iter(tasks.values()))
+    truth = [m for m in first if not m.endswith(("_predicted", "_refined"))]
+    loop = [m for m in first if m.endswith(("_predicted", "_refined"))]
     missed = len(not_best(results))
-    lines += [
+    lines = [
+        "True buffer:",
+        "",
+        *_at30_table(tasks, truth, [m.replace("_", " ") for m in truth]),
+        "",
+        "Closed loop (the buffer fed with the network's own first steps, raw or refined):",
+        "",
+        *_at30_table(tasks, loop, [m.replace("pinkp_", "").replace("_", " ") for m in loop]),
         "",
         f"Preset `{results['preset']}`: {results['minutes']:.1f} minutes for all "
-        f"{len(results['params'])} models (training and evaluation); PINKP is not best in "
-        f"{missed} of the report's cells (task x metric x step; the report lists them). "
-        "Written by `python -m pinkp.experiments ... --markdown README.md`.",
+        f"{len(results['params'])} models (training and evaluation, this 2-core machine); "
+        f"PINKP is not best in {missed} of the report's cells (task x metric x step; the report "
+        "lists them). Written by `python -m pinkp.experiments ... --markdown README.md`.",
     ]
     return "\n".join(lines)
 

@@ -150,7 +150,8 @@ def evaluate_model(method: str, folder: Path, folders: Sequence[Path], device) -
         "params": parameter_count(net),
         "inference_us": inference_us(net, dataset),
         "windows": len(dataset),
-        "epochs": state["epoch"],
+        "epochs": read_checkpoint(folder / "last.pt")["epoch"],
+        "best_epoch": state["epoch"],
     }
     summary["eval_seconds"] = time.perf_counter() - start
     path.write_text(json.dumps(summary, indent=1) + "\n")
@@ -209,6 +210,7 @@ def collect(preset: str, summaries: dict[str, dict], seconds: dict[str, float]) 
         "params": {m: s["params"] for m, s in summaries.items()},
         "inference_us": {m: s["inference_us"] for m, s in summaries.items()},
         "epochs": {m: s["epochs"] for m, s in summaries.items()},
+        "best_epoch": {m: s["best_epoch"] for m, s in summaries.items()},
         "windows": first["windows"],
         "fallbacks": {
             m: s["fallbacks"] for m, s in summaries.items() if s["fallbacks"] is not None
