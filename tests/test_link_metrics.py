@@ -170,10 +170,13 @@ def test_evaluate_json_has_link_metrics_for_every_method(dataset):
     for task in result["tasks"].values():
         assert set(task) == methods
         for metrics in task.values():
-            assert set(metrics) == {"pMAE", "vMAE", *LINK_METRICS}
-            for values in metrics.values():
-                assert set(values) == {str(t) for t in STEPS}
-                assert all(math.isfinite(v) and v >= 0 for v in values.values())
+            per_step = {"pMAE", "vMAE", *LINK_METRICS}
+            assert set(metrics) == per_step | {"worst_window_pMAE", "nonfinite_windows"}
+            for key in per_step:
+                assert set(metrics[key]) == {str(t) for t in STEPS}
+                assert all(math.isfinite(v) and v >= 0 for v in metrics[key].values())
+            assert metrics["worst_window_pMAE"] >= max(metrics["pMAE"].values())
+            assert metrics["nonfinite_windows"] == 0
     json.loads(json.dumps(result))  # plain JSON
     # hold at t = 1 is close to the truth in joint space, and so in link space
     hold = result["tasks"][LOCOMOTION]["hold"]
