@@ -43,7 +43,7 @@ def test_results_schema_and_outputs(experiment):
     assert set(results["params"]) == set(MODELS)
     assert results["minutes"] > 0
     expected = set(MODELS) | {"hold", "constant_velocity"}
-    expected |= {f"{m}_{mode}" for m in MODELS if m.startswith("pinkp") for mode in
+    expected |= {f"{m}_{mode}" for m in MODELS for mode in
                  ("predicted", "refined")}  # fmt: skip
     for task, methods in results["tasks"].items():
         assert set(methods) == expected, task

@@ -82,6 +82,25 @@ def test_replay_equals_the_closed_loop_evaluation(net, refine):
     assert statuses == ({"solved"} if refine else {"skipped: refine=None"})
 
 
+@pytest.mark.parametrize("mode", ["predicted", "refined"])
+def test_torch_closed_loop_equals_rust(net, mode):
+    """The batched torch closed loop (the baselines' path) gives the Rust one's predictions
+    (float32 weights: the same network up to summation order). Over a whole sequence the
+    refined loop amplifies those 1e-6 differences (each solve is sensitive to its input and
+    feeds the next), so there the first windows agree tightly and the rest on the whole."""
+    ds = WindowDataset(sample_dataset(), "test", PAPER_JOINTS, IMU_LINKS, stride=7)
+    rust = closed_loop_predictions(net, ds, mode, (1, 30, 60), precision="float32")
+    torch_ = closed_loop_predictions(net, ds, mode, (1, 30, 60), backend="torch")
+    for a, b in zip(rust[:2], torch_[:2], strict=True):
+        torch.testing.assert_close(a[:10], b[:10], rtol=0, atol=1e-3)
+        assert (a - b).abs().median() < 1e-4
+        if mode == "predicted":
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-3)
+    assert rust[2] == torch_[2] == 0
+    with pytest.raises(InputError, match="backend must be"):
+        closed_loop_predictions(net, ds, mode, (1,), backend="cuda")
+
+
 def test_torch_backend_equals_rust(net, model):
     frames = read_replay(sample_dataset() / SAMPLE, IMU_LINKS, PAPER_JOINTS)
     a, b = (

@@ -3,7 +3,7 @@
 
 Trains PINKP, its physics ablations and the LSTM, TCN and TIP-style baselines with the same
 data, optimiser and budget (:mod:`pinkp.experiments.models`), evaluates each on the test
-subjects — joint- and link-space metrics at t = 1/30/60, PINKP networks also in closed loop
+subjects — joint- and link-space metrics at t = 1/30/60, every model also in closed loop
 with and without refinement — and writes ``DIR/results.json``, ``DIR/report.md``
 (:mod:`pinkp.experiments.report`, regenerated from ``results.json`` alone with ``--report``)
 and ``DIR/figures/`` (:mod:`pinkp.experiments.figures`). Runs resume

@@ -67,7 +67,3 @@ def model_config(
     config.loss.fk, config.loss.dk = (base.fk if fk else 0.0), (base.dk if dk else 0.0)
     return config
 
-
-def is_pinkp(method: str) -> bool:
-    """Whether ``method`` is a PINKP network (the run-time closed loop runs those)."""
-    return MODELS[method][0] == "pinkp"

@@ -1,6 +1,6 @@
 """Runs the comparison: trains every model of :data:`pinkp.experiments.models.MODELS` (a
 finished one is not retrained, an interrupted one resumes), evaluates each on the test
-subjects (truth buffer; PINKP networks also in closed loop, with and without refinement),
+subjects (truth buffer, and in closed loop with and without refinement),
 times one inference per model, and collects everything into ``results.json``.
 
 Per model, ``OUT/models/METHOD/`` holds the training run (``best.pt``, ``last.pt``,
@@ -26,7 +26,7 @@ from pinkp.config import Config
 from pinkp.data import WindowDataset
 from pinkp.errors import InputError
 from pinkp.evaluate import BUFFERS, evaluate, evaluation_joints
-from pinkp.experiments.models import MODELS, REFERENCE_METHODS, is_pinkp, model_config
+from pinkp.experiments.models import MODELS, REFERENCE_METHODS, model_config
 from pinkp.nets import WindowNet, parameter_count
 from pinkp.train import Trainer, pick_device
 
@@ -138,8 +138,7 @@ def evaluate_model(method: str, folder: Path, folders: Sequence[Path], device) -
     start = time.perf_counter()
     net, state = load_checkpoint(folder / "best.pt", device)
     dataset = evaluation_set(state, folders)
-    buffers = BUFFERS if is_pinkp(method) else ("truth",)
-    result = evaluate(net, dataset, device, buffers, name=method)
+    result = evaluate(net, dataset, device, BUFFERS, name=method)
     curves = error_curves(net.cpu(), dataset)
     summary = {
         "method": method,

@@ -4,7 +4,10 @@ stream from its start, the joint-state buffer fed with the network's own first s
 truth of the first ``M-1`` frames. The sequences go through the Rust stream core in parallel
 (``pinkp._pinkp_kin.closed_loop_sequences``), the same code as :class:`pinkp.runtime.Stream`,
 and the predictions are returned for the windows of a :class:`pinkp.data.WindowDataset`, in
-its order, so the metrics of :mod:`pinkp.evaluate` apply unchanged.
+its order, so the metrics of :mod:`pinkp.evaluate` apply unchanged. Networks the Rust
+network does not pack (the baselines of :mod:`pinkp.nets.sequence`) run in torch, one batch
+over all sequences per frame, with the same Rust stream cores holding window, buffer and
+refinement (as ``Stream(backend="torch")``).
 
 Measurements come from the IMUs alone (:mod:`pinkp.runtime.measure`), as in a live stream; the
 refinement links are those of the physics losses: the lower legs, plus the forearms for
@@ -23,7 +26,7 @@ from pinkp.body import task_links
 from pinkp.data.windows import WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
-from pinkp.nets import PINKP
+from pinkp.nets import PINKP, WindowNet
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
 from pinkp.runtime.refine import refine_options
@@ -33,19 +36,27 @@ MODES = ("predicted", "refined")
 
 
 def closed_loop_predictions(
-    net: PINKP,
+    net: WindowNet,
     dataset: WindowDataset,
     mode: str,
     steps: Sequence[int],
     epsilon: float = DEFAULT_EPSILON,
     precision: str = DEFAULT_PRECISION,
+    backend: str | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
     """``(s, sdot, fallbacks)``: predictions ``(windows, len(steps), n)`` at the 1-based
     horizon ``steps`` for every window of ``dataset``, and the number of steps whose
-    refinement fell back to the prediction."""
+    refinement fell back to the prediction. ``backend``: ``"rust"`` (the packed network,
+    PINKP only; its default), ``"torch"`` (any network; the default for the others)."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
-    packed = pack(net, precision)  # copies the weights to host memory; net stays put
+    # The packed Rust network for PINKP (weights copied to host memory; net stays put), torch
+    # for the other networks.
+    if backend not in (None, "rust", "torch"):
+        raise InputError(f"backend must be 'rust' or 'torch', got {backend!r}")
+    if backend is None:
+        backend = "rust" if isinstance(net, PINKP) else "torch"
+    packed = pack(net, precision) if backend == "rust" else None
     keep = [step - 1 for step in steps]
     m, k = dataset.window, dataset.horizon
     models: dict[str, KinematicModel] = {}
@@ -73,7 +84,10 @@ def closed_loop_predictions(
                 arrays += [np.zeros(0)] * 4
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
         spec = refine_options(links, epsilon) if mode == "refined" else None
-        runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
+        if packed is not None:
+            runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
+        else:
+            runs = _torch_closed_loop(net, model, sequences, keep, spec, len(dataset.imu_links))
         for index, (s, sdot, fell_back) in zip(indices, runs, strict=True):
             results[index] = (s, sdot)
             fallbacks += fell_back
@@ -87,3 +101,56 @@ def closed_loop_predictions(
         sdot_all.append(sdot[rows])
     to_torch = [torch.from_numpy(np.concatenate(a)).float() for a in (s_all, sdot_all)]
     return to_torch[0], to_torch[1], fallbacks
+
+
+@torch.no_grad()
+def _torch_closed_loop(
+    net: WindowNet, model: KinematicModel, sequences: list, keep: list[int], spec, imus: int
+) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """What ``closed_loop_sequences`` returns, with the network in torch: per frame, the
+    windows of all running sequences in one batch; each sequence's stream core refines and
+    buffers its first step exactly as in the Rust loop."""
+    m, n, k = net.window, len(net.joints), net.horizon
+    cores, lengths = [], []
+    for arrays in sequences:
+        core = _pinkp_kin.StreamCore(model._rust, None, m, imus, n, k, spec)
+        core.reset(arrays[2], arrays[3])
+        cores.append(core)
+        lengths.append(len(arrays[0]) // (3 * imus))
+    kept: list[tuple[list, list]] = [([], []) for _ in sequences]
+    fallbacks = [0] * len(sequences)
+    shapes = ((m, imus, 3), (m, imus, 9), (m - 1, n), (m - 1, n))
+    d = len(spec["frames"]) if spec else 0
+    for t in range(max(lengths)):
+        running = [i for i, length in enumerate(lengths) if t < length]
+        for i in running:
+            acc, ori = sequences[i][0], sequences[i][1]
+            cores[i].push_imu(
+                acc[3 * imus * t : 3 * imus * (t + 1)], ori[9 * imus * t : 9 * imus * (t + 1)]
+            )
+        if t + 1 < m:
+            continue
+        windows = [cores[i].window() for i in running]
+        inputs = [
+            torch.from_numpy(np.stack([w[j] for w in windows]).reshape(-1, *shape)).float()
+            for j, shape in enumerate(shapes)
+        ]
+        s, sdot = (x.double().numpy() for x in net(*inputs))
+        for row, i in enumerate(running):
+            measured = {}
+            if spec:
+                pose, twist, link, mask = sequences[i][4:]
+                measured = dict(
+                    base_pose=pose[16 * t : 16 * (t + 1)], base_twist=twist[6 * t : 6 * (t + 1)],
+                    link_velocity=link[6 * d * t : 6 * d * (t + 1)],
+                    mask=mask[6 * d * t : 6 * d * (t + 1)],
+                )  # fmt: skip
+            prediction = (s[row].ravel(), sdot[row].ravel())
+            out_s, out_sdot, status, _ = cores[i].advance(prediction=prediction, **measured)
+            fallbacks[i] += status.startswith("fallback")
+            kept[i][0].append(out_s.reshape(k, n)[keep])
+            kept[i][1].append(out_sdot.reshape(k, n)[keep])
+    return [
+        (np.concatenate(a).ravel(), np.concatenate(b).ravel(), f)
+        for (a, b), f in zip(kept, fallbacks, strict=True)
+    ]
