@@ -66,4 +66,3 @@ def model_config(
     base = Config.load(name).loss
     config.loss.fk, config.loss.dk = (base.fk if fk else 0.0), (base.dk if dk else 0.0)
     return config
-
