@@ -4,10 +4,14 @@ the same checkpoint code, runnable in the stream (torch backend)."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
-from conftest import PAPER_JOINTS
+from conftest import PAPER_JOINTS, ROOT
 
 from pinkp.checkpoint import load_checkpoint
 from pinkp.config import Config
@@ -105,6 +109,14 @@ def test_trainer_reduces_the_loss_and_the_checkpoint_round_trips(clean_dataset, 
     w = trainer.val_set[torch.arange(4)]
     with torch.no_grad():
         torch.testing.assert_close(net(*_inputs(w))[0], trainer.net(*_inputs(w))[0])
+    if kind == "tcn":  # the evaluation CLI names the methods by the kind
+        out = tmp_path / "eval.json"
+        cmd = [sys.executable, "-m", "pinkp.evaluate", "--checkpoint", tmp_path / kind / "best.pt",
+               "--stride", "60", "--buffer", "predicted", "--json", out]  # fmt: skip
+        done = subprocess.run(list(map(str, cmd)), cwd=ROOT, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        methods = next(iter(json.loads(out.read_text())["tasks"].values()))
+        assert set(methods) == {"tcn_predicted", "hold", "constant_velocity"}
 
 
 def test_a_baseline_streams_through_the_torch_backend(windows, tmp_path):

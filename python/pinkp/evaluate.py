@@ -26,7 +26,8 @@ values, as in the physics losses (:mod:`pinkp.losses`); the true ones are the da
 ``pinkp``), ``predicted`` (closed loop on its own first steps, ``pinkp_predicted``),
 ``refined`` (closed loop on the first steps refined against the IMUs' angular velocities,
 ``pinkp_refined``; :mod:`pinkp.runtime.closed_loop`) or ``all``. The baselines always hold or
-extrapolate the true last state.
+extrapolate the true last state. A baseline's checkpoint (``[model] kind`` lstm, tcn or tip)
+names its methods by its kind (``tcn``, ``tcn_predicted``, ...).
 """
 
 from __future__ import annotations
@@ -309,20 +310,23 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-#: PINKP's methods, by buffer, with their table headings.
-PINKP_METHODS = {
-    "pinkp": "PINKP",
-    "pinkp_predicted": "PINKP closed loop",
-    "pinkp_refined": "PINKP closed loop, refined",
-}
+def network_methods(name: str = "pinkp") -> dict[str, str]:
+    """The methods of network ``name``, by buffer, with their table headings."""
+    label = "PINKP" if name == "pinkp" else name.upper()
+    return {
+        name: label,
+        f"{name}_predicted": f"{label} closed loop",
+        f"{name}_refined": f"{label} closed loop, refined",
+    }
 
 
-def markdown_table(result: dict) -> str:
-    """pMAE at t = 30 per task of every PINKP method evaluated against the baselines (the
-    ratios are of the first PINKP method), as a Markdown table."""
+def markdown_table(result: dict, name: str = "pinkp") -> str:
+    """pMAE at t = 30 per task of every method of network ``name`` evaluated against the
+    baselines (the ratios are of its first method), as a Markdown table."""
     first = next(iter(result["tasks"].values()))
-    ours = [m for m in PINKP_METHODS if m in first]
-    head = [PINKP_METHODS[m] for m in ours] + ["hold", "constant velocity", "vs hold"]
+    headings = network_methods(name)
+    ours = [m for m in headings if m in first]
+    head = [headings[m] for m in ours] + ["hold", "constant velocity", "vs hold"]
     lines = [
         "| task | " + " | ".join(head) + " | vs const. vel. | OOD windows |",
         "|---|" + "---|" * (len(head) + 2),
@@ -448,12 +452,13 @@ def main(argv: list[str] | None = None) -> int:
             stride=args.stride or config.data.eval_stride,
         )  # fmt: skip
         buffers = BUFFERS if args.buffer == "all" else (args.buffer,)
-        result = evaluate(net, dataset, device, buffers)
+        name = config.model.kind  # the method key: pinkp, lstm, tcn or tip
+        result = evaluate(net, dataset, device, buffers, name=name)
         result["checkpoint"], result["datasets"] = str(args.checkpoint), list(map(str, folders))
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
         print(format_table(result))
         if args.markdown:
-            write_block(args.markdown, args.markdown_block, markdown_table(result))
+            write_block(args.markdown, args.markdown_block, markdown_table(result, name))
         if args.json:
             args.json.parent.mkdir(parents=True, exist_ok=True)
             args.json.write_text(json.dumps(result, indent=2) + "\n")
