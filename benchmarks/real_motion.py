@@ -32,13 +32,11 @@ import torch
 
 from pinkp.body import PAPER_JOINTS
 from pinkp.checkpoint import load_checkpoint
-from pinkp.config import Config
 from pinkp.data import schema
 from pinkp.data.importer import import_recordings
 from pinkp.data.legs import stance_speed
 from pinkp.data.synth import ensure_default_dataset
-from pinkp.data.windows import WindowDataset
-from pinkp.evaluate import evaluate
+from pinkp.evaluate import evaluate, evaluation_windows
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import write_block
 
@@ -79,12 +77,7 @@ def ensure_imports() -> dict[str, Path]:
 def evaluate_on(checkpoint: Path, folder: Path) -> dict:
     """``python -m pinkp.evaluate``'s result on ``folder``'s test windows."""
     net, state = load_checkpoint(checkpoint)
-    config = Config.from_dict(state["config"])
-    dataset = WindowDataset(
-        folder, "test", state["joints"], state["imu_links"], state["links"],
-        window=config.data.window, horizon=config.data.horizon, stride=config.data.eval_stride,
-    )  # fmt: skip
-    return evaluate(net, dataset, torch.device("cpu"))
+    return evaluate(net, evaluation_windows(state, [folder]), torch.device("cpu"))
 
 
 def _at30(result: dict, task: str, method: str) -> float:

@@ -16,10 +16,9 @@ from conftest import ROOT
 
 from pinkp.checkpoint import read_checkpoint
 from pinkp.errors import InputError
-from pinkp.evaluate import evaluation_joints
+from pinkp.evaluate import evaluation_joints, evaluation_windows
 from pinkp.experiments import MODELS, model_config, write_report
 from pinkp.experiments.report import metric_table, not_best
-from pinkp.experiments.run import evaluation_set
 
 STEPS = ("1", "30", "60")
 METRICS = ("pMAE", "vMAE", "pRMSE", "oRMSE", "vRMSE_lin", "vRMSE_ang")
@@ -59,7 +58,7 @@ def test_results_schema_and_outputs(experiment):
     # Hold's curve from the windows directly: the mean change of the evaluation joints since
     # the last buffered state.
     state = read_checkpoint(experiment / "models" / "pinkp" / "best.pt")
-    ds = evaluation_set(state, [Path(f) for f in state["datasets"]])
+    ds = evaluation_windows(state, [Path(f) for f in state["datasets"]])
     w = ds[torch.arange(len(ds))]
     errors = []
     for i in range(len(ds)):

@@ -67,6 +67,36 @@ def step_indices(horizon: int) -> list[int]:
     return [min(step, horizon) - 1 for step in STEPS]
 
 
+def evaluation_windows(
+    state: dict,
+    folders: Sequence[Path],
+    stride: int | None = None,
+    tasks: Sequence[str] | None = None,
+) -> WindowDataset:
+    """The test windows of ``folders`` for a checkpoint's joints, IMUs, links, window and
+    horizon (``stride``: default the checkpoint's ``eval_stride``)."""
+    config = Config.from_dict(state["config"])
+    return WindowDataset(
+        folders, "test", state["joints"], state["imu_links"], state["links"],
+        window=config.data.window, horizon=config.data.horizon,
+        stride=stride or config.data.eval_stride, tasks=tasks,
+    )  # fmt: skip
+
+
+def reference_predictions(
+    s_buffer: torch.Tensor, sdot_buffer: torch.Tensor, horizon: int
+) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """``hold`` (the last buffered state at zero velocity) and ``constant_velocity`` (the last
+    state extrapolated with the last velocity): method -> (s, ṡ), each ``(B, K, n)``."""
+    last_s, last_v = s_buffer[:, -1:], sdot_buffer[:, -1:]
+    ahead = torch.arange(1, horizon + 1, dtype=last_s.dtype)[None, :, None] / FPS
+    shape = (-1, horizon, -1)
+    return {
+        "hold": (last_s.expand(shape), torch.zeros_like(last_v).expand(shape)),
+        "constant_velocity": (last_s + last_v * ahead, last_v.expand(shape)),
+    }
+
+
 @torch.no_grad()
 def predict(net, dataset: WindowDataset, device, batch_size: int = 1024, name: str = "pinkp"):
     """The network's predictions (method ``name``) and the two baselines for every window at
@@ -75,19 +105,13 @@ def predict(net, dataset: WindowDataset, device, batch_size: int = 1024, name: s
     out = {m: ([], []) for m in (name, *METHODS[1:])}
     keep = step_indices(dataset.horizon)
     ood = []
-    steps = torch.arange(1, dataset.horizon + 1, dtype=torch.float32)[None, :, None] / FPS
     for index in torch.arange(len(dataset)).split(batch_size):
         w = dataset[index]
         inputs = [w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")]
         s, sdot = net(*inputs)
         ood.append(net.ood_score(*inputs).cpu())
-        last_s, last_v = w["s_buffer"][:, -1:], w["sdot_buffer"][:, -1:]
-        horizon = (-1, dataset.horizon, -1)
-        for method, (ps, pv) in {
-            name: (s.cpu(), sdot.cpu()),
-            "hold": (last_s.expand(horizon), torch.zeros_like(last_v).expand(horizon)),
-            "constant_velocity": (last_s + last_v * steps, last_v.expand(horizon)),
-        }.items():
+        references = reference_predictions(w["s_buffer"], w["sdot_buffer"], dataset.horizon)
+        for method, (ps, pv) in {name: (s.cpu(), sdot.cpu()), **references}.items():
             out[method][0].append(ps[:, keep])
             out[method][1].append(pv[:, keep])
     return {m: (torch.cat(a), torch.cat(b)) for m, (a, b) in out.items()}, torch.cat(ood)
@@ -354,7 +378,6 @@ def plot(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    config = Config.from_dict(state["config"])
     out.mkdir(parents=True, exist_ok=True)
     wanted = ["jLeftHip_roty", "jLeftKnee_roty", "jRightShoulder_rotz", "jRightElbow_rotz"]
     joints = [j for j in wanted if j in state["joints"]]
@@ -363,10 +386,7 @@ def plot(
     paths = []
     for task in locomotion[:1] + whole_body[:1]:
         try:
-            ds = WindowDataset(
-                dataset.folders, "test", state["joints"], state["imu_links"], state["links"],
-                window=config.data.window, horizon=config.data.horizon, tasks=[task],
-            )  # fmt: skip
+            ds = evaluation_windows(state, dataset.folders, stride=1, tasks=[task])
         except DatasetError:
             continue
         count = min(len(ds), int(seconds * FPS))
@@ -446,11 +466,7 @@ def main(argv: list[str] | None = None) -> int:
         net, state = load_checkpoint(args.checkpoint, device)
         config = Config.from_dict(state["config"])
         folders = args.data or checkpoint_folders(state)
-        dataset = WindowDataset(
-            folders, "test", state["joints"], state["imu_links"], state["links"],
-            window=config.data.window, horizon=config.data.horizon,
-            stride=args.stride or config.data.eval_stride,
-        )  # fmt: skip
+        dataset = evaluation_windows(state, folders, stride=args.stride)
         buffers = BUFFERS if args.buffer == "all" else (args.buffer,)
         name = config.model.kind  # the method key: pinkp, lstm, tcn or tip
         result = evaluate(net, dataset, device, buffers, name=name)

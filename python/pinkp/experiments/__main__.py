@@ -10,10 +10,11 @@ from pathlib import Path
 
 from pinkp.checkpoint import load_checkpoint
 from pinkp.errors import PinkpError
+from pinkp.evaluate import evaluation_windows
 from pinkp.experiments import figures
 from pinkp.experiments.models import MODELS, PRESETS
 from pinkp.experiments.report import summary_table, write_report
-from pinkp.experiments.run import evaluation_set, run_experiments
+from pinkp.experiments.run import run_experiments
 from pinkp.markdown import write_block
 
 
@@ -34,7 +35,7 @@ def write_trajectories(out: Path, methods: list[str]) -> None:
         net, state = load_checkpoint(out / "models" / method / "best.pt")
         nets[method] = net
         if dataset is None:
-            dataset = evaluation_set(state, [Path(f) for f in state["datasets"]])
+            dataset = evaluation_windows(state, [Path(f) for f in state["datasets"]])
     figures.trajectories(nets, dataset, out / "figures")
 
 

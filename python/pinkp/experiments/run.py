@@ -25,7 +25,13 @@ from pinkp.checkpoint import load_checkpoint, read_checkpoint
 from pinkp.config import Config
 from pinkp.data import WindowDataset
 from pinkp.errors import InputError
-from pinkp.evaluate import BUFFERS, evaluate, evaluation_joints
+from pinkp.evaluate import (
+    BUFFERS,
+    evaluate,
+    evaluation_joints,
+    evaluation_windows,
+    reference_predictions,
+)
 from pinkp.experiments.models import MODELS, REFERENCE_METHODS, model_config
 from pinkp.nets import WindowNet, parameter_count
 from pinkp.train import Trainer, pick_device
@@ -53,18 +59,6 @@ def train(config: Config, folder: Path, progress: bool) -> float:
     return time.perf_counter() - start
 
 
-def evaluation_set(
-    state: dict, folders: Sequence[Path], stride: int | None = None
-) -> WindowDataset:
-    """The test windows of ``folders`` for a checkpoint's joints and IMUs."""
-    config = Config.from_dict(state["config"])
-    return WindowDataset(
-        folders, "test", state["joints"], state["imu_links"], state["links"],
-        window=config.data.window, horizon=config.data.horizon,
-        stride=stride or config.data.eval_stride,
-    )  # fmt: skip
-
-
 @torch.no_grad()
 def error_curves(net: WindowNet, dataset: WindowDataset, batch_size: int = 1024) -> dict:
     """pMAE (deg) at every prediction step 1..K, over all test windows (each window's
@@ -72,19 +66,14 @@ def error_curves(net: WindowNet, dataset: WindowDataset, batch_size: int = 1024)
     ``"net"``) and of the hold and constant-velocity baselines."""
     k = dataset.horizon
     masks = torch.stack([_joint_mask(dataset, task) for task in dataset.tasks])
-    steps = torch.arange(1, k + 1, dtype=torch.float32)[None, :, None] / 60.0
     sums = {m: torch.zeros(k, dtype=torch.float64) for m in ("net", *REFERENCE_METHODS)}
     weight = 0.0
     for index in torch.arange(len(dataset)).split(batch_size):
         w = dataset[index]
-        s, _ = net(*(w[key] for key in INPUTS))
-        last_s, last_v = w["s_buffer"][:, -1:], w["sdot_buffer"][:, -1:]
+        s, sdot = net(*(w[key] for key in INPUTS))
         mask = masks[w["task"]][:, None, :]  # (B, 1, n)
-        for method, pred in (
-            ("net", s),
-            ("hold", last_s.expand_as(s)),
-            ("constant_velocity", last_s + last_v * steps),
-        ):
+        references = reference_predictions(w["s_buffer"], w["sdot_buffer"], k)
+        for method, (pred, _) in {"net": (s, sdot), **references}.items():
             err = ((pred - w["s"]).abs() * mask).sum(-1) / mask.sum(-1)
             sums[method] += err.sum(0).double()
         weight += len(index)
@@ -130,14 +119,15 @@ def _median_us(f, repeats: int, warmup: int = 20) -> float:
     return float(np.median(times) * 1e6)
 
 
-def evaluate_model(method: str, folder: Path, folders: Sequence[Path], device) -> dict:
-    """``summary.json`` of a trained model (computed once, then read)."""
+def evaluate_model(method: str, folder: Path, device) -> dict:
+    """``summary.json`` of a trained model (computed once, then read), on the test subjects
+    of the folders it was trained on."""
     path = folder / "summary.json"
     if path.is_file():
         return json.loads(path.read_text())
     start = time.perf_counter()
     net, state = load_checkpoint(folder / "best.pt", device)
-    dataset = evaluation_set(state, folders)
+    dataset = evaluation_windows(state, [Path(f) for f in state["datasets"]])
     result = evaluate(net, dataset, device, BUFFERS, name=method)
     curves = error_curves(net.cpu(), dataset)
     summary = {
@@ -149,7 +139,7 @@ def evaluate_model(method: str, folder: Path, folders: Sequence[Path], device) -
         "params": parameter_count(net),
         "inference_us": inference_us(net, dataset),
         "windows": len(dataset),
-        "epochs": read_checkpoint(folder / "last.pt")["epoch"],
+        "epochs": state["config"]["optim"]["epochs"],  # evaluated once training finished
         "best_epoch": state["epoch"],
     }
     summary["eval_seconds"] = time.perf_counter() - start
@@ -181,8 +171,7 @@ def run_experiments(
         total = trained + (json.loads(record.read_text()) if record.is_file() else 0.0)
         record.write_text(json.dumps(total))
         print(f"[{i}/{len(methods)}] {method}: evaluating", file=sys.stderr)
-        test_folders = [Path(f) for f in read_checkpoint(folder / "best.pt")["datasets"]]
-        summaries[method] = evaluate_model(method, folder, test_folders, dev)
+        summaries[method] = evaluate_model(method, folder, dev)
         seconds[method] = total + summaries[method]["eval_seconds"]
     results = collect(preset, summaries, seconds)
     (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
