@@ -111,6 +111,7 @@ def _torch_closed_loop(
     windows of all running sequences in one batch; each sequence's stream core refines and
     buffers its first step exactly as in the Rust loop."""
     m, n, k = net.window, len(net.joints), net.horizon
+    device = next(net.parameters()).device
     cores, lengths = [], []
     for arrays in sequences:
         core = _pinkp_kin.StreamCore(model._rust, None, m, imus, n, k, spec)
@@ -132,10 +133,12 @@ def _torch_closed_loop(
             continue
         windows = [cores[i].window() for i in running]
         inputs = [
-            torch.from_numpy(np.stack([w[j] for w in windows]).reshape(-1, *shape)).float()
+            torch.from_numpy(np.stack([w[j] for w in windows]).reshape(-1, *shape))
+            .float()
+            .to(device)
             for j, shape in enumerate(shapes)
         ]
-        s, sdot = (x.double().numpy() for x in net(*inputs))
+        s, sdot = (x.double().cpu().numpy() for x in net(*inputs))
         for row, i in enumerate(running):
             measured = {}
             if spec:
