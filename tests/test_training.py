@@ -318,3 +318,70 @@ def test_perturbed_buffers():
     assert float(newest.std()) == pytest.approx(0.1 * 2**0.5, rel=0.05)
     assert float(oldest.std()) == pytest.approx(0.1 * (1 + 1 / m**2) ** 0.5, rel=0.05)
     assert float(out["sdot_buffer"][moved].std()) == pytest.approx(0.5, rel=0.05)
+
+
+def test_mix_loop_buffers():
+    """About the configured share of windows read the loop's buffers, the others the truth;
+    the loop keys do not reach the network."""
+    from pinkp.train import mix_loop_buffers
+
+    b, m, n = 4000, 9, 31
+    batch = {
+        "s_buffer": torch.zeros(b, m, n),
+        "sdot_buffer": torch.zeros(b, m, n),
+        "s_buffer_loop": torch.ones(b, m, n),
+        "sdot_buffer_loop": 2 * torch.ones(b, m, n),
+        "s": torch.ones(b, 60, n),
+    }
+    out = mix_loop_buffers(batch, 0.3, torch.Generator().manual_seed(2))
+    assert not any(k.endswith("_loop") for k in out)
+    picked = out["s_buffer"][:, 0, 0] == 1
+    assert abs(float(picked.float().mean()) - 0.3) < 0.03
+    assert torch.equal(out["sdot_buffer"][:, 0, 0] == 2, picked)  # s and ṡ from the same loop
+    assert bool((out["s_buffer"] == picked[:, None, None].float()).all())
+
+
+def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
+    """With closed_loop_fraction, the epochs from closed_loop_from on run the training
+    sequences in closed loop first, and the windows then carry that loop's buffers: ground
+    truth for a sequence's first M-1 frames, the loop's first steps after that."""
+    from pinkp.runtime.closed_loop import closed_loop_predictions, closed_loop_states
+
+    toml = _tiny_config(clean_dataset, tmp_path / "t.toml", epochs=2)
+    text = toml.read_text().replace(
+        "stride = 30\n",
+        'stride = 30\nclosed_loop_fraction = 0.5\nclosed_loop_mode = "predicted"\n'
+        "closed_loop_from = 2\n",
+    )
+    toml.write_text(text)
+    config = Config.load(toml)
+    trainer = Trainer(config, tmp_path / "out", progress=False)
+    trainer.roll_out()  # before epoch 1: nothing yet
+    assert "s_buffer_loop" not in trainer.train_set[torch.arange(2)]
+    trainer.run()
+    w = trainer.train_set[torch.arange(len(trainer.train_set))]
+    assert "s_buffer_loop" in w
+    # The loop as closed_loop_states gives it, and as closed_loop_predictions sees it.
+    trainer.net.eval()
+    ds = trainer.train_set
+    s, sdot = closed_loop_states(trainer.net, ds, "predicted")
+    truth = ds.frames("s")
+    first = 0
+    for _, _, record in ds.records:
+        np.testing.assert_array_equal(s[first : first + 9].numpy(), truth[first : first + 9])
+        first += record["frames"]
+    assert first == len(s) and float((s - truth).abs().max()) > 0
+    step1, _, _ = closed_loop_predictions(trainer.net, ds, "predicted", (1,))
+    ends = ds._ends
+    torch.testing.assert_close(s[ends], step1[:, 0], rtol=0, atol=1e-6)
+    with pytest.raises(InputError, match="loop buffers must be"):
+        ds.set_loop_buffers(s[:-1], sdot)
+    bad = tmp_path / "bad.toml"
+    for line, message in (
+        ("closed_loop_fraction = 1.5", "closed_loop_fraction"),
+        ('closed_loop_mode = "truth"', "closed_loop_mode"),
+        ("closed_loop_from = 0", "closed_loop_from"),
+    ):
+        bad.write_text(f"[data]\n{line}\n")
+        with pytest.raises(InputError, match=message):
+            Config.load(bad)

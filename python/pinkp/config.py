@@ -22,7 +22,15 @@ class DataConfig:
     offset plus a random drift per joint, :func:`pinkp.train.perturb_buffers`) while the targets
     stay true, so the network learns to correct a buffer that is not ground truth, as in the
     closed loop where it holds the network's own first steps (defaults: the quick config's;
-    0 turns it off, as configs/paper.toml does)."""
+    0 turns it off, as configs/paper.toml does).
+
+    ``closed_loop_fraction``: from epoch ``closed_loop_from`` (1-based) on, before each epoch
+    the network runs every training sequence in closed loop (``closed_loop_mode``:
+    ``refined`` as :class:`pinkp.runtime.Stream` runs, or ``predicted``;
+    :func:`pinkp.runtime.closed_loop.closed_loop_states`), and this fraction of the windows
+    reads its buffer from that loop instead of the ground truth, the targets staying true: the
+    network is trained on the states its own loop feeds it (DAgger-style), not only on
+    synthetic perturbations. 0 turns it off."""
 
     folder: str = ""
     folders: list[str] = field(default_factory=list)
@@ -33,6 +41,9 @@ class DataConfig:
     buffer_noise: float = 0.1
     buffer_noise_sdot: float = 0.5
     buffer_noise_fraction: float = 0.5
+    closed_loop_fraction: float = 0.0
+    closed_loop_mode: str = "refined"
+    closed_loop_from: int = 2
 
 
 @dataclass
@@ -105,8 +116,20 @@ class Config:
                 if expected is list and not all(isinstance(v, str) for v in value):
                     raise InputError(f"[{name}] {key} must be a list of strings, got {value!r}")
                 setattr(section, key, value)
-        if out.data.folder and out.data.folders:
+        d = out.data
+        if d.folder and d.folders:
             raise InputError("[data] folder and folders are mutually exclusive: use one")
+        if not 0.0 <= d.closed_loop_fraction <= 1.0:
+            raise InputError(
+                f"[data] closed_loop_fraction must be in [0, 1], got {d.closed_loop_fraction}"
+            )
+        if d.closed_loop_mode not in ("predicted", "refined"):
+            raise InputError(
+                "[data] closed_loop_mode must be 'predicted' or 'refined', got "
+                f"{d.closed_loop_mode!r}"
+            )
+        if d.closed_loop_from < 1:
+            raise InputError(f"[data] closed_loop_from must be >= 1, got {d.closed_loop_from}")
         return out
 
     @staticmethod

@@ -33,6 +33,7 @@ from pinkp.data.synth import ensure_default_dataset
 from pinkp.errors import InputError, PinkpError
 from pinkp.losses import LossWeights, PhysicsLoss, data_losses
 from pinkp.nets import build_network
+from pinkp.runtime.closed_loop import closed_loop_states
 
 TERMS = ("pos", "vel", "fk", "dk")
 
@@ -75,6 +76,19 @@ def perturb_buffers(
     noisy["s_buffer"] = s + pick * data.buffer_noise * (offset + drift * ramp).to(s)
     noisy["sdot_buffer"] = sdot + pick * data.buffer_noise_sdot * velocity.to(sdot)
     return noisy
+
+
+def mix_loop_buffers(
+    batch: dict[str, torch.Tensor], fraction: float, generator: torch.Generator
+) -> dict[str, torch.Tensor]:
+    """``batch`` with a ``fraction`` of its windows reading their buffers from the closed
+    loop (``s_buffer_loop``, ``sdot_buffer_loop``) instead of the ground truth; the loop keys
+    are dropped."""
+    mixed = {k: v for k, v in batch.items() if not k.endswith("_loop")}
+    pick = torch.rand(len(batch["s_buffer"]), 1, 1, generator=generator) < fraction
+    for key in ("s_buffer", "sdot_buffer"):
+        mixed[key] = torch.where(pick, batch[f"{key}_loop"], batch[key])
+    return mixed
 
 
 class Trainer:
@@ -144,6 +158,8 @@ class Trainer:
         d = self.config.data
         for i, index in enumerate(bar, 1):
             batch = self.train_set[index]
+            if "s_buffer_loop" in batch:
+                batch = mix_loop_buffers(batch, d.closed_loop_fraction, generator)
             if d.buffer_noise or d.buffer_noise_sdot:
                 batch = perturb_buffers(batch, d, generator)
             terms = self.step(to_device(batch, self.device))
@@ -151,6 +167,24 @@ class Trainer:
                 sums[k] = sums.get(k, 0.0) + v
             bar.set_postfix({k: f"{sums[k] / i:.4g}" for k in ("total", *TERMS) if k in sums})
         return {k: v / len(batches) for k, v in sums.items()}
+
+    def roll_out(self) -> None:
+        """Before an epoch from ``closed_loop_from`` on: the training sequences in closed loop
+        with the current network, their buffers for :func:`mix_loop_buffers`."""
+        d = self.config.data
+        if not d.closed_loop_fraction or self.epoch + 1 < d.closed_loop_from:
+            return
+        t0 = time.perf_counter()
+        self.net.eval()
+        s, sdot = closed_loop_states(self.net, self.train_set, d.closed_loop_mode)
+        self.train_set.set_loop_buffers(s, sdot)
+        truth = self.train_set.frames("s")
+        print(
+            f"closed loop ({d.closed_loop_mode}) over {len(self.train_set.records)} training "
+            f"sequences: {time.perf_counter() - t0:.0f}s, buffer pMAE "
+            f"{math.degrees(float((s - truth).abs().mean())):.2f} deg",
+            file=sys.stderr,
+        )
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
@@ -216,6 +250,7 @@ class Trainer:
         )
         while self.epoch < o.epochs:
             t0 = time.perf_counter()
+            self.roll_out()
             train = self.train_epoch()
             self.scheduler.step()
             val = self.validate()

@@ -414,6 +414,28 @@ class WindowDataset(torch.utils.data.Dataset):
         self._subject = torch.from_numpy(np.concatenate(subject_of))
         self._past = torch.arange(-self.window + 1, 1)
         self._future = torch.arange(0, self.horizon)
+        self._loop: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def frames(self, key: str) -> torch.Tensor:
+        """All frames of one array (``s``, ``sdot``, ``acc``, ...), the sequences one after
+        another in the dataset's order."""
+        return self._data[key]
+
+    def set_loop_buffers(self, s: torch.Tensor | None, sdot: torch.Tensor | None) -> None:
+        """Second buffers to read windows from, ``(frames, n)`` each, aligned with the
+        dataset's frames (what :func:`pinkp.runtime.closed_loop.closed_loop_states` returns);
+        from then on a window also holds ``s_buffer_loop`` and ``sdot_buffer_loop``. ``None``
+        removes them."""
+        if s is None or sdot is None:
+            self._loop = None
+            return
+        shape = self._data["s"].shape
+        if tuple(s.shape) != tuple(shape) or tuple(sdot.shape) != tuple(shape):
+            raise InputError(
+                f"loop buffers must be {tuple(shape)} each (frames x joints), got "
+                f"{tuple(s.shape)} and {tuple(sdot.shape)}"
+            )
+        self._loop = (s.float(), sdot.float())
 
     @functools.cached_property
     def statistics(self) -> dict[str, dict[str, float]]:
@@ -485,6 +507,9 @@ class WindowDataset(torch.utils.data.Dataset):
             "s_buffer": d["s"][past[..., :-1]],
             "sdot_buffer": d["sdot"][past[..., :-1]],
         }
+        if self._loop is not None:
+            out["s_buffer_loop"] = self._loop[0][past[..., :-1]]
+            out["sdot_buffer_loop"] = self._loop[1][past[..., :-1]]
         out |= {k: d[k][future] for k in _FUTURE_KEYS}
         out["task"], out["subject"] = self._task[index], self._subject[index]
         return out

@@ -48,6 +48,56 @@ def closed_loop_predictions(
     horizon ``steps`` for every window of ``dataset``, and the number of steps whose
     refinement fell back to the prediction. ``backend``: ``"rust"`` (the packed network,
     PINKP only; its default), ``"torch"`` (any network; the default for the others)."""
+    keep = [step - 1 for step in steps]
+    runs, fallbacks = _run(net, dataset, mode, keep, epsilon, precision, backend)
+    m, k, n = dataset.window, dataset.horizon, len(dataset.joints)
+    s_all, sdot_all = [], []
+    for s, sdot, _ in runs:
+        s, sdot = (a.reshape(-1, len(keep), n) for a in (s, sdot))
+        frames = len(s) + m - 1
+        rows = np.arange(m - 1, frames - k + 1, dataset.stride) - (m - 1)
+        s_all.append(s[rows])
+        sdot_all.append(sdot[rows])
+    to_torch = [torch.from_numpy(np.concatenate(a)).float() for a in (s_all, sdot_all)]
+    return to_torch[0], to_torch[1], fallbacks
+
+
+def closed_loop_states(
+    net: WindowNet,
+    dataset: WindowDataset,
+    mode: str,
+    epsilon: float = DEFAULT_EPSILON,
+    precision: str = DEFAULT_PRECISION,
+    backend: str | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the closed loop's buffer holds at every frame of every sequence of ``dataset``:
+    ``s`` and ``sdot``, each ``(frames, n)`` float32, the sequences one after another in the
+    dataset's order; the first ``M-1`` frames of a sequence are its ground truth (where the
+    loop starts), the others the first step the loop buffered there (refined for
+    ``"refined"``). Training on these buffers (``[data] closed_loop_fraction``) shows the
+    network the states its own loop feeds it."""
+    runs, _ = _run(net, dataset, mode, [0], epsilon, precision, backend)
+    n = len(dataset.joints)
+    s_all, sdot_all = [], []
+    for s, sdot, start in runs:
+        s_all += [start[0], s.reshape(-1, n)]
+        sdot_all += [start[1], sdot.reshape(-1, n)]
+    return tuple(torch.from_numpy(np.concatenate(a)).float() for a in (s_all, sdot_all))
+
+
+def _run(
+    net: WindowNet,
+    dataset: WindowDataset,
+    mode: str,
+    keep: list[int],
+    epsilon: float,
+    precision: str,
+    backend: str | None,
+) -> tuple[list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]], int]:
+    """Runs every sequence of ``dataset`` in closed loop: per sequence (in the dataset's
+    order) the flat predictions at the 0-based steps ``keep`` of every frame from ``M-1`` on,
+    and the ground-truth start ``(s, sdot)`` of its first ``M-1`` frames; and the number of
+    refinement fallbacks."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
     # The packed Rust network for PINKP (weights copied to host memory; net stays put), torch
@@ -57,10 +107,9 @@ def closed_loop_predictions(
     if backend is None:
         backend = "rust" if isinstance(net, PINKP) else "torch"
     packed = pack(net, precision) if backend == "rust" else None
-    keep = [step - 1 for step in steps]
-    m, k = dataset.window, dataset.horizon
+    m = dataset.window
     models: dict[str, KinematicModel] = {}
-    results: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    results: dict[int, tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]] = {}
     fallbacks = 0
     groups: dict[tuple[str, tuple[str, ...]], list[int]] = {}
     for index, (_, key, record) in enumerate(dataset.records):
@@ -72,11 +121,12 @@ def closed_loop_predictions(
             models[key] = KinematicModel.from_urdf(urdf, joints=dataset.joints)
         model = models[key]
         measure = Measurer(model, dataset.imu_links, links)
-        sequences = []
+        sequences, starts = [], []
         for index in indices:
             folder, _, record = dataset.records[index]
             f = read_replay(folder / record["file"], dataset.imu_links, dataset.joints)
-            arrays = [f["acc"], f["ori"], f["s"][: m - 1], f["sdot"][: m - 1]]
+            starts.append((f["s"][: m - 1], f["sdot"][: m - 1]))
+            arrays = [f["acc"], f["ori"], *starts[-1]]
             if mode == "refined":
                 x = measure(f["ori"], f["gyro"])
                 arrays += [x.base_pose, x.base_twist, x.link_velocity, x.mask]
@@ -88,19 +138,10 @@ def closed_loop_predictions(
             runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
         else:
             runs = _torch_closed_loop(net, model, sequences, keep, spec, len(dataset.imu_links))
-        for index, (s, sdot, fell_back) in zip(indices, runs, strict=True):
-            results[index] = (s, sdot)
+        for index, (s, sdot, fell_back), start in zip(indices, runs, starts, strict=True):
+            results[index] = (s, sdot, start)
             fallbacks += fell_back
-    n = len(dataset.joints)
-    s_all, sdot_all = [], []
-    for index in range(len(dataset.records)):
-        s, sdot = (a.reshape(-1, len(keep), n) for a in results[index])
-        frames = len(s) + m - 1
-        rows = np.arange(m - 1, frames - k + 1, dataset.stride) - (m - 1)
-        s_all.append(s[rows])
-        sdot_all.append(sdot[rows])
-    to_torch = [torch.from_numpy(np.concatenate(a)).float() for a in (s_all, sdot_all)]
-    return to_torch[0], to_torch[1], fallbacks
+    return [results[index] for index in range(len(dataset.records))], fallbacks
 
 
 @torch.no_grad()
