@@ -41,7 +41,7 @@ class DataConfig:
     buffer_noise: float = 0.1
     buffer_noise_sdot: float = 0.5
     buffer_noise_fraction: float = 0.5
-    closed_loop_fraction: float = 0.0
+    closed_loop_fraction: float = 0.5
     closed_loop_mode: str = "refined"
     closed_loop_from: int = 2
 

@@ -8,9 +8,11 @@ in the network (``[model] kind``) and in the loss weights:
 - ``lstm``, ``tcn``, ``tip``: the learned baselines (:mod:`pinkp.nets.sequence`), trained on
   the data terms alone, as in the paper (physics terms are PINKP's contribution).
 
-Presets: ``quick`` is ``configs/quick.toml`` with 6 epochs (the learning rate halved every 2),
-sized so that all seven models train and are evaluated in under 45 minutes on 2 CPU cores;
-``paper`` is ``configs/paper.toml`` (30 epochs, full stride).
+Presets: ``quick`` is ``configs/quick.toml`` with 6 epochs (the learning rate halved every 2)
+and without its closed-loop training rollouts (``closed_loop_fraction = 0``: they would about
+triple every model's training time), sized so that all seven models train and are evaluated
+in under 45 minutes on 2 CPU cores; ``paper`` is ``configs/paper.toml`` (30 epochs, full
+stride).
 """
 
 from __future__ import annotations
@@ -32,10 +34,10 @@ MODELS: dict[str, tuple[str, bool, bool]] = {
     "tip": ("tip", False, False),
 }
 
-#: preset -> (shipped config, overrides of [optim])
-PRESETS: dict[str, tuple[str, dict[str, int]]] = {
-    "quick": ("quick", {"epochs": 6, "step_size": 2}),
-    "paper": ("paper", {}),
+#: preset -> (shipped config, overrides of [optim], overrides of [data])
+PRESETS: dict[str, tuple[str, dict[str, int], dict[str, float]]] = {
+    "quick": ("quick", {"epochs": 6, "step_size": 2}, {"closed_loop_fraction": 0.0}),
+    "paper": ("paper", {}, {}),
 }
 
 #: The baselines that hold or extrapolate the last true state (no training).
@@ -55,10 +57,12 @@ def model_config(
         raise InputError(f"unknown preset {preset!r} (presets: {', '.join(PRESETS)})")
     if method not in MODELS:
         raise InputError(f"unknown method {method!r} (methods: {', '.join(MODELS)})")
-    name, overrides = PRESETS[preset]
+    name, overrides, data = PRESETS[preset]
     config = Config.load(name)
     for key, value in {**overrides, **(optim or {})}.items():
         setattr(config.optim, key, value)
+    for key, value in data.items():
+        setattr(config.data, key, value)
     if folders:
         config.data.folder, config.data.folders = "", [str(Path(f).resolve()) for f in folders]
     kind, fk, dk = MODELS[method]
