@@ -58,6 +58,30 @@ def test_matches_clarabel_python(model, full):
     assert compared >= 3
 
 
+def test_predictions_on_their_limits_match_clarabel_python(model):
+    """Predictions with joints on their limits (a limit-projected network's), angular
+    components only: the refiner leaves out the positions no angular velocity depends on
+    (the last joint of each chain), which the full program keeps; the same optimum, and limits
+    active at it."""
+    rng = np.random.default_rng(9)
+    lo, hi = model.joint_limits.T
+    eps = [0.01] * 4
+    refiner = Refiner(model, LOSS_LINKS, eps)
+    active = 0
+    for _ in range(8):
+        bp, bt, s, sdot, measured = random_problem(model, rng, spread=0.3)
+        on = rng.uniform(size=model.dofs)
+        s = np.where(on < 0.25, lo, np.where(on < 0.5, hi, s))
+        measured = model.link_twist(LOSS_LINKS, bp, bt, s, sdot) + 0.3 * rng.normal(size=(4, 6))
+        rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, ANGULAR)
+        assert status == "solved" and refiner.iterations > 0
+        lin = linearize(model, LOSS_LINKS, bp, bt, s, sdot)
+        x, _ = solve_clarabel_python(lin, eps, measured, ANGULAR, tolerance=1e-10)
+        np.testing.assert_allclose(np.r_[rs - s, rv - sdot], x, atol=5e-6)
+        active += int(((rs - lo < 1e-7) & (x[: model.dofs] + s - lo < 1e-7)).sum())
+    assert active >= 8
+
+
 def test_solution_satisfies_the_cones_and_limits(model):
     rng = np.random.default_rng(4)
     eps = 0.01

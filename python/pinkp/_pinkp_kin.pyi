@@ -123,8 +123,13 @@ class RefineSpec(TypedDict):
     relinearizations: int
     tolerance: float
 
+DEFAULT_TOLERANCE: float
+
 class Refiner:
     def __init__(self, model: Model, refine: RefineSpec) -> None: ...
+    @property
+    def iterations(self) -> int:
+        """Clarabel's interior-point iterations in the last ``refine``."""
     def refine(
         self,
         base_pose_: _F64,

@@ -12,7 +12,9 @@ use crate::model::Model;
 use crate::network::{Dense, Network, Part, Precision, Standardize};
 use crate::pose::{check_homogeneous, Pose};
 use crate::python::{out, slice, Array, IntoPy, PyModel};
-use crate::refine::{refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner};
+use crate::refine::{
+    refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner, DEFAULT_TOLERANCE,
+};
 use crate::stream::{closed_loop, Measurement, Sequence, StepStatus, Stream};
 
 type Array32<'py> = PyReadonlyArrayDyn<'py, f32>;
@@ -97,6 +99,12 @@ impl PyRefiner {
         let (frames, options) = refine.resolve(&model)?;
         let inner = Refiner::new(&model, &frames, options).py_err()?;
         Ok(PyRefiner { model, inner })
+    }
+
+    /// Clarabel's interior-point iterations in the last `refine` (0 without a cone program).
+    #[getter]
+    fn iterations(&self) -> u32 {
+        self.inner.iterations()
     }
 
     /// `(s, sdot, status)`: the refined state (the prediction on a fallback) and
@@ -490,6 +498,7 @@ fn closed_loop_sequences<'py>(
 }
 
 pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("DEFAULT_TOLERANCE", DEFAULT_TOLERANCE)?;
     m.add_class::<PyRefiner>()?;
     m.add_class::<PyNetwork>()?;
     m.add_class::<PyStream>()?;

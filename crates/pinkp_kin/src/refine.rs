@@ -14,20 +14,52 @@
 //! the previous solution, which removes most of the linearisation error when the correction of
 //! `s` is large.
 //!
-//! Joints that move none of the frames enter no constraint, so their solution is closed-form
-//! (the prediction, clipped to the limits) and the cone program has only the others, the
-//! *active* joints. In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` its unknowns are
-//! the active joints' step from the linearisation point, `x = (Δs, Δṡ)`, so
-//! `P = 2 diag(W_s², W_v²)`, `q = P (x_l - x̃)`, one non-negative row pair per active joint
-//! with finite limits, and one cone of dimension 7 per frame,
-//! `(√ε_i, M_i (G_i + ∂G_i x - v_i))`. The sparsity is fixed by the model: a twist row has
-//! entries only in the columns of the frame's supporting joints, written as structural entries
-//! even where a value happens to be zero, and all 6 rows of a frame exist whatever its mask.
-//! So one [`clarabel::solver::DefaultSolver`] is built per [`Refiner`] (presolve,
-//! zero-dropping and equilibration off: the first two would forbid in-place updates, and the
-//! problem is scaled by construction, radians and radians per second with unit weights) and
-//! every solve only overwrites its values (`update_P`/`update_A`/`update_q`/`update_b` from
-//! buffers the refiner owns), so a step allocates nothing of its own.
+//! In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` the unknowns are steps from the
+//! linearisation point, `P = 2 diag(W²)`, `q = P (x_l - x̃)`, one non-negative row pair per
+//! limited position and one second-order cone `(√ε_i, M_i (G_i + ∂G_i x - v_i))` per frame.
+//! What the program leaves out is what makes it small and well posed:
+//!
+//! - A component with weight 0 is a zero row of its cone, so only the measured components are
+//!   rows. From the IMUs alone (`runtime::measure`) only the angular ones are, and each cone
+//!   has dimension 4 instead of 7.
+//! - A variable that enters no row is decided by the objective alone: it stays at the
+//!   prediction (a position clipped to its limits) in closed form. That holds for the joints
+//!   that move no frame and, per mask pattern, for the structural zeros of `∂G/∂(s, ṡ)`: a
+//!   prismatic joint turns nothing, and turning a joint rotates only the axes below it, so a
+//!   frame's angular velocity does not depend on the position of a joint with no revolute
+//!   joint between it and the frame (the last joint of every chain). Left in, such a position
+//!   would make the program degenerate whenever the prediction sits on its limit (slack and
+//!   multiplier both zero at the optimum; a network trained on limit-projected IK does that
+//!   often): the interior-point iterates then converge linearly, the step's error goes as the
+//!   square root of the duality gap, and Clarabel stops on its numerical limits
+//!   (`AlmostSolved`) before it reaches the tolerance.
+//! - Frames that share no joint make independent parts of the program. A part whose cones
+//!   already hold at the prediction, with its joints within their limits, is at its own
+//!   optimum there (the objective's minimum is feasible), so it leaves the step's program.
+//!   This is the other common degenerate case: a limb measured as predicted, with a joint on
+//!   its limit.
+//!
+//! So the sparsity depends on the model, on which components are measured and on which parts
+//! are solved, not on the values: the program of each such pattern is built once, on its
+//! first use, and kept (up to 16 per [`Refiner`]; the all-components one is built with it).
+//! Entries whose value happens to be zero stay structural. Each
+//! [`clarabel::solver::DefaultSolver`] is built with presolve, zero-dropping and equilibration
+//! off (the first two would forbid in-place updates, and the problem is scaled by
+//! construction, radians and radians per second with unit weights), and every solve only
+//! overwrites its values (`update_P`/`update_A`/`update_q`/`update_b` from buffers the program
+//! owns), so a step with a known pattern allocates nothing of its own.
+//!
+//! Joint-limit rows are kept in the one program rather than tried as a relaxation first: in
+//! the run-time benchmark a limit is active at the optimum in over 90% of the steps, so a
+//! limit-free solve would almost always be followed by the full one.
+//!
+//! [`DEFAULT_TOLERANCE`] is tighter than Clarabel's 1e-8 because the objective is strongly
+//! convex: a duality gap `δ` leaves an error of order `√δ` in the step where a constraint is
+//! weakly active, about 4e-5 at 1e-8. At 1e-10, over the run-time benchmark's 1100 steps, the
+//! 99th percentile of the largest difference from the exact optimum (an active-set Newton
+//! polish of the KKT system) is 3e-6, and two steps with a nearly degenerate limit stay at
+//! 3e-5 and 6e-5; 12.6 iterations per step against 16.7 for the full program at the same
+//! tolerance (12.3 at 1e-8). Tighter still ends `AlmostSolved` more often, and less accurate.
 //!
 //! A solve that ends in a status other than `Solved` or `AlmostSolved` (e.g. infeasible: the
 //! joint limits cannot reach a far-away measured twist within `ε`) leaves the prediction as it
@@ -35,7 +67,7 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use rayon::prelude::*;
 
@@ -47,11 +79,12 @@ use crate::kinematics::{forward_kinematics, forward_velocity, frame_twist};
 use crate::model::Model;
 use crate::pose::{check_homogeneous, Pose};
 
-/// Clarabel's default duality-gap and feasibility tolerance.
-pub const DEFAULT_TOLERANCE: f64 = 1e-8;
+/// The duality-gap and feasibility tolerance (module docs: why not Clarabel's 1e-8).
+pub const DEFAULT_TOLERANCE: f64 = 1e-10;
 
-/// Rows of a frame's cone: the bound `√ε` and the six twist residual components.
-const CONE: usize = 7;
+/// Patterns whose programs a [`Refiner`] keeps (built on first use): enough for every
+/// combination of solved and closed-form parts of a few mask patterns.
+const PATTERNS: usize = 16;
 
 /// Weights, tolerances and iterations of the refinement.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,7 +97,7 @@ pub struct RefineOptions {
     pub epsilon: Vec<f64>,
     /// Further solves, each linearised at the previous solution (0..=3).
     pub relinearizations: usize,
-    /// Clarabel's duality-gap and feasibility tolerances (`> 0`; its default 1e-8).
+    /// Clarabel's duality-gap and feasibility tolerances (`> 0`; [`DEFAULT_TOLERANCE`]).
     pub tolerance: f64,
 }
 
@@ -104,30 +137,239 @@ enum Entry {
     },
 }
 
-/// One refinement problem's workspace and solver, for a model and a list of frames; built
-/// once (per stream, or per parallel task of a batch) and reused every step.
-pub struct Refiner {
-    frames: Vec<usize>,
-    options: RefineOptions,
-    /// The joints that move at least one frame, ascending: the program's columns.
-    active: Vec<usize>,
-    /// `(dof, lower, upper)` of every active joint with finite limits.
+/// The cone program of one mask pattern (which twist components are measured) and its
+/// solver, built once and updated in place.
+struct Program {
+    /// `6 x frames`: the component has a nonzero weight.
+    pattern: Vec<bool>,
+    /// The joints whose position (velocity) enters a measured component, ascending: the
+    /// columns of `Δs` (then of `Δṡ`).
+    positions: Vec<usize>,
+    velocities: Vec<usize>,
+    /// `(dof, lower, upper)` of every joint in `positions` with finite limits.
     limits: Vec<(usize, f64, f64)>,
     /// The same of the other joints (clipped in closed form).
     clipped: Vec<(usize, f64, f64)>,
+    /// `(row, frame, component)` of every measured twist component.
+    residual_rows: Vec<(usize, usize, usize)>,
     entries: Vec<Entry>,
     a_values: Vec<f64>,
     p_values: Vec<f64>,
     q: Vec<f64>,
     b: Vec<f64>,
+    /// `None` when the program has no rows at all (nothing measured, no limits).
+    solver: Option<DefaultSolver<f64>>,
+}
+
+impl Program {
+    fn new(
+        model: &Model,
+        frames: &[usize],
+        options: &RefineOptions,
+        settings: &DefaultSettings<f64>,
+        pattern: &[bool],
+    ) -> Result<Program> {
+        let n = model.dofs();
+        let measured = |i: usize| pattern[6 * i..6 * i + 6].iter().any(|&m| m);
+        // Per joint, the (frame, component) rows its position and its velocity enter: the
+        // measured components of the frames it supports, less the structural zeros of the
+        // angular rows (a prismatic joint turns nothing; turning a joint rotates only the
+        // axes below it, so the angular velocity is independent of the position of a joint
+        // with no revolute joint between it and the frame).
+        let mut by_s = vec![Vec::new(); n];
+        let mut by_sdot = vec![Vec::new(); n];
+        for (i, &f) in frames.iter().enumerate().filter(|&(i, _)| measured(i)) {
+            let mut turned_below = false;
+            for k in model.support(f) {
+                let node = &model.nodes[k];
+                let revolute = node.kind.is_revolute();
+                for c in (0..6).filter(|&c| pattern[6 * i + c]) {
+                    let angular = c >= 3;
+                    if !angular || (revolute && turned_below) {
+                        by_s[node.dof].push((i, c));
+                    }
+                    if !angular || revolute {
+                        by_sdot[node.dof].push((i, c));
+                    }
+                }
+                turned_below |= revolute;
+            }
+        }
+        let positions: Vec<usize> = (0..n).filter(|&j| !by_s[j].is_empty()).collect();
+        let velocities: Vec<usize> = (0..n).filter(|&j| !by_sdot[j].is_empty()).collect();
+        let (limits, clipped): (Vec<_>, Vec<_>) = model
+            .joint_limits()
+            .iter()
+            .enumerate()
+            .filter(|(_, (lo, hi))| lo.is_finite() && hi.is_finite())
+            .map(|(dof, &(lo, hi))| (dof, lo, hi))
+            .partition(|&(dof, _, _)| !by_s[dof].is_empty());
+        // Cone rows: per measured frame its bound `√ε`, then its measured components.
+        let mut residual_rows = Vec::new();
+        let mut bounds = Vec::new();
+        let mut row_of = vec![usize::MAX; 6 * frames.len()];
+        let mut rows = 2 * limits.len();
+        for i in (0..frames.len()).filter(|&i| measured(i)) {
+            let first = rows;
+            rows += 1;
+            for c in (0..6).filter(|&c| pattern[6 * i + c]) {
+                row_of[6 * i + c] = rows;
+                residual_rows.push((rows, i, c));
+                rows += 1;
+            }
+            bounds.push((first, i, rows - first));
+        }
+        let mut entries = Vec::new();
+        let (mut colptr, mut rowval) = (vec![0], Vec::new());
+        for (by_velocity, columns, enters) in
+            [(false, &positions, &by_s), (true, &velocities, &by_sdot)]
+        {
+            for &dof in columns {
+                if !by_velocity {
+                    if let Some(l) = limits.iter().position(|&(d, _, _)| d == dof) {
+                        rowval.extend([2 * l, 2 * l + 1]);
+                        entries.extend([Entry::Limit(1.0), Entry::Limit(-1.0)]);
+                    }
+                }
+                // Frames are visited in order, so each column's rows come out sorted.
+                for &(frame, row) in &enters[dof] {
+                    rowval.push(row_of[6 * frame + row]);
+                    entries.push(Entry::Twist {
+                        frame,
+                        row,
+                        dof,
+                        by_velocity,
+                    });
+                }
+                colptr.push(rowval.len());
+            }
+        }
+        let columns = positions.len() + velocities.len();
+        let p_values: Vec<f64> = positions
+            .iter()
+            .map(|&j| 2.0 * options.position_weight[j].powi(2))
+            .chain(
+                velocities
+                    .iter()
+                    .map(|&j| 2.0 * options.velocity_weight[j].powi(2)),
+            )
+            .collect();
+        let mut b = vec![0.0; rows];
+        for &(row, i, _) in &bounds {
+            b[row] = options.epsilon[i].sqrt();
+        }
+        let q = vec![0.0; columns];
+        let solver = if rows == 0 {
+            None
+        } else {
+            let a = CscMatrix::new(rows, columns, colptr, rowval, vec![0.0; entries.len()]);
+            let p = CscMatrix::new(
+                columns,
+                columns,
+                (0..=columns).collect(),
+                (0..columns).collect(),
+                p_values.clone(),
+            );
+            let mut cones = Vec::new();
+            if !limits.is_empty() {
+                cones.push(SupportedConeT::NonnegativeConeT(2 * limits.len()));
+            }
+            cones.extend(
+                bounds
+                    .iter()
+                    .map(|&(_, _, dim)| SupportedConeT::SecondOrderConeT(dim)),
+            );
+            let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings.clone())
+                .map_err(|e| invalid("refinement problem", e.to_string()))?;
+            Some(solver)
+        };
+        Ok(Program {
+            pattern: pattern.to_vec(),
+            positions,
+            velocities,
+            limits,
+            clipped,
+            residual_rows,
+            a_values: vec![0.0; entries.len()],
+            entries,
+            p_values,
+            q,
+            b,
+            solver,
+        })
+    }
+}
+
+/// Frames that share joints (transitively) and the joints that move them.
+struct Component {
+    frames: Vec<usize>,
+    dofs: Vec<usize>,
+}
+
+/// Splits the frames into [`Component`]s.
+fn components(model: &Model, frames: &[usize]) -> Vec<Component> {
+    let dofs: Vec<Vec<usize>> = frames
+        .iter()
+        .map(|&f| model.support(f).map(|k| model.nodes[k].dof).collect())
+        .collect();
+    let mut group: Vec<usize> = (0..frames.len()).collect();
+    for i in 0..frames.len() {
+        for j in 0..i {
+            if dofs[i].iter().any(|d| dofs[j].contains(d)) {
+                let (from, to) = (group[i], group[j]);
+                group
+                    .iter_mut()
+                    .filter(|g| **g == from)
+                    .for_each(|g| *g = to);
+            }
+        }
+    }
+    let mut out: Vec<Component> = Vec::new();
+    for i in 0..frames.len() {
+        if group[i] != i {
+            continue;
+        }
+        let members: Vec<usize> = (0..frames.len()).filter(|&j| group[j] == i).collect();
+        let mut moved: Vec<usize> = members.iter().flat_map(|&j| dofs[j].clone()).collect();
+        moved.sort_unstable();
+        moved.dedup();
+        out.push(Component {
+            frames: members,
+            dofs: moved,
+        });
+    }
+    out
+}
+
+/// The refiner's buffers for one linearisation: kinematics and, per frame, `∂v/∂s` and
+/// `∂v/∂ṡ` (each 6 x n row-major) and the twist, and the linearisation point.
+struct Workspace {
     data: Data,
-    /// Per frame: `∂v/∂s` and `∂v/∂ṡ`, each 6 x n row-major, and the twist.
     dv_ds: Vec<f64>,
     dv_dsdot: Vec<f64>,
     twist: Vec<f64>,
     s: Vec<f64>,
     sdot: Vec<f64>,
-    solver: DefaultSolver<f64>,
+}
+
+/// One refinement problem's workspace and solvers, for a model and a list of frames; built
+/// once (per stream, or per parallel task of a batch) and reused every step.
+pub struct Refiner {
+    frames: Vec<usize>,
+    options: RefineOptions,
+    settings: DefaultSettings<f64>,
+    /// The programs of the mask patterns seen so far (at most [`PATTERNS`]); `current` is
+    /// the last one used.
+    programs: Vec<Program>,
+    current: usize,
+    /// The groups of frames that share a joint, with their joints: independent parts of the
+    /// program.
+    components: Vec<Component>,
+    /// This step's mask pattern, and the same less the components left at the prediction.
+    pattern: Vec<bool>,
+    reduced: Vec<bool>,
+    iterations: u32,
+    work: Workspace,
 }
 
 fn invalid(name: &'static str, reason: impl Into<String>) -> KinError {
@@ -143,6 +385,19 @@ fn check_positive(name: &'static str, values: &[f64]) -> Result<()> {
         Some(v) => Err(invalid(name, format!("must be finite and > 0, got {v}"))),
         None => Ok(()),
     }
+}
+
+fn solver_settings(options: &RefineOptions) -> Result<DefaultSettings<f64>> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .presolve_enable(false)
+        .input_sparse_dropzeros(false)
+        .equilibrate_enable(false)
+        .tol_gap_abs(options.tolerance)
+        .tol_gap_rel(options.tolerance)
+        .tol_feas(options.tolerance)
+        .build()
+        .map_err(|e| invalid("settings", e.to_string()))
 }
 
 impl Refiner {
@@ -183,111 +438,72 @@ impl Refiner {
                 format!("must be 0..=3, got {}", options.relinearizations),
             ));
         }
-        // Which frames each joint moves (its column entries), from the frames' supports.
-        let mut moves = vec![Vec::new(); n];
-        for (i, &f) in frames.iter().enumerate() {
-            for k in model.support(f) {
-                moves[model.nodes[k].dof].push(i);
-            }
-        }
-        let active: Vec<usize> = (0..n).filter(|&j| !moves[j].is_empty()).collect();
-        let (limits, clipped): (Vec<_>, Vec<_>) = model
-            .joint_limits()
-            .iter()
-            .enumerate()
-            .filter(|(_, (lo, hi))| lo.is_finite() && hi.is_finite())
-            .map(|(dof, &(lo, hi))| (dof, lo, hi))
-            .partition(|&(dof, _, _)| !moves[dof].is_empty());
-        let rows = 2 * limits.len() + CONE * frames.len();
-        let mut entries = Vec::new();
-        let (mut colptr, mut rowval) = (vec![0], Vec::new());
-        for by_velocity in [false, true] {
-            for &dof in &active {
-                if !by_velocity {
-                    if let Some(l) = limits.iter().position(|&(d, _, _)| d == dof) {
-                        rowval.extend([2 * l, 2 * l + 1]);
-                        entries.extend([Entry::Limit(1.0), Entry::Limit(-1.0)]);
-                    }
-                }
-                // Frames are listed in order, so each joint's rows come out sorted.
-                for &frame in &moves[dof] {
-                    for row in 0..6 {
-                        rowval.push(2 * limits.len() + CONE * frame + 1 + row);
-                        entries.push(Entry::Twist {
-                            frame,
-                            row,
-                            dof,
-                            by_velocity,
-                        });
-                    }
-                }
-                colptr.push(rowval.len());
-            }
-        }
-        let a_count = active.len();
-        let a = CscMatrix::new(rows, 2 * a_count, colptr, rowval, vec![0.0; entries.len()]);
-        let p_values: Vec<f64> = [&options.position_weight, &options.velocity_weight]
-            .iter()
-            .flat_map(|w| active.iter().map(|&j| 2.0 * w[j] * w[j]))
-            .collect();
-        let p = CscMatrix::new(
-            2 * a_count,
-            2 * a_count,
-            (0..=2 * a_count).collect(),
-            (0..2 * a_count).collect(),
-            p_values.clone(),
-        );
-        let mut cones = Vec::new();
-        if !limits.is_empty() {
-            cones.push(SupportedConeT::NonnegativeConeT(2 * limits.len()));
-        }
-        cones.extend(
-            frames
-                .iter()
-                .map(|_| SupportedConeT::SecondOrderConeT(CONE)),
-        );
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .presolve_enable(false)
-            .input_sparse_dropzeros(false)
-            .equilibrate_enable(false)
-            .tol_gap_abs(options.tolerance)
-            .tol_gap_rel(options.tolerance)
-            .tol_feas(options.tolerance)
-            .build()
-            .map_err(|e| invalid("settings", e.to_string()))?;
-        let q = vec![0.0; 2 * a_count];
-        let mut b = vec![0.0; rows];
-        for (i, &eps) in options.epsilon.iter().enumerate() {
-            b[2 * limits.len() + CONE * i] = eps.sqrt();
-        }
-        let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
-            .map_err(|e| invalid("refinement problem", e.to_string()))?;
+        let settings = solver_settings(&options)?;
         let d = frames.len();
+        // Every component measured: the motion-capture case, built now so that the
+        // construction's errors surface here.
+        let full = Program::new(model, frames, &options, &settings, &vec![true; 6 * d])?;
         Ok(Refiner {
             frames: frames.to_vec(),
             options,
-            active,
-            limits,
-            clipped,
-            a_values: vec![0.0; entries.len()],
-            entries,
-            p_values,
-            q,
-            b,
-            data: Data::new(model),
-            dv_ds: vec![0.0; d * 6 * n],
-            dv_dsdot: vec![0.0; d * 6 * n],
-            twist: vec![0.0; d * 6],
-            s: vec![0.0; n],
-            sdot: vec![0.0; n],
-            solver,
+            settings,
+            programs: vec![full],
+            current: 0,
+            components: components(model, frames),
+            pattern: vec![false; 6 * d],
+            reduced: vec![false; 6 * d],
+            iterations: 0,
+            work: Workspace {
+                data: Data::new(model),
+                dv_ds: vec![0.0; d * 6 * n],
+                dv_dsdot: vec![0.0; d * 6 * n],
+                twist: vec![0.0; d * 6],
+                s: vec![0.0; n],
+                sdot: vec![0.0; n],
+            },
         })
     }
 
     /// The refinement frames.
     pub fn frames(&self) -> &[usize] {
         &self.frames
+    }
+
+    /// Clarabel's interior-point iterations in the last [`Refiner::refine`], over its
+    /// linearisations (0 when no cone program was needed).
+    pub fn iterations(&self) -> u32 {
+        self.iterations
+    }
+
+    /// The program of this step's mask pattern (`self.pattern`, or `self.reduced`), built on
+    /// its first use.
+    fn program(&mut self, model: &Model, reduced: bool) -> Result<usize> {
+        let pattern = if reduced {
+            &self.reduced
+        } else {
+            &self.pattern
+        };
+        if self.programs[self.current].pattern == *pattern {
+            return Ok(self.current);
+        }
+        let found = self.programs.iter().position(|p| p.pattern == *pattern);
+        self.current = match found {
+            Some(k) => k,
+            None => {
+                let program =
+                    Program::new(model, &self.frames, &self.options, &self.settings, pattern)?;
+                if self.programs.len() < PATTERNS {
+                    self.programs.push(program);
+                    self.programs.len() - 1
+                } else {
+                    // Replace the oldest pattern but the all-components one (index 0).
+                    self.programs.remove(1);
+                    self.programs.push(program);
+                    PATTERNS - 1
+                }
+            }
+        };
+        Ok(self.current)
     }
 
     /// Refines the predicted `s`, `sdot` (each n, overwritten with the solution) against the
@@ -325,53 +541,99 @@ impl Refiner {
         if mask.iter().any(|m| !(m.is_finite() && *m >= 0.0)) {
             return Err(invalid("mask", "must be finite and >= 0"));
         }
-        self.s.copy_from_slice(s);
-        self.sdot.copy_from_slice(sdot);
-        for &(dof, lo, hi) in &self.clipped {
-            self.s[dof] = self.s[dof].clamp(lo, hi);
+        for (p, &m) in self.pattern.iter_mut().zip(mask) {
+            *p = m > 0.0;
         }
-        for _ in 0..=self.options.relinearizations {
-            self.linearize(model, base_pose, base_twist, s, sdot, measured, mask);
-            let solver = &mut self.solver;
-            let updated = solver
-                .update_P(&self.p_values)
-                .and_then(|_| solver.update_q(&self.q))
-                .and_then(|_| solver.update_A(&self.a_values))
-                .and_then(|_| solver.update_b(&self.b));
-            updated.map_err(|e| invalid("refinement problem", e.to_string()))?;
-            solver.solve();
-            let status = solver.solution.status;
-            if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
-                return Ok(RefineStatus::Fallback(status));
+        self.iterations = 0;
+        let k = self.program(model, false)?;
+        let work = &mut self.work;
+        work.s.copy_from_slice(s);
+        work.sdot.copy_from_slice(sdot);
+        for &(dof, lo, hi) in &self.programs[k].clipped {
+            work.s[dof] = work.s[dof].clamp(lo, hi);
+        }
+        let mut k = k;
+        if self.programs[k].solver.is_some() {
+            work.linearize(model, &self.frames, &self.pattern, base_pose, base_twist);
+            // A component whose cones hold at the prediction, within its limits, is at its
+            // own optimum there: it leaves the program for this step.
+            self.reduced.copy_from_slice(&self.pattern);
+            let mut reduced = false;
+            for component in &self.components {
+                let holds = component.frames.iter().all(|&i| {
+                    let residual: f64 = (6 * i..6 * i + 6)
+                        .map(|c| (mask[c] * (work.twist[c] - measured[c])).powi(2))
+                        .sum();
+                    residual <= self.options.epsilon[i]
+                });
+                let limits = model.joint_limits();
+                let inside = component.dofs.iter().all(|&j| {
+                    let (lo, hi) = limits[j];
+                    lo <= work.s[j] && work.s[j] <= hi
+                });
+                if holds && inside {
+                    for &i in &component.frames {
+                        self.reduced[6 * i..6 * i + 6].fill(false);
+                    }
+                    reduced = true;
+                }
             }
-            let (x, a) = (&solver.solution.x, self.active.len());
-            for (c, &j) in self.active.iter().enumerate() {
-                self.s[j] += x[c];
-                self.sdot[j] += x[a + c];
+            if reduced {
+                k = self.program(model, true)?;
             }
         }
-        s.copy_from_slice(&self.s);
-        sdot.copy_from_slice(&self.sdot);
+        let (program, work) = (&mut self.programs[k], &mut self.work);
+        if program.solver.is_some() {
+            for linearization in 0..=self.options.relinearizations {
+                if linearization > 0 {
+                    work.linearize(model, &self.frames, &program.pattern, base_pose, base_twist);
+                }
+                program.update(work, s, sdot, measured, mask);
+                let solver = program.solver.as_mut().expect("checked");
+                let updated = solver
+                    .update_P(&program.p_values)
+                    .and_then(|_| solver.update_q(&program.q))
+                    .and_then(|_| solver.update_A(&program.a_values))
+                    .and_then(|_| solver.update_b(&program.b));
+                updated.map_err(|e| invalid("refinement problem", e.to_string()))?;
+                solver.solve();
+                self.iterations += solver.solution.iterations;
+                let status = solver.solution.status;
+                if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+                    return Ok(RefineStatus::Fallback(status));
+                }
+                let (dx, dv) = solver.solution.x.split_at(program.positions.len());
+                for (&j, step) in program.positions.iter().zip(dx) {
+                    work.s[j] += step;
+                }
+                for (&j, step) in program.velocities.iter().zip(dv) {
+                    work.sdot[j] += step;
+                }
+            }
+        }
+        s.copy_from_slice(&work.s);
+        sdot.copy_from_slice(&work.sdot);
         Ok(RefineStatus::Solved)
     }
+}
 
-    /// Writes `q`, `A` and `b` for the linearisation at `(self.s, self.sdot)`, the objective
-    /// still measured from the prediction `(s̃, ṡ̃)`.
-    #[allow(clippy::too_many_arguments)]
+impl Workspace {
+    /// Kinematics, twists and twist derivatives of the measured frames at `(s, sdot)`.
     fn linearize(
         &mut self,
         model: &Model,
+        frames: &[usize],
+        pattern: &[bool],
         base_pose: &Pose,
         base_twist: &[f64],
-        s_pred: &[f64],
-        sdot_pred: &[f64],
-        measured: &[f64],
-        mask: &[f64],
     ) {
         let n = model.dofs();
         forward_kinematics(model, &mut self.data, base_pose, &self.s);
         forward_velocity(model, &mut self.data, base_twist, &self.sdot);
-        for (i, &f) in self.frames.iter().enumerate() {
+        for (i, &f) in frames.iter().enumerate() {
+            if !pattern[6 * i..6 * i + 6].iter().any(|&m| m) {
+                continue;
+            }
             let block = 6 * n * i..6 * n * (i + 1);
             frame_twist_derivatives(
                 model,
@@ -382,21 +644,36 @@ impl Refiner {
             );
             frame_twist(model, &self.data, f).write(&mut self.twist[6 * i..6 * i + 6]);
         }
-        let a = self.active.len();
-        for (c, &j) in self.active.iter().enumerate() {
-            self.q[c] = self.p_values[c] * (self.s[j] - s_pred[j]);
-            self.q[a + c] = self.p_values[a + c] * (self.sdot[j] - sdot_pred[j]);
+    }
+}
+
+impl Program {
+    /// Writes `q`, `A` and `b` for the linearisation in `work`, the objective still measured
+    /// from the prediction `(s̃, ṡ̃)`.
+    fn update(
+        &mut self,
+        work: &Workspace,
+        s_pred: &[f64],
+        sdot_pred: &[f64],
+        measured: &[f64],
+        mask: &[f64],
+    ) {
+        let n = s_pred.len();
+        let (qs, qv) = self.q.split_at_mut(self.positions.len());
+        let (ps, pv) = self.p_values.split_at(self.positions.len());
+        for (c, &j) in self.positions.iter().enumerate() {
+            qs[c] = ps[c] * (work.s[j] - s_pred[j]);
+        }
+        for (c, &j) in self.velocities.iter().enumerate() {
+            qv[c] = pv[c] * (work.sdot[j] - sdot_pred[j]);
         }
         for (l, &(dof, lo, hi)) in self.limits.iter().enumerate() {
-            self.b[2 * l] = hi - self.s[dof];
-            self.b[2 * l + 1] = self.s[dof] - lo;
+            self.b[2 * l] = hi - work.s[dof];
+            self.b[2 * l + 1] = work.s[dof] - lo;
         }
-        let offset = 2 * self.limits.len();
-        for i in 0..self.frames.len() {
-            for row in 0..6 {
-                let c = 6 * i + row;
-                self.b[offset + CONE * i + 1 + row] = mask[c] * (self.twist[c] - measured[c]);
-            }
+        for &(row, frame, c) in &self.residual_rows {
+            let k = 6 * frame + c;
+            self.b[row] = mask[k] * (work.twist[k] - measured[k]);
         }
         for (value, entry) in self.a_values.iter_mut().zip(&self.entries) {
             *value = match *entry {
@@ -408,9 +685,9 @@ impl Refiner {
                     by_velocity,
                 } => {
                     let derivative = if by_velocity {
-                        &self.dv_dsdot
+                        &work.dv_dsdot
                     } else {
-                        &self.dv_ds
+                        &work.dv_ds
                     };
                     -mask[6 * frame + row] * derivative[6 * n * frame + row * n + dof]
                 }

@@ -6,7 +6,9 @@ place), :func:`refine_states` many independent ones in parallel. The program:
 
 with the MIXED twists ``G_i`` of the refinement links linearised at the prediction (and, with
 ``relinearizations``, again at each solution); ``tolerance`` is Clarabel's gap and feasibility
-tolerance."""
+tolerance, by default ``DEFAULT_TOLERANCE`` (1e-10, tighter than Clarabel's 1e-8: the error of
+the step goes as the square root of the gap where a constraint is weakly active; see
+``pinkp_kin::refine``)."""
 
 from __future__ import annotations
 
@@ -16,6 +18,8 @@ import numpy as np
 
 from pinkp import _pinkp_kin
 from pinkp.kinematics import KinematicModel
+
+DEFAULT_TOLERANCE = _pinkp_kin.DEFAULT_TOLERANCE
 
 
 def _flat(a) -> np.ndarray:
@@ -28,7 +32,7 @@ def refine_options(
     position_weight: Sequence[float] | None = None,
     velocity_weight: Sequence[float] | None = None,
     relinearizations: int = 0,
-    tolerance: float = 1e-8,
+    tolerance: float = DEFAULT_TOLERANCE,
 ) -> dict:
     """The refinement's specification as the Rust core takes it: the twists of ``links``,
     ``epsilon`` (one or per link, squared twist units), ``W_s`` / ``W_v`` (default 1),
@@ -60,6 +64,12 @@ class Refiner:
         (1 measured, 0 not); status ``"solved"`` or ``"fallback: <Clarabel status>"`` (then
         the prediction is returned unchanged)."""
         return self._rust.refine(*map(_flat, (base_pose, base_twist, s, sdot, link_velocity, mask)))
+
+    @property
+    def iterations(self) -> int:
+        """Clarabel's interior-point iterations in the last :meth:`refine` (0 when nothing
+        was measured)."""
+        return self._rust.iterations
 
 
 def refine_states(
