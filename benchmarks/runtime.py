@@ -13,7 +13,8 @@ Peers, same process, same refinement problems (the first ``--peer-steps`` of the
 after the same warm-up count): the same cone program assembled per step from the public
 kinematics API with numpy/scipy and solved by clarabel-python, and as a nonlinear program
 built per step for CasADi + IPOPT (the paper's refiner) — ``pinkp.runtime.peers``. ``agree``
-is the largest difference between pinkp's refined state and either peer's over those problems.
+is the largest difference between pinkp's refined state and either peer's over those problems;
+``refine_iterations`` counts Clarabel's interior-point iterations per timed refinement.
 Single thread: ``RAYON_NUM_THREADS=1`` is set before pinkp loads and ``torch.set_num_threads(1)``.
 """
 
@@ -101,7 +102,7 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
     frames = read_replay(sample_dataset() / SAMPLE, stream.imu_links, stream.joint_names)
     count = len(frames["t"])
     stream.reset(frames["s"][0], frames["sdot"][0])
-    net_s, refine_s, step_s, problems = [], [], [], []
+    net_s, refine_s, step_s, problems, iterations = [], [], [], [], []
     for k in range(warmup + steps):
         i = k % count
         acc, ori, gyro = frames["acc"][i], frames["ori"][i], frames["gyro"][i]
@@ -114,6 +115,7 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
         if k >= warmup:
             net_s.append(t_net)
             refine_s.append(t_refine)
+            iterations.append(refiner.iterations)
             step_s.append(pred.latency_s)
             if len(problems) < peer_steps + warmup:
                 problems.append(x)
@@ -137,6 +139,11 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
         "step_us": percentiles(step_s),
         "net_us": percentiles(net_s),
         "refine_us": percentiles(refine_s),
+        "refine_iterations": {
+            "mean": float(np.mean(iterations)),
+            "p50": float(np.median(iterations)),
+            "max": int(np.max(iterations)),
+        },
         "peers": {k: percentiles(v) for k, v in peers.items()},
         "agree": agree,
         "precision": {"used": DEFAULT_PRECISION, **accuracy},
@@ -175,7 +182,9 @@ def markdown(r: dict) -> str:
     )
     rows.append(
         f"{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "
-        f"agree to {r['agree']:.1e}. Written by `benchmarks/runtime.py --markdown README.md`."
+        f"agree to {r['agree']:.1e}; pinkp's Clarabel takes {r['refine_iterations']['mean']:.1f} "
+        f"interior-point iterations per step (at most {r['refine_iterations']['max']}). Written "
+        "by `benchmarks/runtime.py --markdown README.md`."
     )
     return "\n".join(rows)
 

@@ -3,7 +3,11 @@ peers its tests and ``benchmarks/runtime.py`` compare against: the same linearis
 program assembled per step in numpy/scipy from the public kinematics API and solved by
 clarabel-python (:func:`solve_clarabel_python`), and as a nonlinear program for CasADi + IPOPT,
 the paper's refiner (:func:`solve_casadi_ipopt`). Both use every joint as a variable (the Rust
-refiner eliminates the joints that move no refinement link), so they check that too."""
+refiner eliminates the joints that move no refinement link and the variables no measured
+component depends on), so they check that too. Their tolerances are set so that each is within
+about 5e-6 of the exact optimum on the run-time benchmark's problems (clarabel-python's gap and
+feasibility tolerance 1e-10, as the Rust refiner's default; IPOPT's ``tol`` 1e-12, with its
+default 1e-8 relaxation of the bounds off), which a comparison to 1e-5 needs."""
 
 from __future__ import annotations
 
@@ -36,7 +40,7 @@ def linearize(model: KinematicModel, links: Sequence[str], base_pose, base_twist
 
 
 def solve_clarabel_python(
-    lin: Linearized, epsilon: Sequence[float], measured, mask, weights=None, tolerance=1e-8
+    lin: Linearized, epsilon: Sequence[float], measured, mask, weights=None, tolerance=1e-10
 ) -> tuple[np.ndarray, str]:
     """The step ``x`` (2n,) and Clarabel's status, the problem built from scratch."""
     import clarabel
@@ -82,7 +86,8 @@ def solve_casadi_ipopt(
         )
         constraints.append(casadi.sumsqr(residual))
     nlp = {"x": x, "f": casadi.sumsqr(casadi.DM(w) * x), "g": casadi.vertcat(*constraints)}
-    options = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-10}}
+    ipopt = {"print_level": 0, "sb": "yes", "tol": 1e-12, "bound_relax_factor": 0.0}
+    options = {"print_time": False, "ipopt": ipopt}
     solver = casadi.nlpsol("refine", "ipopt", nlp, options)
     half = n2 // 2
     lbx = np.r_[np.where(np.isfinite(lin.lower), lin.lower, -np.inf), -np.inf * np.ones(half)]
