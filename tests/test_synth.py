@@ -238,6 +238,24 @@ def test_every_predicted_joint_moves_in_every_sequence(clean_dataset):
         assert not still, (record["task"], still)
 
 
+def test_arm_posture_varies_between_sequences(clean_dataset):
+    """People hold their arms differently (retargeted real walking: 20–35 deg abduction,
+    elbows bent 25–50 deg): over the arms of one subject's locomotion sequences, the typical
+    shoulder abduction and elbow flexion span well over 10 deg."""
+    medians: dict[str, list[float]] = {}
+    for record, frame in _sequences(clean_dataset):
+        if record["task"] not in LOCOMOTION_TASKS:
+            continue
+        for side, mirror in (("Right", 1.0), ("Left", -1.0)):
+            abduction = 90 - mirror * np.degrees(frame[f"s/j{side}Shoulder_rotx"].to_numpy())
+            elbow = mirror * np.degrees(frame[f"s/j{side}Elbow_rotz"].to_numpy())
+            for name, angle in (("abduction", abduction), ("elbow", elbow)):
+                medians.setdefault(name, []).append(float(np.median(angle)))
+    for key, values in medians.items():
+        assert len(values) == 2 * len(LOCOMOTION_TASKS)
+        assert max(values) - min(values) > 10, (key, values)
+
+
 def test_knee_rotation_is_smooth_and_anatomical(clean_dataset):
     """The knee's axial rotation, which the leg IK solves, stays within the ±20 deg a flexed
     knee allows and moves no faster than about 4 rad/s (no jumps where the knee straightens or

@@ -85,6 +85,19 @@ CLAP_POSTURE = {
 }
 #: Slow random components (count) of the stride variability, gaze and postural sway.
 SLOW_TERMS = 3
+#: How differently people hold their arms while walking or standing (deg): per posture angle
+#: of the hanging arm, the range of a sequence's offset and of each of its slow drift's
+#: :data:`SLOW_TERMS` amplitudes (0.01–0.05 Hz). Retargeted real walking and standing (Bandai
+#: Namco dataset 1, GAMES-105: ``benchmarks/real_motion.py``) hold the arms 20–35 deg abducted,
+#: flexed 0–35 deg at the shoulder, the elbows bent 25–50 deg and the forearms near neutral,
+#: well outside a single textbook posture (Murray et al. 1967: 4–10 deg abduction, 15 deg
+#: elbow flexion). The ranges keep each angle inside its URDF limits with the swing added.
+ARM_POSTURE = {
+    "abduction": ((5.0, 30.0), (0.5, 1.5)),
+    "azimuth": ((-15.0, 35.0), (1.0, 4.0)),
+    "elbow": ((3.0, 30.0), (0.5, 2.0)),
+    "pronation": ((-30.0, 10.0), (1.0, 4.0)),
+}
 
 
 @dataclass(frozen=True)
@@ -214,6 +227,9 @@ class Schedule:
     """Standing postural sway of the pelvis (m), forward and lateral."""
     posture: tuple[SlowNoise, SlowNoise]
     """Slow changes of pelvic tilt and list (rad): leaning, shifting the weight."""
+    arm_posture: tuple[tuple[tuple[float, SlowNoise], ...], ...]
+    """Per arm (left, right), for each of :data:`ARM_POSTURE`: this sequence's offset of the
+    hanging arm's posture and its slow drift (rad)."""
 
     @staticmethod
     def random(rng: np.random.Generator, duration: float, speed: float) -> Schedule:
@@ -268,6 +284,16 @@ class Schedule:
             posture=(
                 SlowNoise.random(rng, (1.5 * DEG, 2.5 * DEG), (0.02, 0.1)),
                 SlowNoise.random(rng, (0.5 * DEG, 1.0 * DEG), (0.02, 0.1)),
+            ),
+            arm_posture=tuple(
+                tuple(
+                    (
+                        float(rng.uniform(*offset)) * DEG,
+                        SlowNoise.random(rng, (drift[0] * DEG, drift[1] * DEG), (0.01, 0.05)),
+                    )
+                    for offset, drift in ARM_POSTURE.values()
+                )
+                for _ in ("Left", "Right")
             ),
         )
 
@@ -537,8 +563,12 @@ class MotionModel:
 
     def _arms(self, joints: dict, t: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor) -> None:
         active, reach = self._bout(t)
-        for side, offset in (("Left", 0.45), ("Right", 0.95)):
+        for (side, offset), posture in zip(
+            (("Left", 0.45), ("Right", 0.95)), self.schedule.arm_posture, strict=True
+        ):
             pose = self._swing(phase + offset, amp)
+            for key, (bias, drift) in zip(ARM_POSTURE, posture, strict=True):
+                pose[key] = pose[key] + bias + drift(t)
             if self.profile.arms:
                 pose = self._arm_task(pose, side, t, active, reach)
             self._set_arm(joints, side, pose)
