@@ -14,7 +14,7 @@ from pinkp.data import schema
 from pinkp.data.importer import import_recordings
 from pinkp.data.windows import STD_FLOORS, Normalization, WindowDataset
 from pinkp.evaluate import evaluate
-from pinkp.nets import INPUT_CLIP, OOD_K, PINKP
+from pinkp.nets import INPUT_CLIP, OOD_K, OOD_WINDOW, PINKP
 
 MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
 
@@ -79,15 +79,23 @@ def real_walks(tmp_path_factory):
 
 
 def test_evaluate_reports_the_out_of_distribution_windows(clean_dataset, real_walks):
-    """A network normalised with synthetic statistics sees its own test subjects as in
-    distribution and reports how much of a real recording is not."""
+    """A network normalised with synthetic statistics sees no window of its own test subjects
+    as out of distribution; on a real recording, evaluate reports the share of features and
+    windows that the network's own score gives, and a recording pushed far from the training
+    data (accelerations x 6) is reported as such."""
     train = WindowDataset(clean_dataset, "train", stride=30)
     net = PINKP(train.joints, train.normalization).eval()
     own = evaluate(net, WindowDataset(clean_dataset, "test", stride=30), torch.device("cpu"))
-    real = evaluate(net, WindowDataset(real_walks, "test", stride=10), torch.device("cpu"))
+    windows = WindowDataset(real_walks, "test", stride=10)
+    real = evaluate(net, windows, torch.device("cpu"))
     assert set(own["ood"]) == set(own["tasks"]) and set(real["ood"]) == {"walk"}
-    for result in (own, real):
-        for o in result["ood"].values():
-            assert 0 <= o["windows"] <= 1 and 0 <= o["features"] <= 1
-    synthetic = max(o["features"] for o in own["ood"].values())
-    assert real["ood"]["walk"]["features"] > synthetic
+    assert all(o["windows"] == 0 for o in own["ood"].values())
+    w = windows[torch.arange(len(windows))]
+    inputs = [w[k] for k in ("acc", "ori", "s_buffer", "sdot_buffer")]
+    score = net.ood_score(*inputs)
+    assert real["ood"]["walk"]["features"] == pytest.approx(float(score.mean()), rel=1e-6)
+    assert real["ood"]["walk"]["windows"] == pytest.approx(
+        float((score > OOD_WINDOW).float().mean())
+    )
+    far = net.ood_score(6 * inputs[0], *inputs[1:])
+    assert float(far.mean()) > 10 * float(score.mean()) and bool((far > OOD_WINDOW).any())
