@@ -208,3 +208,39 @@ def test_link_velocity_measures_every_component(net, model):
     assert pred.status.startswith("solved")
     assert np.abs(pred.sdot[0] - plain.sdot[0]).max() > 1e-2
     np.testing.assert_array_equal(pred.s[1:], plain.s[1:])
+
+
+def test_closed_loop_leaves_a_sequence_shorter_than_the_window_true(net, tmp_path):
+    """A sequence too short for one window (imported clips can be) has no windows and no
+    loop: its frames stay ground truth in closed_loop_states, and the others run as
+    without it."""
+    import json
+    import shutil
+
+    from pinkp.data import schema
+    from pinkp.runtime.closed_loop import closed_loop_states
+
+    folder = tmp_path / "ds"
+    shutil.copytree(sample_dataset(), folder)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    test = [r for r in manifest["sequences"] if r["split"] == "test"]
+    short = dict(test[0], file="short.parquet", frames=5)
+    path = folder / test[0]["file"]
+    frame = schema.read_sequence(path).head(5)
+    schema.write_sequence(
+        folder / "short.parquet",
+        {c: frame[c].to_numpy() for c in frame.columns},
+        schema.read_metadata(path),
+    )
+    manifest["sequences"].insert(manifest["sequences"].index(test[0]), short)
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    with_short = WindowDataset(folder, "test", PAPER_JOINTS, IMU_LINKS, stride=7)
+    plain = WindowDataset(sample_dataset(), "test", PAPER_JOINTS, IMU_LINKS, stride=7)
+    assert len(with_short) == len(plain)
+    s, _ = closed_loop_states(net, with_short, "refined")
+    s0, _ = closed_loop_states(net, plain, "refined")
+    np.testing.assert_array_equal(s[:5].numpy(), with_short.frames("s")[:5].numpy())
+    torch.testing.assert_close(s[5:], s0, rtol=0, atol=1e-5)
+    p, _, _ = closed_loop_predictions(net, with_short, "predicted", (1, 30))
+    q, _, _ = closed_loop_predictions(net, plain, "predicted", (1, 30))
+    torch.testing.assert_close(p, q)

@@ -385,3 +385,14 @@ def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
         bad.write_text(f"[data]\n{line}\n")
         with pytest.raises(InputError, match=message):
             Config.load(bad)
+
+
+def test_checkpoints_from_before_closed_loop_training_say_they_were_trained_without(tmp_path):
+    from pinkp.checkpoint import FORMAT, read_checkpoint
+
+    old = Config().as_dict()
+    for key in ("closed_loop_fraction", "closed_loop_mode", "closed_loop_from"):
+        del old["data"][key]
+    torch.save({"format": FORMAT, "config": old}, tmp_path / "old.pt")
+    config = Config.from_dict(read_checkpoint(tmp_path / "old.pt")["config"])
+    assert config.data.closed_loop_fraction == 0.0 and Config().data.closed_loop_fraction == 0.5

@@ -59,6 +59,9 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
     state = torch.load(path, weights_only=True, map_location=device)
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise InputError(f"{path} is not a pinkp checkpoint")
+    # Written before closed-loop training existed: it was trained without (the default now
+    # trains with it), so say so rather than let the default speak for it.
+    state["config"].get("data", {}).setdefault("closed_loop_fraction", 0.0)
     return state
 
 

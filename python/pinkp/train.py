@@ -172,7 +172,9 @@ class Trainer:
         """Before an epoch from ``closed_loop_from`` on: the training sequences in closed loop
         with the current network, their buffers for :func:`mix_loop_buffers`."""
         d = self.config.data
-        if not d.closed_loop_fraction or self.epoch + 1 < d.closed_loop_from:
+        if not (d.closed_loop_fraction and self.config.model.use_buffer):
+            return  # off, or a network that reads no buffer
+        if self.epoch + 1 < d.closed_loop_from:
             return
         t0 = time.perf_counter()
         self.net.eval()

@@ -86,12 +86,15 @@ CLAP_POSTURE = {
 #: Slow random components (count) of the stride variability, gaze and postural sway.
 SLOW_TERMS = 3
 #: How differently people hold their arms while walking or standing (deg): per posture angle
-#: of the hanging arm, the range of a sequence's offset and of each of its slow drift's
-#: :data:`SLOW_TERMS` amplitudes (0.01–0.05 Hz). Retargeted real walking and standing (Bandai
-#: Namco dataset 1, GAMES-105: ``benchmarks/real_motion.py``) hold the arms 20–35 deg abducted,
-#: flexed 0–35 deg at the shoulder, the elbows bent 25–50 deg and the forearms near neutral,
-#: well outside a single textbook posture (Murray et al. 1967: 4–10 deg abduction, 15 deg
-#: elbow flexion). The ranges keep each angle inside its URDF limits with the swing added.
+#: of the hanging arm (``azimuth`` is the humeral rotation, ``Shoulder_roty``), the range of a
+#: sequence's offset and of each of its slow drift's :data:`SLOW_TERMS` amplitudes (0.01–0.05
+#: Hz). Retargeted real walking and standing (Bandai Namco dataset 1, GAMES-105:
+#: ``benchmarks/real_motion.py``) hold the arms 20–35 deg abducted, the humerus rotated by up
+#: to 30 deg, the elbows bent 25–50 deg and the forearms near neutral, well outside a single
+#: textbook posture (Murray et al. 1967: 4–10 deg abduction, 15 deg elbow flexion). With the
+#: swing added the angles stay inside their URDF limits but for the elbow's flexion, which
+#: can reach about 1 deg past its 0 in the rare worst case of swing, offset and drift together;
+#: the generator clips every joint to its limits (:func:`pinkp.data.synth`).
 ARM_POSTURE = {
     "abduction": ((5.0, 30.0), (0.5, 1.5)),
     "azimuth": ((-15.0, 35.0), (1.0, 4.0)),

@@ -125,6 +125,9 @@ def _run(
         for index in indices:
             folder, _, record = dataset.records[index]
             f = read_replay(folder / record["file"], dataset.imu_links, dataset.joints)
+            if len(f["s"]) < m:  # too short for one window: no loop, its frames stay true
+                results[index] = (np.zeros(0), np.zeros(0), (f["s"], f["sdot"]))
+                continue
             starts.append((f["s"][: m - 1], f["sdot"][: m - 1]))
             arrays = [f["acc"], f["ori"], *starts[-1]]
             if mode == "refined":
@@ -134,6 +137,9 @@ def _run(
                 arrays += [np.zeros(0)] * 4
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
         spec = refine_options(links, epsilon) if mode == "refined" else None
+        indices = [index for index in indices if index not in results]
+        if not indices:
+            continue
         if packed is not None:
             runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
         else:
