@@ -121,13 +121,14 @@ def _run(
             models[key] = KinematicModel.from_urdf(urdf, joints=dataset.joints)
         model = models[key]
         measure = Measurer(model, dataset.imu_links, links)
-        sequences, starts = [], []
+        running, sequences, starts = [], [], []
         for index in indices:
             folder, _, record = dataset.records[index]
             f = read_replay(folder / record["file"], dataset.imu_links, dataset.joints)
             if len(f["s"]) < m:  # too short for one window: no loop, its frames stay true
                 results[index] = (np.zeros(0), np.zeros(0), (f["s"], f["sdot"]))
                 continue
+            running.append(index)
             starts.append((f["s"][: m - 1], f["sdot"][: m - 1]))
             arrays = [f["acc"], f["ori"], *starts[-1]]
             if mode == "refined":
@@ -136,15 +137,14 @@ def _run(
             else:
                 arrays += [np.zeros(0)] * 4
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
-        spec = refine_options(links, epsilon) if mode == "refined" else None
-        indices = [index for index in indices if index not in results]
-        if not indices:
+        if not running:
             continue
+        spec = refine_options(links, epsilon) if mode == "refined" else None
         if packed is not None:
             runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
         else:
             runs = _torch_closed_loop(net, model, sequences, keep, spec, len(dataset.imu_links))
-        for index, (s, sdot, fell_back), start in zip(indices, runs, starts, strict=True):
+        for index, (s, sdot, fell_back), start in zip(running, runs, starts, strict=True):
             results[index] = (s, sdot, start)
             fallbacks += fell_back
     return [results[index] for index in range(len(dataset.records))], fallbacks
