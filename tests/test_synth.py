@@ -14,6 +14,7 @@ from pinkp.data import schema
 from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
 from pinkp.data.motion import (
+    SPINE,
     GaitStyle,
     MotionModel,
     Schedule,
@@ -174,7 +175,9 @@ def test_gait_shape_and_speed(clean_dataset):
             assert 50 < np.percentile(knee, 99.5) < 75
             assert 0.9 < np.median(speed[walking]) < 1.7
         # Stops and starts: standing for at least a second, and walking, in every sequence.
-        standing = speed < 0.05
+        # Standing, the pelvis still moves at up to about 0.1 m/s: it keeps the centre of mass
+        # over the feet while the arms clap or wave.
+        standing = speed < 0.12
         runs = np.diff(np.flatnonzero(np.diff(np.r_[0, standing.astype(int), 0])))[::2]
         assert runs.max() >= FPS and walking.mean() > 0.2, record["task"]
 
@@ -238,21 +241,33 @@ def test_every_predicted_joint_moves_in_every_sequence(clean_dataset):
         assert not still, (record["task"], still)
 
 
-def test_arm_posture_varies_between_sequences(clean_dataset):
-    """People hold their arms differently (retargeted real walking: 20–35 deg abduction,
-    elbows bent 25–50 deg): over the arms of one subject's locomotion sequences, the typical
-    shoulder abduction and elbow flexion span well over 10 deg."""
+def test_posture_varies_between_sequences(clean_dataset):
+    """People hold their arms, shoulder girdles, trunks and legs differently (retargeted real
+    walking: 20–35 deg shoulder abduction, elbows bent 25–50 deg, the girdle elevated by up to
+    15 deg, the thorax twisted by ±20 deg at T9T8, the hips rotated by −22–15 deg): over one
+    subject's locomotion sequences, the typical value of each spans well over the few
+    degrees of a single posture."""
     medians: dict[str, list[float]] = {}
+
+    def median(frame, joint):
+        return float(np.median(np.degrees(frame[f"s/{joint}"].to_numpy())))
+
     for record, frame in _sequences(clean_dataset):
         if record["task"] not in LOCOMOTION_TASKS:
             continue
+        twist = sum(median(frame, f"{joint}_rotz") for joint, _ in SPINE)
+        medians.setdefault("trunk twist", []).append(twist)
         for side, mirror in (("Right", 1.0), ("Left", -1.0)):
-            abduction = 90 - mirror * np.degrees(frame[f"s/j{side}Shoulder_rotx"].to_numpy())
-            elbow = mirror * np.degrees(frame[f"s/j{side}Elbow_rotz"].to_numpy())
-            for name, angle in (("abduction", abduction), ("elbow", elbow)):
-                medians.setdefault(name, []).append(float(np.median(angle)))
+            angles = {
+                "abduction": 90 - mirror * median(frame, f"j{side}Shoulder_rotx"),
+                "elbow": mirror * median(frame, f"j{side}Elbow_rotz"),
+                "girdle elevation": -mirror * median(frame, f"j{side}C7Shoulder_rotx"),
+                "hip rotation": mirror * median(frame, f"j{side}Hip_rotz"),
+            }
+            for name, angle in angles.items():
+                medians.setdefault(name, []).append(angle)
     for key, values in medians.items():
-        assert len(values) == 2 * len(LOCOMOTION_TASKS)
+        assert len(values) == (1 if key == "trunk twist" else 2) * len(LOCOMOTION_TASKS)
         assert max(values) - min(values) > 10, (key, values)
 
 

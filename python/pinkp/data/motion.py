@@ -75,32 +75,64 @@ WALKING_TILT = 1.5
 PELVIS_COMPENSATION = 0.7
 #: The clapping posture (rad) in which :func:`pinkp.data.synth.clap_azimuth` solves where the
 #: palms meet: arms forward at shoulder height, elbows slightly bent, just off the URDF's
-#: adduction limit.
+#: adduction limit, the shoulder girdles neutral.
 CLAP_POSTURE = {
     "elevation": 80 * DEG,
     "elbow": 25 * DEG,
     "abduction": 1 * DEG,
     "pronation": 0.0,
     "carrying": 0.0,
+    "girdle_elevation": 0.0,
+    "girdle_protraction": 0.0,
+    "girdle_tilt": 0.0,
 }
 #: Slow random components (count) of the stride variability, gaze and postural sway.
 SLOW_TERMS = 3
 #: How differently people hold their arms while walking or standing (deg): per posture angle
-#: of the hanging arm (``azimuth`` is the humeral rotation, ``Shoulder_roty``), the range of a
-#: sequence's offset and of each of its slow drift's :data:`SLOW_TERMS` amplitudes (0.01–0.05
-#: Hz). Retargeted real walking and standing (Bandai Namco dataset 1, GAMES-105:
-#: ``benchmarks/real_motion.py``) hold the arms 20–35 deg abducted, the humerus rotated by up
-#: to 30 deg, the elbows bent 25–50 deg and the forearms near neutral, well outside a single
-#: textbook posture (Murray et al. 1967: 4–10 deg abduction, 15 deg elbow flexion). With the
-#: swing added the angles stay inside their URDF limits but for the elbow's flexion, which
-#: can reach about 1 deg past its 0 in the rare worst case of swing, offset and drift together;
-#: the generator clips every joint to its limits (:func:`pinkp.data.synth`).
+#: of the hanging arm (``azimuth`` is the humeral rotation, ``Shoulder_roty``; the ``girdle_*``
+#: angles are the shoulder girdle's ``C7Shoulder`` elevation, protraction and tilt), the range
+#: of a sequence's offset and of each of its slow drift's :data:`SLOW_TERMS` amplitudes
+#: (0.01–0.05 Hz). Retargeted real walking and standing (Bandai Namco dataset 1, GAMES-105:
+#: ``benchmarks/real_motion.py``) hold the arms 20–35 deg abducted, the humerus rotated by
+#: ±30 deg, the elbows bent 25–50 deg, the forearms ±40 deg about neutral and the girdle
+#: elevated by up to 15 deg, protracted ±13 deg and tilted by −6–15 deg (5th–95th percentiles
+#: of the sequences' means), well outside a single textbook posture (Murray et al. 1967: 4–10
+#: deg abduction, 15 deg elbow flexion). With the swing added the angles stay inside their URDF
+#: limits but for the elbow's flexion, which can reach about 1 deg past its 0 in the rare worst
+#: case of swing, offset and drift together; the generator clips every joint to its limits
+#: (:func:`pinkp.data.synth`).
 ARM_POSTURE = {
     "abduction": ((5.0, 30.0), (0.5, 1.5)),
-    "azimuth": ((-15.0, 35.0), (1.0, 4.0)),
-    "elbow": ((3.0, 30.0), (0.5, 2.0)),
-    "pronation": ((-30.0, 10.0), (1.0, 4.0)),
+    "azimuth": ((-30.0, 35.0), (1.0, 4.0)),
+    "elbow": ((3.0, 45.0), (0.5, 2.0)),
+    "pronation": ((-45.0, 15.0), (1.0, 4.0)),
+    "girdle_elevation": ((-5.0, 12.0), (0.5, 2.0)),
+    "girdle_protraction": ((-12.0, 12.0), (0.5, 2.0)),
+    "girdle_tilt": ((-6.0, 12.0), (0.5, 2.0)),
 }
+#: How differently people hold the trunk (deg), offset and drift ranges as for
+#: :data:`ARM_POSTURE`: the thorax's twist against the pelvis, its lateral bending and its
+#: forward flexion, shared out over the spine by :data:`SPINE` (the head keeps looking where
+#: the person goes). Retargeted real recordings twist the spine by up to ±20 deg at T9T8
+#: alone, flex it by up to 25 deg in all and bend it by ±5 deg (sequence means, 5th–95th
+#: percentiles); a single upright posture leaves the forearm IMUs' orientation relative to the
+#: pelvis to the arm joints alone, which a real trunk contradicts.
+TRUNK_POSTURE = {
+    "twist": ((-30.0, 30.0), (1.0, 3.0)),
+    "bending": ((-6.0, 6.0), (0.5, 1.5)),
+    "flexion": ((-3.0, 15.0), (1.0, 3.0)),
+}
+#: How differently people hold their legs (deg), offset and drift ranges as for
+#: :data:`ARM_POSTURE`: the hip's and the knee's axial rotation (mirrored between the legs);
+#: the ankle takes :data:`FOOT_PROGRESSION_KEPT` of the turn back so the feet keep
+#: most of their progression angle. Retargeted real walking holds the hip rotated by −22–15 deg
+#: and the knee by −16–9 deg (sequence means, 5th–95th percentiles).
+LEG_POSTURE = {
+    "hip_rotation": ((-12.0, 12.0), (0.5, 2.0)),
+    "knee_rotation": ((-6.0, 6.0), (0.3, 1.0)),
+}
+#: Share of a leg's posture turn (:data:`LEG_POSTURE`) that the ankle undoes.
+FOOT_PROGRESSION_KEPT = 0.75
 
 
 @dataclass(frozen=True)
@@ -233,6 +265,10 @@ class Schedule:
     arm_posture: tuple[tuple[tuple[float, SlowNoise], ...], ...]
     """Per arm (left, right), for each of :data:`ARM_POSTURE`: this sequence's offset of the
     hanging arm's posture and its slow drift (rad)."""
+    trunk_posture: tuple[tuple[float, SlowNoise], ...]
+    """For each of :data:`TRUNK_POSTURE`: this sequence's offset and slow drift (rad)."""
+    leg_posture: tuple[tuple[tuple[float, SlowNoise], ...], ...]
+    """Per leg (left, right), for each of :data:`LEG_POSTURE`: offset and drift (rad)."""
 
     @staticmethod
     def random(rng: np.random.Generator, duration: float, speed: float) -> Schedule:
@@ -288,17 +324,27 @@ class Schedule:
                 SlowNoise.random(rng, (1.5 * DEG, 2.5 * DEG), (0.02, 0.1)),
                 SlowNoise.random(rng, (0.5 * DEG, 1.0 * DEG), (0.02, 0.1)),
             ),
-            arm_posture=tuple(
-                tuple(
-                    (
-                        float(rng.uniform(*offset)) * DEG,
-                        SlowNoise.random(rng, (drift[0] * DEG, drift[1] * DEG), (0.01, 0.05)),
-                    )
-                    for offset, drift in ARM_POSTURE.values()
-                )
-                for _ in ("Left", "Right")
-            ),
+            arm_posture=tuple(_posture_offsets(rng, ARM_POSTURE) for _ in ("Left", "Right")),
+            trunk_posture=_posture_offsets(rng, TRUNK_POSTURE),
+            leg_posture=tuple(_posture_offsets(rng, LEG_POSTURE) for _ in ("Left", "Right")),
         )
+
+
+def _posture_offsets(rng: np.random.Generator, table: dict) -> tuple[tuple[float, SlowNoise], ...]:
+    """Per entry of a posture ``table`` (:data:`ARM_POSTURE`, ...): a sequence's offset and
+    its slow drift (0.01–0.05 Hz), in radians."""
+    return tuple(
+        (
+            float(rng.uniform(*offset)) * DEG,
+            SlowNoise.random(rng, (drift[0] * DEG, drift[1] * DEG), (0.01, 0.05)),
+        )
+        for offset, drift in table.values()
+    )
+
+
+def _posture_at(t: torch.Tensor, table: dict, posture) -> dict[str, torch.Tensor]:
+    """The posture angles (rad) of ``table``'s entries at times ``t``: offset plus drift."""
+    return {key: bias + drift(t) for key, (bias, drift) in zip(table, posture, strict=True)}
 
 
 def _side_envelope(t: torch.Tensor, schedule: Schedule) -> torch.Tensor:
@@ -371,7 +417,7 @@ class MotionModel:
             self._side_step(joints, phase, amp, _side_envelope(t, self.schedule))
         else:
             self._walk(joints, phase, amp)
-        self._feet(joints, phase, amp, pelvis)
+        self._feet(joints, t, phase, amp, pelvis)
         self._posture(joints)
         self._arms(joints, t, phase, amp)
         self._trunk(joints, t, phase, amp, pelvis)
@@ -431,7 +477,7 @@ class MotionModel:
             joints[f"j{side}Knee_roty"] = amp * (8 + 35 * lift) * DEG
             joints[f"j{side}Ankle_roty"] = -amp * (4 + 8 * lift) * DEG
 
-    def _feet(self, joints: dict, phase: torch.Tensor, amp: torch.Tensor, pelvis) -> None:
+    def _feet(self, joints: dict, t, phase: torch.Tensor, amp: torch.Tensor, pelvis) -> None:
         """The small rotations below the hip, in every task: tibial rotation (internal in
         stance, about ±4 deg) and knee varus/valgus (±2 deg in swing) (Lafortune et al. 1992);
         subtalar eversion in loading and inversion at push-off (±4 deg) and the foot's toe-out
@@ -439,19 +485,28 @@ class MotionModel:
         push-off (Perry & Burnfield 2010, metatarsophalangeal joint). The hip rotation and the
         ankle's inversion take up the pelvis's rotation and list and the leg's frontal tilt, so
         a foot on the ground keeps its heading and stays flat: the hip rotates about ±5 deg
-        against the pelvis, as measured (Kadaba et al. 1990)."""
+        against the pelvis, as measured (Kadaba et al. 1990), about the sequence's leg posture
+        (:data:`LEG_POSTURE`)."""
         toe_out = self.style.toe_out
         rotation, obliquity, _ = pelvis
-        for side, offset in (("Left", 0.0), ("Right", 0.5)):
+        for (side, offset), posture in zip(
+            (("Left", 0.0), ("Right", 0.5)), self.schedule.leg_posture, strict=True
+        ):
             p = phase + offset
             mirror = _mirror(side)
+            held = _posture_at(t, LEG_POSTURE, posture)
             knee_rotation = mirror * amp * _wave(p, 4.0, 0.3) * DEG
             foot_abduction = mirror * amp * _wave(p, 2.0, 0.6) * DEG
             knee_varus = mirror * amp * 2 * bump(p, 0.72, 4) * DEG
-            joints[f"j{side}Knee_rotz"] = knee_rotation
+            turn = mirror * (held["hip_rotation"] + held["knee_rotation"])
+            joints[f"j{side}Knee_rotz"] = knee_rotation + mirror * held["knee_rotation"]
             joints[f"j{side}Knee_rotx"] = knee_varus
-            joints[f"j{side}Hip_rotz"] = -(rotation + knee_rotation + foot_abduction)
-            joints[f"j{side}Ankle_rotz"] = mirror * toe_out * DEG + foot_abduction
+            joints[f"j{side}Hip_rotz"] = mirror * held["hip_rotation"] - (
+                rotation + knee_rotation + foot_abduction
+            )
+            joints[f"j{side}Ankle_rotz"] = (
+                mirror * toe_out * DEG + foot_abduction - FOOT_PROGRESSION_KEPT * turn
+            )
             tilt = obliquity + joints[f"j{side}Hip_rotx"] + knee_varus
             joints[f"j{side}Ankle_rotx"] = mirror * amp * _wave(p, 4.0, 0.6) * DEG - tilt
             joints[f"j{side}BallFoot_roty"] = -amp * 8 * bump(p, 0.6, 6) * DEG
@@ -482,10 +537,9 @@ class MotionModel:
         joints[f"j{side}Wrist_rotx"] = flexion
         joints[f"j{side}Wrist_roty"] = mirror * twist
         joints[f"j{side}Wrist_rotz"] = mirror * deviation
-        elevation, protraction, tilt = pose["girdle"]
-        joints[f"j{side}C7Shoulder_rotx"] = -mirror * elevation
-        joints[f"j{side}C7Shoulder_roty"] = protraction
-        joints[f"j{side}C7Shoulder_rotz"] = mirror * tilt
+        joints[f"j{side}C7Shoulder_rotx"] = -mirror * pose["girdle_elevation"]
+        joints[f"j{side}C7Shoulder_roty"] = pose["girdle_protraction"]
+        joints[f"j{side}C7Shoulder_rotz"] = mirror * pose["girdle_tilt"]
 
     def _swing(self, p: torch.Tensor, amp: torch.Tensor) -> dict:
         """Walking arm swing (Murray et al. 1967, 1970): shoulder flexion ±15 deg, elbow 15 ±8
@@ -512,11 +566,9 @@ class MotionModel:
                 (-3 + a * _wave(p, 2.0, 0.2)) * DEG,
                 a * _wave(p, 2.0, 0.1) * DEG,
             ),
-            "girdle": (
-                (1.5 + amp * _wave(p, 1.5, 0.3, 2)) * DEG,
-                a * _wave(p, 2.0, 0.5) * DEG,
-                amp * _wave(p, 1.5, 0.0) * DEG,
-            ),
+            "girdle_elevation": (1.5 + amp * _wave(p, 1.5, 0.3, 2)) * DEG,
+            "girdle_protraction": a * _wave(p, 2.0, 0.5) * DEG,
+            "girdle_tilt": amp * _wave(p, 1.5, 0.0) * DEG,
         }
 
     def _bout(self, t: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -545,8 +597,7 @@ class MotionModel:
             lift = active * reach[side]
             pose["elevation"] = pose["elevation"] + lift * (160 * DEG - pose["elevation"])
             pose["elbow"] = pose["elbow"] * (1 - lift)
-            girdle = pose["girdle"]
-            pose["girdle"] = (girdle[0] + lift * 20 * DEG, girdle[1], girdle[2])
+            pose["girdle_elevation"] = pose["girdle_elevation"] + lift * 20 * DEG
         elif arms == "waving" and side == "Right":
             wave = torch.sin(TAU * 2.0 * t)
             towards("elevation", torch.full_like(t, 150 * DEG))
@@ -570,8 +621,8 @@ class MotionModel:
             (("Left", 0.45), ("Right", 0.95)), self.schedule.arm_posture, strict=True
         ):
             pose = self._swing(phase + offset, amp)
-            for key, (bias, drift) in zip(ARM_POSTURE, posture, strict=True):
-                pose[key] = pose[key] + bias + drift(t)
+            for key, angle in _posture_at(t, ARM_POSTURE, posture).items():
+                pose[key] = pose[key] + angle
             if self.profile.arms:
                 pose = self._arm_task(pose, side, t, active, reach)
             self._set_arm(joints, side, pose)
@@ -588,9 +639,11 @@ class MotionModel:
         (:data:`PELVIS_COMPENSATION`), so the trunk stays upright over a rocking pelvis."""
         style, sch = self.style, self.schedule
         sway_pitch, sway_roll = (s(t) * 1.5 for s in sch.sway)  # m -> ~rad: 0.5 deg per 6 mm
-        rotation = -amp * _wave(phase, 7.0, 0.1) * DEG
-        bending = -amp * _wave(phase, 3.0, 0.35) * DEG + sway_roll
-        flexion = (style.trunk_lean + amp * (2 + _wave(phase, 1.5, 0.3, 2))) * DEG + sway_pitch
+        posture = _posture_at(t, TRUNK_POSTURE, sch.trunk_posture)
+        rotation = -amp * _wave(phase, 7.0, 0.1) * DEG + posture["twist"]
+        bending = -amp * _wave(phase, 3.0, 0.35) * DEG + sway_roll + posture["bending"]
+        flexion = (style.trunk_lean + amp * (2 + _wave(phase, 1.5, 0.3, 2))) * DEG
+        flexion = flexion + sway_pitch + posture["flexion"]
         for joint, share in SPINE:
             joints[f"{joint}_rotz"] = share * rotation
             joints[f"{joint}_rotx"] = share * bending
