@@ -23,16 +23,20 @@ SAMPLE = "S02_forward_walking_normal.parquet"
 
 
 @pytest.fixture(scope="module")
-def net():
-    torch.manual_seed(0)
+def stats():
     n, i = len(PAPER_JOINTS), len(IMU_LINKS)
     rng = np.random.default_rng(0)
-    stats = Normalization(
+    return Normalization(
         acc=(rng.normal(size=(i, 3)), rng.uniform(0.5, 2, (i, 3))),
         ori=(rng.normal(size=(i, 9)) * 0.1, rng.uniform(0.1, 1, (i, 9))),
         s=(rng.normal(size=n) * 0.1, rng.uniform(0.1, 1, n)),
         sdot=(rng.normal(size=n), rng.uniform(1, 3, n)),
     )
+
+
+@pytest.fixture(scope="module")
+def net(stats):
+    torch.manual_seed(0)
     return PINKP(PAPER_JOINTS, stats, hidden=32, trunk=64).eval()
 
 
@@ -56,6 +60,27 @@ def test_packed_network_matches_torch(net, precision, atol):
         np.testing.assert_allclose(s.reshape(60, 31), ts[0].numpy(), atol=atol)
         np.testing.assert_allclose(sdot.reshape(60, 31), tv[0].numpy(), atol=atol)
         assert ood == pytest.approx(float(net.ood_score(*inputs)[0]), abs=1e-6)
+
+
+def test_packed_network_reads_its_buffer_as_the_closed_loop(stats):
+    """A network told its buffer's source: the packed copy (flag folded into a bias) gives
+    torch's outputs for a closed-loop buffer, which differ from those for a measured one; a
+    batch may mix both, row by row."""
+    torch.manual_seed(1)
+    told = PINKP(PAPER_JOINTS, stats, hidden=32, trunk=64, buffer_source=True)
+    told.eval()
+    rng = np.random.default_rng(2)
+    x = [rng.normal(size=s) for s in ((10, 5, 3), (10, 5, 9), (9, 31), (9, 31))]
+    s, sdot, _ = pack(told, "float32").forward(*(a.ravel() for a in x))
+    inputs = [torch.tensor(a, dtype=torch.float32)[None] for a in x]
+    with torch.no_grad():
+        loop_s, loop_sdot = told(*inputs, loop=True)
+        truth_s, _ = told(*inputs)
+        both_s, _ = told(*(torch.cat([a, a]) for a in inputs), loop=torch.tensor([0.0, 1.0]))
+    np.testing.assert_allclose(s.reshape(60, 31), loop_s[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(sdot.reshape(60, 31), loop_sdot[0].numpy(), atol=1e-5)
+    assert float((loop_s - truth_s).abs().max()) > 1e-3
+    torch.testing.assert_close(both_s, torch.cat([truth_s, loop_s]))
 
 
 @pytest.mark.parametrize("refine", [None, "clarabel"])

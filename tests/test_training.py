@@ -313,6 +313,10 @@ def test_perturbed_buffers():
     assert out["s"] is batch["s"]
     moved = (out["s_buffer"] != 0).any(-1).any(-1)
     assert abs(float(moved.float().mean()) - 0.25) < 0.03
+    assert torch.equal(out["buffer_loop"] == 1, moved)  # the perturbed ones count as the loop
+    # A window already from the closed loop stays flagged.
+    looped = perturb_buffers(batch | {"buffer_loop": torch.ones(b)}, data, torch.Generator())
+    assert bool((looped["buffer_loop"] == 1).all())
     newest, oldest = out["s_buffer"][moved, -1], out["s_buffer"][moved, 0]
     # newest = 0.1 (offset + drift): std 0.1·√2; oldest = 0.1 (offset + drift / m).
     assert float(newest.std()) == pytest.approx(0.1 * 2**0.5, rel=0.05)
@@ -321,8 +325,8 @@ def test_perturbed_buffers():
 
 
 def test_mix_loop_buffers():
-    """About the configured share of windows read the loop's buffers, the others the truth;
-    the loop keys do not reach the network."""
+    """About the configured share of windows read the loop's buffers, the others the truth,
+    and exactly those are flagged as the loop; the loop buffers do not reach the network."""
     from pinkp.train import mix_loop_buffers
 
     b, m, n = 4000, 9, 31
@@ -334,8 +338,9 @@ def test_mix_loop_buffers():
         "s": torch.ones(b, 60, n),
     }
     out = mix_loop_buffers(batch, 0.3, torch.Generator().manual_seed(2))
-    assert not any(k.endswith("_loop") for k in out)
+    assert not any(k.endswith("_buffer_loop") for k in out)
     picked = out["s_buffer"][:, 0, 0] == 1
+    assert torch.equal(out["buffer_loop"] == 1, picked)
     assert abs(float(picked.float().mean()) - 0.3) < 0.03
     assert torch.equal(out["sdot_buffer"][:, 0, 0] == 2, picked)  # s and ṡ from the same loop
     assert bool((out["s_buffer"] == picked[:, None, None].float()).all())
@@ -388,11 +393,31 @@ def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
 
 
 def test_checkpoints_from_before_closed_loop_training_say_they_were_trained_without(tmp_path):
+    """... and without the closed-loop flag input, whose weights they do not have."""
     from pinkp.checkpoint import FORMAT, read_checkpoint
 
     old = Config().as_dict()
     for key in ("closed_loop_fraction", "closed_loop_mode", "closed_loop_from"):
         del old["data"][key]
+    del old["model"]["buffer_source"]
     torch.save({"format": FORMAT, "config": old}, tmp_path / "old.pt")
     config = Config.from_dict(read_checkpoint(tmp_path / "old.pt")["config"])
     assert config.data.closed_loop_fraction == 0.0 and Config().data.closed_loop_fraction == 0.5
+    assert not config.model.buffer_source and Config().model.buffer_source
+
+
+def test_only_the_pinkp_network_with_a_buffer_is_told_its_source(clean_dataset):
+    """``buffer_source`` (on by default) adds the flag input to PINKP with the buffer; the
+    baselines and the no-buffer ablation have no such input."""
+    from pinkp.nets import build_network
+
+    ds = WindowDataset(clean_dataset, "train", stride=50)
+    built = {}
+    for kind, use_buffer in (("pinkp", True), ("pinkp", False), ("lstm", True)):
+        config = Config()
+        config.model.kind, config.model.use_buffer = kind, use_buffer
+        built[kind, use_buffer] = build_network(config, PAPER_JOINTS, ds.normalization, 5)
+    assert built["pinkp", True].buffer_source
+    assert not built["pinkp", False].buffer_source and not built["lstm", True].buffer_source
+    flat = 9 * len(PAPER_JOINTS)
+    assert built["pinkp", True].s_in[0].in_features == flat + 1

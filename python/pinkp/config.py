@@ -51,7 +51,10 @@ class ModelConfig:
     """``kind``: ``pinkp`` (the paper's network: ``hidden``, ``trunk``) or one of the learned
     baselines ``lstm``, ``tcn``, ``tip`` (:mod:`pinkp.nets.sequence`: ``width``, ``layers``
     — 0 for the kind's default: 2, 4, 2 — and, for ``tip``, ``heads``). ``use_buffer = false``
-    is the ablation without the joint-state buffer."""
+    is the ablation without the joint-state buffer. ``buffer_source`` (``pinkp`` with the
+    buffer only, as ``hidden`` and ``trunk`` are): the network is told whether its buffer is
+    ground truth or its own closed loop (:mod:`pinkp.nets.base`); the windows trained on a
+    perturbed or closed-loop buffer count as the loop."""
 
     kind: str = "pinkp"
     hidden: int = 256
@@ -60,6 +63,7 @@ class ModelConfig:
     layers: int = 0
     heads: int = 4
     use_buffer: bool = True
+    buffer_source: bool = True
 
 
 @dataclass

@@ -65,8 +65,10 @@ def perturb_buffers(
     """``batch`` with the buffers of a ``data.buffer_noise_fraction`` of its windows perturbed:
     per window and joint, ``s`` gets an offset and a drift that grows linearly to the newest
     state (each ``N(0, buffer_noise)``; the closed loop's error is largest there), ``ṡ`` an
-    offset ``N(0, buffer_noise_sdot)``. The generator makes it a function of the seed, the epoch
-    and the batch, so a resumed run sees the same perturbations."""
+    offset ``N(0, buffer_noise_sdot)``. The perturbed windows count as the closed loop
+    (``buffer_loop``, for a network told its buffer's source). The generator makes it a
+    function of the seed, the epoch and the batch, so a resumed run sees the same
+    perturbations."""
     s, sdot = batch["s_buffer"], batch["sdot_buffer"]
     b, m, n = s.shape
     pick = (torch.rand(b, 1, 1, generator=generator) < data.buffer_noise_fraction).to(s)
@@ -75,19 +77,27 @@ def perturb_buffers(
     noisy = dict(batch)
     noisy["s_buffer"] = s + pick * data.buffer_noise * (offset + drift * ramp).to(s)
     noisy["sdot_buffer"] = sdot + pick * data.buffer_noise_sdot * velocity.to(sdot)
+    noisy["buffer_loop"] = torch.maximum(_loop_flags(batch), pick.flatten().cpu())
     return noisy
+
+
+def _loop_flags(batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """``(B,)``: 1 for the windows whose buffer is not the ground truth (0 for all when the
+    batch does not say)."""
+    return batch.get("buffer_loop", torch.zeros(len(batch["s_buffer"])))
 
 
 def mix_loop_buffers(
     batch: dict[str, torch.Tensor], fraction: float, generator: torch.Generator
 ) -> dict[str, torch.Tensor]:
     """``batch`` with a ``fraction`` of its windows reading their buffers from the closed
-    loop (``s_buffer_loop``, ``sdot_buffer_loop``) instead of the ground truth; the loop keys
-    are dropped."""
-    mixed = {k: v for k, v in batch.items() if not k.endswith("_loop")}
+    loop (``s_buffer_loop``, ``sdot_buffer_loop``) instead of the ground truth, flagged in
+    ``buffer_loop``; the loop buffers are dropped."""
+    mixed = {k: v for k, v in batch.items() if not k.endswith("_buffer_loop")}
     pick = torch.rand(len(batch["s_buffer"]), 1, 1, generator=generator) < fraction
     for key in ("s_buffer", "sdot_buffer"):
         mixed[key] = torch.where(pick, batch[f"{key}_loop"], batch[key])
+    mixed["buffer_loop"] = torch.maximum(_loop_flags(batch), pick.flatten().float())
     return mixed
 
 
@@ -119,7 +129,8 @@ class Trainer:
     # -- steps ------------------------------------------------------------------------------
 
     def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        s, sdot = self.net(batch["acc"], batch["ori"], batch["s_buffer"], batch["sdot_buffer"])
+        inputs = (batch[k] for k in ("acc", "ori", "s_buffer", "sdot_buffer"))
+        s, sdot = self.net(*inputs, loop=batch.get("buffer_loop"))
         l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"])
         terms = {"pos": l_pos, "vel": l_vel}
         w = self.weights

@@ -67,6 +67,9 @@ def model_config(
         config.data.folder, config.data.folders = "", [str(Path(f).resolve()) for f in folders]
     kind, fk, dk = MODELS[method]
     config.model.kind = kind
+    # The comparison is of the paper's four-input networks, trained alike: none is told where
+    # its buffer comes from (the baselines cannot be).
+    config.model.buffer_source = False
     base = Config.load(name).loss
     config.loss.fk, config.loss.dk = (base.fk if fk else 0.0), (base.dk if dk else 0.0)
     return config

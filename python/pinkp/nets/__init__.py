@@ -29,7 +29,10 @@ def build_network(
     m, d = config.model, config.data
     common = dict(imus=imus, window=d.window, horizon=d.horizon, use_buffer=m.use_buffer)
     if m.kind == "pinkp":
-        return PINKP(joints, normalization, hidden=m.hidden, trunk=m.trunk, **common)
+        return PINKP(
+            joints, normalization, hidden=m.hidden, trunk=m.trunk,
+            buffer_source=m.buffer_source and m.use_buffer, **common,
+        )  # fmt: skip
     sequence = {"lstm": LSTMNet, "tcn": TCNNet, "tip": TIPNet}.get(m.kind)
     if sequence is not None:
         sizes = {"width": m.width} | ({"layers": m.layers} if m.layers else {})

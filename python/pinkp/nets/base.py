@@ -10,6 +10,13 @@ drive the network arbitrarily far. :meth:`WindowNet.ood_score` says how much of 
 beyond :data:`OOD_K` standard deviations. With the buffer, joint positions are predicted as
 offsets from the last buffered state; without it (the ``use_buffer=False`` ablation)
 absolutely.
+
+Where the buffer comes from: ground truth (measured joint states, the paper's evaluation) or
+the network's own closed loop (the run-time stream), whose states carry the loop's error. A
+network built with ``buffer_source`` reads which one as one more input (``loop``, 1 for the
+closed loop), so it can trust a measured buffer to the last hundredth of a degree and still
+correct a drifting one from the IMUs; without it, one behaviour serves both (DESIGN §5's four
+inputs).
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import torch
 from torch import nn
 
 from pinkp.data.windows import Normalization
+from pinkp.errors import InputError
 
 #: Normalised inputs are clipped to this many standard deviations of the training data.
 INPUT_CLIP = 8.0
@@ -40,14 +48,18 @@ class WindowNet(nn.Module):
         window: int,
         horizon: int,
         use_buffer: bool,
+        buffer_source: bool = False,
     ):
         super().__init__()
+        if buffer_source and not use_buffer:
+            raise InputError("buffer_source needs the joint-state buffer (use_buffer)")
         self.joints, self.window, self.horizon, self.use_buffer = (
             tuple(joints),
             window,
             horizon,
             use_buffer,
         )
+        self.buffer_source = buffer_source
         for name, (mean, std) in vars(normalization).items():
             self.register_buffer(f"{name}_mean", torch.as_tensor(mean, dtype=torch.float32))
             self.register_buffer(f"{name}_std", torch.as_tensor(std, dtype=torch.float32))
@@ -67,17 +79,27 @@ class WindowNet(nn.Module):
         ori: torch.Tensor,
         s_buffer: torch.Tensor,
         sdot_buffer: torch.Tensor,
+        loop: torch.Tensor | bool | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, M, I, 3), (B, M, I, 9), (B, M-1, n), (B, M-1, n) -> s, ṡ`` each ``(B, K, n)``."""
-        scores = self.standard_scores(acc, ori, s_buffer, sdot_buffer)
-        out = self.predict([x.clamp(-INPUT_CLIP, INPUT_CLIP) for x in scores])
+        """``(B, M, I, 3), (B, M, I, 9), (B, M-1, n), (B, M-1, n) -> s, ṡ`` each ``(B, K, n)``.
+        ``loop``: whether each window's buffer is the network's own closed loop, ``(B,)`` or
+        one for all (default: ground truth); read by networks built with ``buffer_source``."""
+        scores = [
+            x.clamp(-INPUT_CLIP, INPUT_CLIP)
+            for x in self.standard_scores(acc, ori, s_buffer, sdot_buffer)
+        ]
+        if self.buffer_source:
+            flag = torch.as_tensor(False if loop is None else loop, device=acc.device)
+            scores.append(flag.to(acc.dtype).expand(acc.shape[0])[:, None])
+        out = self.predict(scores)
         origin = s_buffer[:, -1:] if self.use_buffer else self.s_mean
         s = origin + out[:, :, 0] * self.s_std
         sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
         return s, sdot
 
     def predict(self, inputs: list[torch.Tensor]) -> torch.Tensor:
-        """Clipped standard scores (as :meth:`standard_scores`) -> ``(B, K, 2, n)``."""
+        """Clipped standard scores (as :meth:`standard_scores`), with ``buffer_source`` the
+        closed-loop flag ``(B, 1)`` last -> ``(B, K, 2, n)``."""
         raise NotImplementedError
 
     @torch.no_grad()

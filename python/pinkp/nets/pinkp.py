@@ -5,7 +5,8 @@ go through their own ``Linear(-> 256) + ELU``; the concatenation goes through a 
 ``Linear(512) + ELU -> Linear(512) + ELU``, then through two parallel blocks of the same shape,
 one for the upper and one for the lower body, each with linear heads giving s and ṡ of its
 joints for all K steps. Which block a joint belongs to comes from :func:`pinkp.body.body_part`.
-Normalisation, clipping and output decoding: :class:`pinkp.nets.base.WindowNet`.
+Normalisation, clipping and output decoding: :class:`pinkp.nets.base.WindowNet`. With
+``buffer_source``, the closed-loop flag is one more input of the s buffer's layer.
 """
 
 from __future__ import annotations
@@ -35,8 +36,9 @@ class PINKP(WindowNet):
         hidden: int = 256,
         trunk: int = 512,
         use_buffer: bool = True,
+        buffer_source: bool = False,
     ):
-        super().__init__(joints, normalization, window, horizon, use_buffer)
+        super().__init__(joints, normalization, window, horizon, use_buffer, buffer_source)
         n = len(self.joints)
         parts = [body_part(j) for j in self.joints]
         self.register_buffer(
@@ -49,7 +51,7 @@ class PINKP(WindowNet):
         self.ori_in = _block(window * imus * 9, hidden)
         inputs = 2
         if use_buffer:
-            self.s_in = _block((window - 1) * n, hidden)
+            self.s_in = _block((window - 1) * n + int(buffer_source), hidden)
             self.sdot_in = _block((window - 1) * n, hidden)
             inputs = 4
         self.trunk = nn.Sequential(_block(inputs * hidden, trunk), _block(trunk, trunk))
@@ -60,6 +62,8 @@ class PINKP(WindowNet):
 
     def predict(self, inputs: list[torch.Tensor]) -> torch.Tensor:
         batch = inputs[0].shape[0]
+        if self.buffer_source:  # the flag joins the s buffer
+            inputs = [*inputs[:2], torch.cat([inputs[2].flatten(1), inputs[4]], -1), inputs[3]]
         layers = [self.acc_in, self.ori_in] + ([self.s_in, self.sdot_in] if self.use_buffer else [])
         features = [layer(x.flatten(1)) for layer, x in zip(layers, inputs, strict=True)]
         z = self.trunk(torch.cat(features, -1))

@@ -185,7 +185,7 @@ def _torch_closed_loop(
             .to(device)
             for j, shape in enumerate(shapes)
         ]
-        s, sdot = (x.double().cpu().numpy() for x in net(*inputs))
+        s, sdot = (x.double().cpu().numpy() for x in net(*inputs, loop=True))
         for row, i in enumerate(running):
             measured = {}
             if spec:

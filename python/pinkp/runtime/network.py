@@ -3,7 +3,9 @@
 (``pinkp_kin::network``), which evaluates one window at a time without torch's per-module
 dispatch. With float32 weights it gives the torch forward pass's outputs up to summation order;
 with float16 weights (the default) it streams half the bytes per step (the step is bound by
-memory bandwidth), at the accuracy given at :data:`PRECISIONS`."""
+memory bandwidth), at the accuracy given at :data:`PRECISIONS`. The packed network always runs
+in a closed loop: a network told its buffer's source (``buffer_source``) gets its flag folded
+into the s buffer layer's bias."""
 
 from __future__ import annotations
 
@@ -25,6 +27,13 @@ def _layer(block: torch.nn.Module) -> tuple[np.ndarray, np.ndarray]:
     return _f32(linear.weight), _f32(linear.bias)
 
 
+def _closed_loop_layer(block: torch.nn.Module) -> tuple[np.ndarray, np.ndarray]:
+    """(weight, bias) of the s buffer's block of a ``buffer_source`` network with its last
+    input, the closed-loop flag, fixed at 1."""
+    weight, bias = _layer(block)
+    return np.ascontiguousarray(weight[:, :-1]), bias + weight[:, -1]
+
+
 #: Weight storage of the packed network: ``"float32"`` (torch's outputs to about 5e-6) or
 #: ``"float16"`` (half the memory traffic per step, about half the time; on the quick
 #: checkpoint the outputs move by up to 8e-4 rad and 2e-3 rad/s, a few hundredths of a degree).
@@ -39,7 +48,10 @@ def pack(net: PINKP, precision: str = DEFAULT_PRECISION) -> _pinkp_kin.Network:
         raise InputError(
             f"the Rust network packs PINKP only, not {type(net).__name__} (use backend='torch')"
         )
-    inputs = [net.acc_in, net.ori_in] + ([net.s_in, net.sdot_in] if net.use_buffer else [])
+    inputs = [_layer(net.acc_in), _layer(net.ori_in)]
+    if net.use_buffer:
+        s_layer = _closed_loop_layer if net.buffer_source else _layer
+        inputs += [s_layer(net.s_in), _layer(net.sdot_in)]
     standardize = [
         (_f32(getattr(net, f"{k}_mean").flatten()), _f32(getattr(net, f"{k}_std").flatten()))
         for k in ("acc", "ori", "s", "sdot")
@@ -50,6 +62,6 @@ def pack(net: PINKP, precision: str = DEFAULT_PRECISION) -> _pinkp_kin.Network:
     ]
     return _pinkp_kin.Network(
         net.window, net.acc_mean.shape[0], len(net.joints), net.horizon, net.use_buffer,
-        INPUT_CLIP, OOD_K, standardize, [_layer(b) for b in inputs], [_layer(b) for b in net.trunk],
+        INPUT_CLIP, OOD_K, standardize, inputs, [_layer(b) for b in net.trunk],
         parts, precision,
     )  # fmt: skip

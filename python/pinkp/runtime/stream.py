@@ -295,7 +295,7 @@ class Stream:
             torch.as_tensor(a.reshape(shape), dtype=torch.float32, device=self._device)[None]
             for a, shape in zip((acc, ori, s_buffer, sdot_buffer), shapes, strict=True)
         ]
-        s, sdot = self._net(*inputs)
+        s, sdot = self._net(*inputs, loop=True)
         ood = float(self._net.ood_score(*inputs)[0])
         as_flat = [x[0].double().cpu().numpy().ravel() for x in (s, sdot)]
         return (as_flat[0], as_flat[1]), ood
