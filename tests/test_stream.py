@@ -65,7 +65,7 @@ def test_packed_network_matches_torch(net, precision, atol):
 def test_packed_network_reads_its_buffer_as_the_closed_loop(stats):
     """A network told its buffer's source: the packed copy (flag folded into a bias) gives
     torch's outputs for a closed-loop buffer, which differ from those for a measured one; a
-    batch may mix both, row by row."""
+    batch may mix both, row by row; a measured buffer anchors the first step."""
     torch.manual_seed(1)
     told = PINKP(PAPER_JOINTS, stats, hidden=32, trunk=64, buffer_source=True)
     told.eval()
@@ -81,6 +81,12 @@ def test_packed_network_reads_its_buffer_as_the_closed_loop(stats):
     np.testing.assert_allclose(sdot.reshape(60, 31), loop_sdot[0].numpy(), atol=1e-5)
     assert float((loop_s - truth_s).abs().max()) > 1e-3
     torch.testing.assert_close(both_s, torch.cat([truth_s, loop_s]))
+    # A measured buffer's first step is its extrapolation at the last velocity; the closed
+    # loop's first step is the network's own.
+    s_buffer = inputs[2][0]
+    extrapolated = 2 * s_buffer[-1] - s_buffer[-2]
+    torch.testing.assert_close(truth_s[0, 0], extrapolated, rtol=0, atol=1e-6)
+    assert float((loop_s[0, 0] - extrapolated).abs().max()) > 1e-3
 
 
 @pytest.mark.parametrize("refine", [None, "clarabel"])

@@ -14,9 +14,11 @@ absolutely.
 Where the buffer comes from: ground truth (measured joint states, the paper's evaluation) or
 the network's own closed loop (the run-time stream), whose states carry the loop's error. A
 network built with ``buffer_source`` reads which one as one more input (``loop``, 1 for the
-closed loop), so it can trust a measured buffer to the last hundredth of a degree and still
-correct a drifting one from the IMUs; without it, one behaviour serves both (DESIGN §5's four
-inputs).
+closed loop), so it can correct a drifting buffer from the IMUs and still trust a measured
+one: with a measured buffer the first step (the current frame) is the buffer's extrapolation
+at its last velocity and the network predicts the motion from there, all K steps shifted by
+what its own first step differs from it. Without the flag, one behaviour serves both
+(DESIGN §5's four inputs).
 """
 
 from __future__ import annotations
@@ -35,6 +37,12 @@ INPUT_CLIP = 8.0
 OOD_K = 4.0
 #: A window is out of distribution when more than this fraction of its features are.
 OOD_WINDOW = 0.05
+
+
+def _extrapolated(s_buffer: torch.Tensor) -> torch.Tensor:
+    """``(B, 1, n)``: the buffer's next state at its last velocity (its last difference)."""
+    previous = s_buffer[:, -2:-1] if s_buffer.shape[1] > 1 else s_buffer[:, -1:]
+    return 2 * s_buffer[:, -1:] - previous
 
 
 class WindowNet(nn.Module):
@@ -90,11 +98,14 @@ class WindowNet(nn.Module):
         ]
         if self.buffer_source:
             flag = torch.as_tensor(False if loop is None else loop, device=acc.device)
-            scores.append(flag.to(acc.dtype).expand(acc.shape[0])[:, None])
+            flag = flag.to(acc.dtype).expand(acc.shape[0])
+            scores.append(flag[:, None])
         out = self.predict(scores)
         origin = s_buffer[:, -1:] if self.use_buffer else self.s_mean
         s = origin + out[:, :, 0] * self.s_std
         sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
+        if self.buffer_source:
+            s = s - (1 - flag)[:, None, None] * (s[:, :1] - _extrapolated(s_buffer))
         return s, sdot
 
     def predict(self, inputs: list[torch.Tensor]) -> torch.Tensor:
