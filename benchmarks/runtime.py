@@ -67,7 +67,9 @@ def precision_accuracy(stream: Stream, state_folders: list[Path], stride: int) -
     ds = WindowDataset(state_folders, "test", stream.joint_names, stream.imu_links, stride=stride)
     w = ds[torch.arange(len(ds))]
     with torch.no_grad():
-        ts, tv = stream._net(w["acc"], w["ori"], w["s_buffer"], w["sdot_buffer"])
+        # The packed network runs in the closed loop (for a network told its buffer's source).
+        inputs = (w[k] for k in ("acc", "ori", "s_buffer", "sdot_buffer"))
+        ts, tv = stream._net(*inputs, loop=True)
     truth = w["s"][:, 29].numpy()
     torch_pmae = float(np.degrees(np.abs(ts[:, 29].numpy() - truth).mean()))
     out = {}
