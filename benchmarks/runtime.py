@@ -35,6 +35,7 @@ import torch
 
 from pinkp.checkpoint import checkpoint_folders
 from pinkp.config import Config
+from pinkp.data.windows import NETWORK_INPUTS
 from pinkp.markdown import write_block
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
@@ -68,7 +69,7 @@ def precision_accuracy(stream: Stream, state_folders: list[Path], stride: int) -
     w = ds[torch.arange(len(ds))]
     with torch.no_grad():
         # The packed network runs in the closed loop (for a network told its buffer's source).
-        inputs = (w[k] for k in ("acc", "ori", "s_buffer", "sdot_buffer"))
+        inputs = (w[k] for k in NETWORK_INPUTS)
         ts, tv = stream._net(*inputs, loop=True)
     truth = w["s"][:, 29].numpy()
     torch_pmae = float(np.degrees(np.abs(ts[:, 29].numpy() - truth).mean()))
@@ -78,9 +79,7 @@ def precision_accuracy(stream: Stream, state_folders: list[Path], stride: int) -
         ds_max = dv_max = 0.0
         s30 = []
         for i in range(len(ds)):
-            x = [
-                w[k][i].double().numpy().ravel() for k in ("acc", "ori", "s_buffer", "sdot_buffer")
-            ]
+            x = [w[k][i].double().numpy().ravel() for k in NETWORK_INPUTS]
             s, sdot, _ = packed.forward(*x)
             s, sdot = s.reshape(ts.shape[1:]), sdot.reshape(ts.shape[1:])
             ds_max = max(ds_max, float(np.abs(s - ts[i].numpy()).max()))

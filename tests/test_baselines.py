@@ -16,6 +16,7 @@ from conftest import PAPER_JOINTS, ROOT
 from pinkp.checkpoint import load_checkpoint
 from pinkp.config import Config
 from pinkp.data import WindowDataset
+from pinkp.data.windows import NETWORK_INPUTS
 from pinkp.errors import InputError
 from pinkp.nets import KINDS, SequenceNet, build_network, parameter_count
 from pinkp.resources import default_urdf
@@ -41,7 +42,7 @@ def _net(kind: str, ds: WindowDataset, **model):
 
 
 def _inputs(w):
-    return [w[k] for k in ("acc", "ori", "s_buffer", "sdot_buffer")]
+    return [w[k] for k in NETWORK_INPUTS]
 
 
 @pytest.mark.parametrize("kind", BASELINES)

@@ -12,7 +12,7 @@ import torch
 from pinkp.body import IMU_LINKS, PAPER_JOINTS
 from pinkp.data import schema
 from pinkp.data.importer import import_recordings
-from pinkp.data.windows import STD_FLOORS, Normalization, WindowDataset
+from pinkp.data.windows import NETWORK_INPUTS, STD_FLOORS, Normalization, WindowDataset
 from pinkp.evaluate import evaluate
 from pinkp.nets import INPUT_CLIP, OOD_K, OOD_WINDOW, PINKP
 
@@ -91,7 +91,7 @@ def test_evaluate_reports_the_out_of_distribution_windows(clean_dataset, real_wa
     assert set(own["ood"]) == set(own["tasks"]) and set(real["ood"]) == {"walk"}
     assert all(o["windows"] == 0 for o in own["ood"].values())
     w = windows[torch.arange(len(windows))]
-    inputs = [w[k] for k in ("acc", "ori", "s_buffer", "sdot_buffer")]
+    inputs = [w[k] for k in NETWORK_INPUTS]
     score = net.ood_score(*inputs)
     assert real["ood"]["walk"]["features"] == pytest.approx(float(score.mean()), rel=1e-6)
     assert real["ood"]["walk"]["windows"] == pytest.approx(

@@ -47,6 +47,7 @@ from pinkp.checkpoint import checkpoint_folders, load_checkpoint
 from pinkp.config import Config
 from pinkp.data import WindowDataset
 from pinkp.data.synth import FPS
+from pinkp.data.windows import NETWORK_INPUTS
 from pinkp.errors import DatasetError, PinkpError
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import write_block
@@ -107,7 +108,7 @@ def predict(net, dataset: WindowDataset, device, batch_size: int = 1024, name: s
     ood = []
     for index in torch.arange(len(dataset)).split(batch_size):
         w = dataset[index]
-        inputs = [w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")]
+        inputs = [w[k].to(device) for k in NETWORK_INPUTS]
         s, sdot = net(*inputs)
         ood.append(net.ood_score(*inputs).cpu())
         references = reference_predictions(w["s_buffer"], w["sdot_buffer"], dataset.horizon)
@@ -395,7 +396,7 @@ def plot(
             continue
         w = ds[torch.arange(count)]
         with torch.no_grad():
-            s, _ = net(*(w[k].to(device) for k in ("acc", "ori", "s_buffer", "sdot_buffer")))
+            s, _ = net(*(w[k].to(device) for k in NETWORK_INPUTS))
         s, true, held = s.cpu().numpy(), w["s"].numpy(), w["s_buffer"].numpy()
         time = np.arange(count) / FPS
         fig, axes = plt.subplots(

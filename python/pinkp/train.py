@@ -30,6 +30,7 @@ from pinkp.checkpoint import describe, read_checkpoint, save_checkpoint
 from pinkp.config import Config, DataConfig
 from pinkp.data import WindowDataset
 from pinkp.data.synth import ensure_default_dataset
+from pinkp.data.windows import NETWORK_INPUTS
 from pinkp.errors import InputError, PinkpError
 from pinkp.losses import LossWeights, PhysicsLoss, data_losses
 from pinkp.nets import build_network
@@ -129,7 +130,7 @@ class Trainer:
     # -- steps ------------------------------------------------------------------------------
 
     def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        inputs = (batch[k] for k in ("acc", "ori", "s_buffer", "sdot_buffer"))
+        inputs = (batch[k] for k in NETWORK_INPUTS)
         s, sdot = self.net(*inputs, loop=batch.get("buffer_loop"))
         l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"])
         terms = {"pos": l_pos, "vel": l_vel}
@@ -206,7 +207,7 @@ class Trainer:
         step = min(29, self.config.data.horizon - 1)
         for index in torch.arange(len(self.val_set)).split(512):
             batch = to_device(self.val_set[index], self.device)
-            s, sdot = self.net(batch["acc"], batch["ori"], batch["s_buffer"], batch["sdot_buffer"])
+            s, sdot = self.net(*(batch[k] for k in NETWORK_INPUTS))
             l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"])
             sums["pos"] += float(l_pos) * len(index)
             sums["vel"] += float(l_vel) * len(index)

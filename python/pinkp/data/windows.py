@@ -519,6 +519,8 @@ class WindowDataset(torch.utils.data.Dataset):
         return self[torch.as_tensor(indices)]
 
 
+#: The keys of a window that a network reads, in its inputs' order (:class:`pinkp.nets.WindowNet`).
+NETWORK_INPUTS = ("acc", "ori", "s_buffer", "sdot_buffer")
 #: The keys of a window that the physics losses read (float64), besides ``task`` and
 #: ``subject``.
 PHYSICS_KEYS = (

@@ -24,6 +24,7 @@ import torch
 from pinkp.checkpoint import load_checkpoint, read_checkpoint
 from pinkp.config import Config
 from pinkp.data import WindowDataset
+from pinkp.data.windows import NETWORK_INPUTS
 from pinkp.errors import InputError
 from pinkp.evaluate import (
     BUFFERS,
@@ -35,8 +36,6 @@ from pinkp.evaluate import (
 from pinkp.experiments.models import MODELS, REFERENCE_METHODS, model_config
 from pinkp.nets import WindowNet, parameter_count
 from pinkp.train import Trainer, pick_device
-
-INPUTS = ("acc", "ori", "s_buffer", "sdot_buffer")
 
 
 def train(config: Config, folder: Path, progress: bool) -> float:
@@ -70,7 +69,7 @@ def error_curves(net: WindowNet, dataset: WindowDataset, batch_size: int = 1024)
     weight = 0.0
     for index in torch.arange(len(dataset)).split(batch_size):
         w = dataset[index]
-        s, sdot = net(*(w[key] for key in INPUTS))
+        s, sdot = net(*(w[key] for key in NETWORK_INPUTS))
         mask = masks[w["task"]][:, None, :]  # (B, 1, n)
         references = reference_predictions(w["s_buffer"], w["sdot_buffer"], k)
         for method, (pred, _) in {"net": (s, sdot), **references}.items():
@@ -96,7 +95,7 @@ def inference_us(net: WindowNet, dataset: WindowDataset, repeats: int = 200) -> 
     torch.set_num_threads(1)
     try:
         w = dataset[torch.arange(1)]
-        x = [w[key] for key in INPUTS]
+        x = [w[key] for key in NETWORK_INPUTS]
         out = {"torch": _median_us(lambda: net(*x), repeats)}
         if isinstance(net, PINKP):
             packed = pack(net)

@@ -15,10 +15,10 @@ Where the buffer comes from: ground truth (measured joint states, the paper's ev
 the network's own closed loop (the run-time stream), whose states carry the loop's error. A
 network built with ``buffer_source`` reads which one as one more input (``loop``, 1 for the
 closed loop), so it can correct a drifting buffer from the IMUs and still trust a measured
-one: with a measured buffer the first step (the current frame) is the buffer's extrapolation
-at its last velocity and the network predicts the motion from there, all K steps shifted by
-what its own first step differs from it. Without the flag, one behaviour serves both
-(DESIGN §5's four inputs).
+one: with a measured buffer the first step (the current frame) is the buffer's last step
+repeated (its linear extrapolation) and the network predicts the motion from there, all K
+steps shifted by what its own first step differs from it. Without the flag, one behaviour
+serves both (DESIGN §5's four inputs).
 """
 
 from __future__ import annotations
