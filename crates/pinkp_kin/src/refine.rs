@@ -53,6 +53,16 @@
 //! the run-time benchmark a limit is active at the optimum in over 90% of the steps, so a
 //! limit-free solve would almost always be followed by the full one.
 //!
+//! Static regularisation is off too: every variable has a positive weight, so `P` is
+//! positive definite and the KKT matrix `[P Aᵀ; A -H]` is quasi-definite, factorisable as it
+//! is in any order (Clarabel's dynamic regularisation stays as the guard against a pivot lost
+//! to rounding). Without the perturbation, the iterative refinement of each KKT solve is
+//! needless for the angular components the IMUs give, and it took a third of the step's time:
+//! over the run-time benchmark's steps, 204 -> 126 µs p50 with the same iterations and
+//! solutions to 1.3e-6 of clarabel-python's. With linear components (motion capture) the
+//! KKT systems of the last iterations are ill-conditioned enough that the solutions then
+//! differ by up to 9e-5, so programs with a measured linear component keep it (160 µs).
+//!
 //! [`DEFAULT_TOLERANCE`] is tighter than Clarabel's 1e-8 because the objective is strongly
 //! convex: a duality gap `δ` leaves an error of order `√δ` in the step where a constraint is
 //! weakly active, about 4e-5 at 1e-8. At 1e-10, over the run-time benchmark's 1100 steps, the
@@ -279,7 +289,11 @@ impl Program {
                     .iter()
                     .map(|&(_, _, dim)| SupportedConeT::SecondOrderConeT(dim)),
             );
-            let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings.clone())
+            // Linear twist components need Clarabel's iterative refinement (module docs).
+            let linear = (0..frames.len()).any(|i| pattern[6 * i..6 * i + 3].iter().any(|&m| m));
+            let mut settings = settings.clone();
+            settings.iterative_refinement_enable = linear;
+            let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
                 .map_err(|e| invalid("refinement problem", e.to_string()))?;
             Some(solver)
         };
@@ -393,6 +407,7 @@ fn solver_settings(options: &RefineOptions) -> Result<DefaultSettings<f64>> {
         .presolve_enable(false)
         .input_sparse_dropzeros(false)
         .equilibrate_enable(false)
+        .static_regularization_enable(false)
         .tol_gap_abs(options.tolerance)
         .tol_gap_rel(options.tolerance)
         .tol_feas(options.tolerance)

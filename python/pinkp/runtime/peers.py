@@ -64,6 +64,9 @@ def solve_clarabel_python(
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tolerance
+    # Clarabel's defaults otherwise: this program keeps the variables that pinkp's refiner
+    # solves in closed form, degenerate where a position sits on its limit, and without the
+    # iterative refinement pinkp's refiner turns off the two solutions differ by 1e-4.
     solver = clarabel.DefaultSolver(P, np.zeros(n2), A, np.concatenate(b), cones, settings)
     solution = solver.solve()
     return np.asarray(solution.x), str(solution.status)
