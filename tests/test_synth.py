@@ -301,12 +301,13 @@ def test_pelvis_moves_like_a_walking_person(clean_dataset):
         acc, R = _heading_frame(
             frame, schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])
         )
-        tilt = np.degrees(np.arcsin(-R[:, 2, 0]))
-        obliquity = np.degrees(np.arctan2(R[:, 2, 1], R[:, 2, 2]))
+        walking, speed = _walking(frame)
+        # While walking: standing pauses (up to 15 s) hold the pelvis nearly level.
+        tilt = np.degrees(np.arcsin(-R[walking, 2, 0]))
+        obliquity = np.degrees(np.arctan2(R[walking, 2, 1], R[walking, 2, 2]))
         assert 1.5 < tilt.std() < 6 and 2 < obliquity.std() < 6, (record["task"], tilt.std())
         if record["task"] not in ("forward_walking_normal", "forward_walking_fast"):
             continue
-        walking, speed = _walking(frame)
         steady = walking & (speed < 1.5)
         rms = np.sqrt(np.mean(acc[steady] ** 2, axis=0))
         assert np.all(rms < 4.0) and np.all(rms[[0, 2]] > 1.2), (record["task"], rms)
@@ -370,8 +371,10 @@ def test_same_seed_same_bytes_and_noise_model(tmp_path):
         d_acc = schema.read_block(noisy, names["acc"]) - schema.read_block(clean, names["acc"])
         d_gyro = schema.read_block(noisy, names["gyro"]) - schema.read_block(clean, names["gyro"])
         noise = ImuNoise()
-        assert noise.acc_white < d_acc.std() < 4 * (noise.acc_white + noise.acc_bias)
-        assert noise.gyro_white < d_gyro.std() < 4 * (noise.gyro_white + noise.gyro_bias)
+        # At least the white noise, less the std estimate's sampling error (about 2 % over
+        # these 1000 values): the biases may happen to be small.
+        assert 0.9 * noise.acc_white < d_acc.std() < 4 * (noise.acc_white + noise.acc_bias)
+        assert 0.9 * noise.gyro_white < d_gyro.std() < 4 * (noise.gyro_white + noise.gyro_bias)
     assert (a / "urdf").is_dir() and schema.read_manifest(a)["subjects"][0]["urdf"].startswith(
         "urdf/"
     )

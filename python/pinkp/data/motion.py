@@ -67,6 +67,13 @@ SPINE = (("jL5S1", 0.15), ("jL4L3", 0.15), ("jL1T12", 0.3), ("jT9T8", 0.4))
 #: The (left, right) reach of one raise of the arm tasks: both arms, or one arm leading or
 #: alone, as in everyday bimanual and one-handed reaching.
 ARM_BOUTS = ((1.0, 1.0), (1.0, 0.15), (0.15, 1.0), (0.9, 0.7), (0.7, 0.9))
+#: Range (s) of an arm-task bout's duration and of the pause after it (log-uniform), and the
+#: longest easing in and out of a bout: people raise, wave or clap for a moment or hold it
+#: for many seconds, so a raised arm says nothing of when it comes down.
+ARM_BOUT_DURATION, ARM_BOUT_GAP, ARM_BOUT_EASE = (1.5, 12.0), (0.5, 6.0), 0.6
+#: Range (s, log-uniform) of a standing pause between walking bouts: from a brief stop to
+#: standing still for a while, so that standing says nothing of when walking resumes.
+STANDING_HOLD = (1.5, 15.0)
 #: Anterior pelvic tilt added in walking at the task's speed level (deg): the pelvis tilts
 #: forward with speed (Murray et al. 1964; Kadaba et al. 1990).
 WALKING_TILT = 1.5
@@ -93,17 +100,18 @@ SLOW_TERMS = 3
 #: angles are the shoulder girdle's ``C7Shoulder`` elevation, protraction and tilt), the range
 #: of a sequence's offset and of each of its slow drift's :data:`SLOW_TERMS` amplitudes
 #: (0.01–0.05 Hz). Retargeted real walking and standing (Bandai Namco dataset 1, GAMES-105:
-#: ``benchmarks/real_motion.py``) hold the arms 20–35 deg abducted, the humerus rotated by
-#: ±30 deg, the elbows bent 25–50 deg, the forearms ±40 deg about neutral and the girdle
-#: elevated by up to 15 deg, protracted ±13 deg and tilted by −6–15 deg (5th–95th percentiles
-#: of the sequences' means), well outside a single textbook posture (Murray et al. 1967: 4–10
-#: deg abduction, 15 deg elbow flexion). With the swing added the angles stay inside their URDF
-#: limits but for the elbow's flexion, which can reach about 1 deg past its 0 in the rare worst
-#: case of swing, offset and drift together; the generator clips every joint to its limits
-#: (:func:`pinkp.data.synth`).
+#: ``benchmarks/real_motion.py``) hold the arms flexed or extended by −10–15 deg, 20–35 deg
+#: abducted, the humerus rotated by ±30–40 deg, the elbows bent 25–50 deg, the forearms ±40 deg
+#: about neutral and the girdle elevated by up to 15 deg, protracted ±13 deg and tilted by
+#: −6–15 deg (5th–95th percentiles of the sequences' means), well outside a single textbook
+#: posture (Murray et al. 1967: 4–10 deg abduction, 15 deg elbow flexion). With the swing
+#: added the angles stay inside their URDF limits but for the elbow's flexion, which can reach
+#: about 1 deg past its 0 in the rare worst case of swing, offset and drift together; the
+#: generator clips every joint to its limits (:func:`pinkp.data.synth`).
 ARM_POSTURE = {
-    "abduction": ((5.0, 30.0), (0.5, 1.5)),
-    "azimuth": ((-30.0, 35.0), (1.0, 4.0)),
+    "elevation": ((-10.0, 15.0), (1.0, 3.0)),
+    "abduction": ((5.0, 35.0), (0.5, 1.5)),
+    "azimuth": ((-30.0, 40.0), (1.0, 4.0)),
     "elbow": ((3.0, 45.0), (0.5, 2.0)),
     "pronation": ((-45.0, 15.0), (1.0, 4.0)),
     "girdle_elevation": ((-5.0, 12.0), (0.5, 2.0)),
@@ -248,10 +256,9 @@ class Schedule:
     side_sign: tuple[float, ...]  # per ramp, for side stepping: +1 left, -1 right
     heading: SlowNoise
     heading0: float
-    arm_period: float
-    arm_phase: float
-    arm_bouts: tuple[tuple[float, float], ...]
-    """Per arm-task cycle, the (left, right) reach of the raise: one-handed or both."""
+    arm_bouts: tuple[tuple[float, float, float, float], ...]
+    """The arm task's bouts, ``(start, duration, left reach, right reach)`` (s): one-handed
+    or both, held for :data:`ARM_BOUT_DURATION` with :data:`ARM_BOUT_GAP` between bouts."""
     stride_drift: SlowNoise
     """Phase wander (cycles): stride-time variability of a few per cent."""
     amplitude_drift: SlowNoise
@@ -289,10 +296,14 @@ class Schedule:
             steps.append(target - level)
             signs.append(sign)
             level = target
-            hold = rng.uniform(1.5, 4.0) if level == 0.0 else rng.uniform(5.0, 15.0)
+            hold = _log_uniform(rng, STANDING_HOLD) if level == 0.0 else rng.uniform(5.0, 15.0)
             t += ramp + float(hold)
-        arm_period = float(rng.uniform(3.0, 5.0))
-        bouts = rng.choice(ARM_BOUTS, size=int(duration / arm_period) + 2)
+        bouts, t = [], -float(rng.uniform(0.0, ARM_BOUT_DURATION[1]))
+        while t < duration:
+            length = _log_uniform(rng, ARM_BOUT_DURATION)
+            reach = ARM_BOUTS[int(rng.integers(len(ARM_BOUTS)))]
+            bouts.append((t, length, *reach))
+            t += length + _log_uniform(rng, ARM_BOUT_GAP)
         return Schedule(
             duration=duration,
             ramp_starts=tuple(starts),
@@ -301,9 +312,7 @@ class Schedule:
             side_sign=tuple(signs),
             heading=SlowNoise.random(rng, (0.4, 1.4), (1 / 40, 1 / 12)),
             heading0=float(rng.uniform(-math.pi, math.pi)),
-            arm_period=arm_period,
-            arm_phase=float(rng.uniform(0, 1)),
-            arm_bouts=tuple((float(a), float(b)) for a, b in bouts),
+            arm_bouts=tuple(bouts),
             # Hausdorff et al. 1995: stride-time CV ≈ 2 %; a phase wander of a few hundredths
             # of a cycle at 0.03–0.15 Hz changes the cadence by about that.
             stride_drift=SlowNoise.random(rng, (0.03, 0.06), (0.03, 0.15)),
@@ -328,6 +337,10 @@ class Schedule:
             trunk_posture=_posture_offsets(rng, TRUNK_POSTURE),
             leg_posture=tuple(_posture_offsets(rng, LEG_POSTURE) for _ in ("Left", "Right")),
         )
+
+
+def _log_uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
+    return float(math.exp(rng.uniform(math.log(bounds[0]), math.log(bounds[1]))))
 
 
 def _posture_offsets(rng: np.random.Generator, table: dict) -> tuple[tuple[float, SlowNoise], ...]:
@@ -572,16 +585,18 @@ class MotionModel:
         }
 
     def _bout(self, t: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Activity of the arm task: on for most of each arm cycle, easing in and out (C2),
-        times each arm's reach for this cycle (:data:`ARM_BOUTS`). The reach changes only
-        between bouts, where the activity and its derivatives vanish."""
-        sch = self.schedule
-        clock = t / sch.arm_period + sch.arm_phase
-        cycle = clock % 1.0
-        active = smoothstep((cycle - 0.05) / 0.15) * (1 - smoothstep((cycle - 0.8) / 0.15))
-        index = torch.floor(clock).long().clamp(0, len(sch.arm_bouts) - 1)
-        reach = torch.as_tensor(sch.arm_bouts, dtype=t.dtype)[index]
-        return active, {"Left": reach[..., 0], "Right": reach[..., 1]}
+        """Activity of the arm task: on during each bout of the schedule, easing in and out
+        over :data:`ARM_BOUT_EASE` (C2), and each arm's reach in that bout
+        (:data:`ARM_BOUTS`). The reach changes only between bouts, where the activity and its
+        derivatives vanish."""
+        bouts = torch.as_tensor(self.schedule.arm_bouts, dtype=t.dtype)
+        start, length = bouts[:, 0].contiguous(), bouts[:, 1]
+        u = t[..., None] - start
+        ease = torch.clamp(length / 3, max=ARM_BOUT_EASE)
+        active = smoothstep(u / ease) * (1 - smoothstep((u - length + ease) / ease))
+        index = (torch.searchsorted(start, t.contiguous(), right=True) - 1).clamp(min=0)
+        reach = bouts[index, 2:]
+        return active.sum(-1), {"Left": reach[..., 0], "Right": reach[..., 1]}
 
     def _arm_task(self, pose: dict, side: str, t, active, reach) -> dict:
         """Blends the swing ``pose`` of one arm towards the task posture by ``active``."""
