@@ -46,8 +46,8 @@
 //! [`clarabel::solver::DefaultSolver`] is built with presolve, zero-dropping and equilibration
 //! off (the first two would forbid in-place updates, and the problem is scaled by
 //! construction, radians and radians per second with unit weights), and every solve only
-//! overwrites its values (`update_P`/`update_A`/`update_q`/`update_b` from buffers the program
-//! owns), so a step with a known pattern allocates nothing of its own.
+//! overwrites its values (`update_q`/`update_A`/`update_b` from buffers the program owns; `P`,
+//! the weights, is fixed), so a step with a known pattern allocates nothing of its own.
 //!
 //! Joint-limit rows are kept in the one program rather than tried as a relaxation first: in
 //! the run-time benchmark a limit is active at the optimum in over 90% of the steps, so a
@@ -605,9 +605,9 @@ impl Refiner {
                 }
                 program.update(work, s, sdot, measured, mask);
                 let solver = program.solver.as_mut().expect("checked");
+                // `P` (the weights) is the program's own and never changes.
                 let updated = solver
-                    .update_P(&program.p_values)
-                    .and_then(|_| solver.update_q(&program.q))
+                    .update_q(&program.q)
                     .and_then(|_| solver.update_A(&program.a_values))
                     .and_then(|_| solver.update_b(&program.b));
                 updated.map_err(|e| invalid("refinement problem", e.to_string()))?;
