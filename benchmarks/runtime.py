@@ -6,8 +6,9 @@ sample recording (``data/sample``, forward walking, cycled) through ``pinkp.runt
 with the Clarabel refinement on the 4 refinement links (lower legs and forearms, angular
 velocities from the IMUs) and the paper's 31 joints. After ``--warmup`` steps, ``--steps``
 steps are timed (``time.perf_counter``): the network's forward pass (the packed Rust network
-on the step's window), the refinement alone (the Rust refiner on the step's prediction and
-measurement) and the whole ``Stream.step``; p50/p99 in microseconds.
+on the step's window, with its weights in each of ``pinkp.runtime.network.PRECISIONS``), the
+refinement alone (the Rust refiner on the step's prediction and measurement) and the whole
+``Stream.step``; p50/p99 in microseconds.
 
 Peers, same process, same refinement problems (the first ``--peer-steps`` of the timed steps,
 after the same warm-up count): the same cone program assembled per step from the public
@@ -39,7 +40,7 @@ from pinkp.data.windows import NETWORK_INPUTS
 from pinkp.markdown import write_block
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
-from pinkp.runtime.network import DEFAULT_PRECISION, pack
+from pinkp.runtime.network import DEFAULT_PRECISION, PRECISIONS, pack
 from pinkp.runtime.peers import linearize, solve_casadi_ipopt, solve_clarabel_python
 from pinkp.runtime.refine import Refiner
 from pinkp.runtime.stream import DEFAULT_EPSILON, read_replay
@@ -74,7 +75,7 @@ def precision_accuracy(stream: Stream, state_folders: list[Path], stride: int) -
     truth = w["s"][:, 29].numpy()
     torch_pmae = float(np.degrees(np.abs(ts[:, 29].numpy() - truth).mean()))
     out = {}
-    for precision in ("float32", "float16"):
+    for precision in PRECISIONS:
         packed = pack(stream._net, precision)
         ds_max = dv_max = 0.0
         s30 = []
@@ -99,22 +100,24 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
     accuracy = precision_accuracy(stream, checkpoint_folders(state), config.data.eval_stride)
     refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)
     core = stream._core  # the step's window comes from the stream's own state
-    net = pack(stream._net)
+    nets = {precision: pack(stream._net, precision) for precision in PRECISIONS}
     frames = read_replay(sample_dataset() / SAMPLE, stream.imu_links, stream.joint_names)
     count = len(frames["t"])
     stream.reset(frames["s"][0], frames["sdot"][0])
-    net_s, refine_s, step_s, problems, iterations = [], [], [], [], []
+    net_s: dict[str, list[float]] = {precision: [] for precision in PRECISIONS}
+    refine_s, step_s, problems, iterations = [], [], [], []
     for k in range(warmup + steps):
         i = k % count
         acc, ori, gyro = frames["acc"][i], frames["ori"][i], frames["gyro"][i]
         pred = stream.step(acc, ori, gyro)
         window = core.window()
-        _, t_net = timed(net.forward, *window)
+        t_net = {p: timed(net.forward, *window)[1] for p, net in nets.items()}
         m = stream._measure(ori, gyro)
         x = (m.base_pose, m.base_twist, pred.s[0], pred.sdot[0], m.link_velocity, m.mask)
         _, t_refine = timed(refiner.refine, *x)
         if k >= warmup:
-            net_s.append(t_net)
+            for precision, t in t_net.items():
+                net_s[precision].append(t)
             refine_s.append(t_refine)
             iterations.append(refiner.iterations)
             step_s.append(pred.latency_s)
@@ -138,7 +141,8 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
                 agree = max(agree, float(np.abs(x - ours).max()))
     return {
         "step_us": percentiles(step_s),
-        "net_us": percentiles(net_s),
+        "net_us": percentiles(net_s[DEFAULT_PRECISION]),
+        "net_us_by_precision": {p: percentiles(t) for p, t in net_s.items()},
         "refine_us": percentiles(refine_s),
         "refine_iterations": {
             "mean": float(np.mean(iterations)),
@@ -161,8 +165,11 @@ def markdown(r: dict) -> str:
         "|---|---|---|---|",
         f"| `Stream.step` (network + refinement + buffer) | {r['step_us']['p50']:.0f} | "
         f"{r['step_us']['p99']:.0f} | |",
-        f"| network forward (packed, Rust) | {r['net_us']['p50']:.0f} | "
-        f"{r['net_us']['p99']:.0f} | |",
+        *(
+            f"| network forward (packed, Rust, {p}{used}) | {t['p50']:.0f} | {t['p99']:.0f} | |"
+            for p, t in r["net_us_by_precision"].items()
+            for used in [" — the stream's" if p == r["precision"]["used"] else ""]
+        ),
         f"| refinement, pinkp (Rust + Clarabel) | {ours['p50']:.0f} | {ours['p99']:.0f} | 1 |",
     ]
     for key, label in (
@@ -174,12 +181,14 @@ def markdown(r: dict) -> str:
             f"| {label} | {p['p50']:.0f} | {p['p99']:.0f} | {p['p50'] / ours['p50']:.0f}x |"
         )
     acc = r["precision"]
+    errors = "; ".join(
+        f"{p}: max |Δs| {acc[p]['max_ds']:.1e} rad, |Δṡ| {acc[p]['max_dsdot']:.1e} rad/s, "
+        f"pMAE@30 {acc[p]['dpMAE30_deg']:+.4f} deg"
+        for p in PRECISIONS
+    )
     rows.append(
-        f"\nWeights {acc['used']}: against torch on the {acc['windows']} test windows, max "
-        f"|Δs| {acc['float16']['max_ds']:.1e} rad, |Δṡ| {acc['float16']['max_dsdot']:.1e} "
-        f"rad/s, pMAE@30 {acc['float16']['dpMAE30_deg']:+.4f} deg (float32: "
-        f"{acc['float32']['max_ds']:.1e}, {acc['float32']['max_dsdot']:.1e}, "
-        f"{acc['float32']['dpMAE30_deg']:+.5f})."
+        f"\nPacked weights against torch on the {acc['windows']} test windows: {errors}; the "
+        f"stream uses {acc['used']}."
     )
     rows.append(
         f"{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "

@@ -13,8 +13,11 @@
 //! the L2 cache), so its time is about the weights' size over the memory bandwidth.
 //! [`Precision::F16`] stores them as IEEE half floats (converted to float32 in registers,
 //! `vcvtph2ps`; accumulation stays float32), which halves the bytes per step at the price of a
-//! relative weight rounding of 2^-11; its effect on the outputs is measured and reported
-//! (`pinkp.runtime.network`).
+//! relative weight rounding of 2^-11; [`Precision::I8`] stores them as bytes, `W[j, o] ≈
+//! q[j, o] · scale[o]` with one symmetric scale per output (its largest |weight| over 127),
+//! summed unscaled and scaled once per output (a quarter of float32's bytes, a rounding of up
+//! to half a step of 1/127 of the output's largest weight). The effect of either on the
+//! outputs is measured and reported (`pinkp.runtime.network`).
 //!
 //! The graph is the one of `PINKP.forward`: standard scores of the four inputs (acc, ori and,
 //! with the buffer, s and ṡ; time flattened) clipped to `±clip`, one dense + ELU block each,
@@ -30,6 +33,7 @@ use crate::error::{KinError, Result};
 pub enum Precision {
     F32,
     F16,
+    I8,
 }
 
 /// Weights `inputs x outputs`: row `j` holds the weights of input `j` (torch's `weight.T`).
@@ -37,6 +41,8 @@ pub enum Precision {
 enum Weights {
     F32(Vec<f32>),
     F16(Vec<half::f16>),
+    /// Quantised weights and one scale per output.
+    I8(Vec<i8>, Vec<f32>),
 }
 
 /// A dense layer `y = b + Wx` (optionally followed by ELU), weights input-major.
@@ -81,6 +87,20 @@ impl Dense {
             Precision::F16 => {
                 Weights::F16(packed.iter().map(|&w| half::f16::from_f32(w)).collect())
             }
+            Precision::I8 => {
+                let mut scale = vec![0.0f32; outputs];
+                for row in packed.chunks_exact(outputs) {
+                    for (s, &w) in scale.iter_mut().zip(row) {
+                        *s = s.max(w.abs() / 127.0);
+                    }
+                }
+                let q = packed
+                    .chunks_exact(outputs)
+                    .flat_map(|row| row.iter().zip(&scale))
+                    .map(|(&w, &s)| if s > 0.0 { (w / s).round() as i8 } else { 0 })
+                    .collect();
+                Weights::I8(q, scale)
+            }
         };
         Ok(Dense {
             inputs,
@@ -100,10 +120,22 @@ impl Dense {
     }
 
     fn apply(&self, x: &[f32], y: &mut [f32]) {
-        y.copy_from_slice(&self.bias);
         match &self.weight {
-            Weights::F32(w) => accumulate(w, x, y),
-            Weights::F16(w) => accumulate_f16(w, x, y),
+            Weights::F32(w) => {
+                y.copy_from_slice(&self.bias);
+                accumulate(w, x, y)
+            }
+            Weights::F16(w) => {
+                y.copy_from_slice(&self.bias);
+                accumulate_f16(w, x, y)
+            }
+            Weights::I8(q, scale) => {
+                y.fill(0.0);
+                accumulate_i8(q, x, y);
+                for ((v, &s), &b) in y.iter_mut().zip(scale).zip(&self.bias) {
+                    *v = b + s * *v;
+                }
+            }
         }
         if self.elu {
             for v in y.iter_mut() {
@@ -197,21 +229,61 @@ fn accumulate_f16(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
 #[target_feature(enable = "avx512f")]
 unsafe fn accumulate_f16_avx512(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
     use std::arch::x86_64::*;
+    // SAFETY (both): `o + 16 <= m`, so 16 halves of each row from `o` exist.
+    unsafe {
+        accumulate_rows_avx512(weight, x, y, |row, o| {
+            _mm512_cvtph_ps(_mm256_loadu_si256(row.as_ptr().add(o).cast()))
+        })
+    }
+}
+
+/// `y += Σ_j x_j W[j, :]` with AVX-512, four rows of `W` per load and store of `y` (one
+/// accumulator pass per row would load and store `y` once per weight row: that, not the
+/// weights' memory traffic, bounds the narrow weight types). `load(row, o)` converts the 16
+/// weights of `row` from `o` to float32; the outputs past the last multiple of 16 go through
+/// `T: Into<f32>` one by one.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_rows_avx512<T: Copy + Into<f32>>(
+    weight: &[T],
+    x: &[f32],
+    y: &mut [f32],
+    load: impl Fn(&[T], usize) -> std::arch::x86_64::__m512,
+) {
+    use std::arch::x86_64::*;
     let m = y.len();
     let lanes = m - m % 16;
-    for (j, &xj) in x.iter().enumerate() {
-        let row = &weight[j * m..(j + 1) * m];
-        let scale = _mm512_set1_ps(xj);
+    let mut rows = weight.chunks_exact(4 * m).zip(x.chunks_exact(4));
+    for (w, x4) in &mut rows {
+        let r: [&[T]; 4] = std::array::from_fn(|k| &w[k * m..(k + 1) * m]);
+        let c: [__m512; 4] = std::array::from_fn(|k| _mm512_set1_ps(x4[k]));
         for o in (0..lanes).step_by(16) {
-            // SAFETY: o + 16 <= lanes <= m: 16 halves of `row` and 16 floats of `y` exist.
+            // SAFETY: o + 16 <= lanes <= m: 16 floats of `y` exist.
             unsafe {
-                let w = _mm512_cvtph_ps(_mm256_loadu_si256(row.as_ptr().add(o).cast()));
-                let acc = _mm512_loadu_ps(y.as_ptr().add(o));
-                _mm512_storeu_ps(y.as_mut_ptr().add(o), _mm512_fmadd_ps(w, scale, acc));
+                let mut acc = _mm512_loadu_ps(y.as_ptr().add(o));
+                for k in 0..4 {
+                    acc = _mm512_fmadd_ps(load(r[k], o), c[k], acc);
+                }
+                _mm512_storeu_ps(y.as_mut_ptr().add(o), acc);
             }
         }
         for o in lanes..m {
-            y[o] += xj * row[o].to_f32();
+            y[o] += (0..4).map(|k| x4[k] * r[k][o].into()).sum::<f32>();
+        }
+    }
+    let done = 4 * (x.len() / 4);
+    for (j, &xj) in x.iter().enumerate().skip(done) {
+        let row = &weight[j * m..(j + 1) * m];
+        let c = _mm512_set1_ps(xj);
+        for o in (0..lanes).step_by(16) {
+            // SAFETY: as above.
+            unsafe {
+                let acc = _mm512_loadu_ps(y.as_ptr().add(o));
+                _mm512_storeu_ps(y.as_mut_ptr().add(o), _mm512_fmadd_ps(load(row, o), c, acc));
+            }
+        }
+        for o in lanes..m {
+            y[o] += xj * row[o].into();
         }
     }
 }
@@ -235,6 +307,67 @@ unsafe fn accumulate_f16_avx2(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
         }
         for o in lanes..m {
             y[o] += xj * row[o].to_f32();
+        }
+    }
+}
+
+/// `y += Σ_j x_j q[j, :]` for byte weights (the scales are applied by the caller): AVX-512 or
+/// AVX2 sign extension and conversion where the CPU has them, else plain loops.
+fn accumulate_i8(weight: &[i8], x: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports the feature the function is compiled for.
+            return unsafe { accumulate_i8_avx512(weight, x, y) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: as above.
+            return unsafe { accumulate_i8_avx2(weight, x, y) };
+        }
+    }
+    let m = y.len();
+    for (j, &xj) in x.iter().enumerate() {
+        for (yo, &w) in y.iter_mut().zip(&weight[j * m..(j + 1) * m]) {
+            *yo += xj * f32::from(w);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_i8_avx512(weight: &[i8], x: &[f32], y: &mut [f32]) {
+    use std::arch::x86_64::*;
+    // SAFETY (both): `o + 16 <= m`, so 16 bytes of each row from `o` exist.
+    unsafe {
+        accumulate_rows_avx512(weight, x, y, |row, o| {
+            _mm512_cvtepi32_ps(_mm512_cvtepi8_epi32(_mm_loadu_si128(
+                row.as_ptr().add(o).cast(),
+            )))
+        })
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn accumulate_i8_avx2(weight: &[i8], x: &[f32], y: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let m = y.len();
+    let lanes = m - m % 8;
+    for (j, &xj) in x.iter().enumerate() {
+        let row = &weight[j * m..(j + 1) * m];
+        let scale = _mm256_set1_ps(xj);
+        for o in (0..lanes).step_by(8) {
+            // SAFETY: o + 8 <= lanes <= m.
+            unsafe {
+                let q = _mm256_cvtepi8_epi32(_mm_loadl_epi64(row.as_ptr().add(o).cast()));
+                let acc = _mm256_loadu_ps(y.as_ptr().add(o));
+                let sum = _mm256_fmadd_ps(_mm256_cvtepi32_ps(q), scale, acc);
+                _mm256_storeu_ps(y.as_mut_ptr().add(o), sum);
+            }
+        }
+        for o in lanes..m {
+            y[o] += xj * f32::from(row[o]);
         }
     }
 }

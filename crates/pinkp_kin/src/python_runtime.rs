@@ -231,11 +231,12 @@ impl PyNetwork {
         let precision = match precision {
             "float32" => Precision::F32,
             "float16" => Precision::F16,
+            "int8" => Precision::I8,
             other => {
                 return Err(KinError::InvalidValue {
                     name: "precision",
                     at: String::new(),
-                    reason: format!("must be float32 or float16, got {other:?}"),
+                    reason: format!("must be float32, float16 or int8, got {other:?}"),
                 })
                 .py_err()
             }

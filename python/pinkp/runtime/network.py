@@ -2,10 +2,10 @@
 :class:`pinkp.nets.PINKP`'s weights and statistics to the Rust evaluator
 (``pinkp_kin::network``), which evaluates one window at a time without torch's per-module
 dispatch. With float32 weights it gives the torch forward pass's outputs up to summation order;
-with float16 weights (the default) it streams half the bytes per step (the step is bound by
-memory bandwidth), at the accuracy given at :data:`PRECISIONS`. The packed network always runs
-in a closed loop: a network told its buffer's source (``buffer_source``) gets its flag folded
-into the s buffer layer's bias."""
+with float16 weights (the default) or int8 ones it streams half or a quarter of the bytes per
+step, at the accuracy given at :data:`PRECISIONS`. The packed network always runs in a closed
+loop: a network told its buffer's source (``buffer_source``) gets its flag folded into the s
+buffer layer's bias."""
 
 from __future__ import annotations
 
@@ -34,10 +34,12 @@ def _closed_loop_layer(block: torch.nn.Module) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(weight[:, :-1]), bias + weight[:, -1]
 
 
-#: Weight storage of the packed network: ``"float32"`` (torch's outputs to about 5e-6) or
+#: Weight storage of the packed network: ``"float32"`` (torch's outputs to about 5e-6),
 #: ``"float16"`` (half the memory traffic per step, about half the time; on the quick
-#: checkpoint the outputs move by up to 8e-4 rad and 2e-3 rad/s, a few hundredths of a degree).
-PRECISIONS = ("float32", "float16")
+#: checkpoint the outputs move by up to 8e-4 rad and 2e-3 rad/s, a few hundredths of a degree)
+#: or ``"int8"`` (a quarter of it: one byte per weight and a scale per output;
+#: ``benchmarks/runtime.py`` prints each one's error against torch on the test windows).
+PRECISIONS = ("float32", "float16", "int8")
 #: What the run-time stream and the closed-loop evaluation use.
 DEFAULT_PRECISION = "float16"
 

@@ -154,7 +154,7 @@ class Stream:
         person's model (default: the project's ``urdf/human_66dof.urdf``; ``python -m
         pinkp.humanmodel`` makes one for a height and mass). ``options`` go to the
         constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``,
-        ``precision`` of the packed weights: ``"float16"`` or ``"float32"``)."""
+        ``precision`` of the packed weights: ``"float16"``, ``"float32"`` or ``"int8"``)."""
         net, state = load_checkpoint(path, device)
         model = KinematicModel.from_urdf(urdf or default_urdf(), joints=state["joints"])
         return cls(net, state["imu_links"], model, refine=refine, device=device, **options)
