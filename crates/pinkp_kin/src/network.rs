@@ -127,11 +127,11 @@ impl Dense {
             }
             Weights::F16(w) => {
                 y.copy_from_slice(&self.bias);
-                accumulate_f16(w, x, y)
+                accumulate_narrow(w, x, y)
             }
             Weights::I8(q, scale) => {
                 y.fill(0.0);
-                accumulate_i8(q, x, y);
+                accumulate_narrow(q, x, y);
                 for ((v, &s), &b) in y.iter_mut().zip(scale).zip(&self.bias) {
                     *v = b + s * *v;
                 }
@@ -200,177 +200,161 @@ fn accumulate_portable(weight: &[f32], x: &[f32], y: &mut [f32]) {
     }
 }
 
-/// `y += Σ_j x_j W[j, :]` for half-float weights: the AVX-512 or F16C conversion where the
-/// CPU has one, else `half`'s.
-fn accumulate_f16(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
+/// Weights narrower than float32, converted in registers: 16 (AVX-512) or 8 (AVX2 + F16C)
+/// consecutive weights from a pointer as float32 lanes.
+trait Narrow: Copy + Into<f32> {
+    /// # Safety
+    /// 16 weights from `p` are readable and the CPU has AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn load16(p: *const Self) -> std::arch::x86_64::__m512;
+    /// # Safety
+    /// 8 weights from `p` are readable and the CPU has AVX2 and F16C.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn load8(p: *const Self) -> std::arch::x86_64::__m256;
+}
+
+impl Narrow for half::f16 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load16(p: *const Self) -> std::arch::x86_64::__m512 {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller's contract.
+        unsafe { _mm512_cvtph_ps(_mm256_loadu_si256(p.cast())) }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load8(p: *const Self) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller's contract.
+        unsafe { _mm256_cvtph_ps(_mm_loadu_si128(p.cast())) }
+    }
+}
+
+impl Narrow for i8 {
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load16(p: *const Self) -> std::arch::x86_64::__m512 {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller's contract.
+        unsafe { _mm512_cvtepi32_ps(_mm512_cvtepi8_epi32(_mm_loadu_si128(p.cast()))) }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    unsafe fn load8(p: *const Self) -> std::arch::x86_64::__m256 {
+        use std::arch::x86_64::*;
+        // SAFETY: the caller's contract.
+        unsafe { _mm256_cvtepi32_ps(_mm256_cvtepi8_epi32(_mm_loadl_epi64(p.cast()))) }
+    }
+}
+
+/// `y += Σ_j x_j W[j, :]` for narrow weights (half floats, or bytes whose scales the caller
+/// applies), with the widest conversion the CPU has, else plain loops.
+fn accumulate_narrow<T: Narrow>(weight: &[T], x: &[f32], y: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU supports the feature the function is compiled for.
-            return unsafe { accumulate_f16_avx512(weight, x, y) };
+            return unsafe { accumulate_narrow_avx512(weight, x, y) };
         }
         if std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("fma")
             && std::arch::is_x86_feature_detected!("f16c")
         {
             // SAFETY: as above.
-            return unsafe { accumulate_f16_avx2(weight, x, y) };
+            return unsafe { accumulate_narrow_avx2(weight, x, y) };
         }
     }
-    let m = y.len();
-    for (j, &xj) in x.iter().enumerate() {
-        for (yo, w) in y.iter_mut().zip(&weight[j * m..(j + 1) * m]) {
-            *yo += xj * w.to_f32();
-        }
-    }
+    accumulate_narrow_portable(weight, x, y)
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn accumulate_f16_avx512(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
-    use std::arch::x86_64::*;
-    // SAFETY (both): `o + 16 <= m`, so 16 halves of each row from `o` exist.
-    unsafe {
-        accumulate_rows_avx512(weight, x, y, |row, o| {
-            _mm512_cvtph_ps(_mm256_loadu_si256(row.as_ptr().add(o).cast()))
-        })
-    }
-}
-
-/// `y += Σ_j x_j W[j, :]` with AVX-512, four rows of `W` per load and store of `y` (one
-/// accumulator pass per row would load and store `y` once per weight row: that, not the
-/// weights' memory traffic, bounds the narrow weight types). `load(row, o)` converts the 16
-/// weights of `row` from `o` to float32; the outputs past the last multiple of 16 go through
-/// `T: Into<f32>` one by one.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn accumulate_rows_avx512<T: Copy + Into<f32>>(
-    weight: &[T],
-    x: &[f32],
-    y: &mut [f32],
-    load: impl Fn(&[T], usize) -> std::arch::x86_64::__m512,
-) {
-    use std::arch::x86_64::*;
-    let m = y.len();
-    let lanes = m - m % 16;
-    let mut rows = weight.chunks_exact(4 * m).zip(x.chunks_exact(4));
-    for (w, x4) in &mut rows {
-        let r: [&[T]; 4] = std::array::from_fn(|k| &w[k * m..(k + 1) * m]);
-        let c: [__m512; 4] = std::array::from_fn(|k| _mm512_set1_ps(x4[k]));
-        for o in (0..lanes).step_by(16) {
-            // SAFETY: o + 16 <= lanes <= m: 16 floats of `y` exist.
-            unsafe {
-                let mut acc = _mm512_loadu_ps(y.as_ptr().add(o));
-                for k in 0..4 {
-                    acc = _mm512_fmadd_ps(load(r[k], o), c[k], acc);
-                }
-                _mm512_storeu_ps(y.as_mut_ptr().add(o), acc);
-            }
-        }
-        for o in lanes..m {
-            y[o] += (0..4).map(|k| x4[k] * r[k][o].into()).sum::<f32>();
-        }
-    }
-    let done = 4 * (x.len() / 4);
-    for (j, &xj) in x.iter().enumerate().skip(done) {
-        let row = &weight[j * m..(j + 1) * m];
-        let c = _mm512_set1_ps(xj);
-        for o in (0..lanes).step_by(16) {
-            // SAFETY: as above.
-            unsafe {
-                let acc = _mm512_loadu_ps(y.as_ptr().add(o));
-                _mm512_storeu_ps(y.as_mut_ptr().add(o), _mm512_fmadd_ps(load(row, o), c, acc));
-            }
-        }
-        for o in lanes..m {
-            y[o] += xj * row[o].into();
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma,f16c")]
-unsafe fn accumulate_f16_avx2(weight: &[half::f16], x: &[f32], y: &mut [f32]) {
-    use std::arch::x86_64::*;
-    let m = y.len();
-    let lanes = m - m % 8;
-    for (j, &xj) in x.iter().enumerate() {
-        let row = &weight[j * m..(j + 1) * m];
-        let scale = _mm256_set1_ps(xj);
-        for o in (0..lanes).step_by(8) {
-            // SAFETY: o + 8 <= lanes <= m.
-            unsafe {
-                let w = _mm256_cvtph_ps(_mm_loadu_si128(row.as_ptr().add(o).cast()));
-                let acc = _mm256_loadu_ps(y.as_ptr().add(o));
-                _mm256_storeu_ps(y.as_mut_ptr().add(o), _mm256_fmadd_ps(w, scale, acc));
-            }
-        }
-        for o in lanes..m {
-            y[o] += xj * row[o].to_f32();
-        }
-    }
-}
-
-/// `y += Σ_j x_j q[j, :]` for byte weights (the scales are applied by the caller): AVX-512 or
-/// AVX2 sign extension and conversion where the CPU has them, else plain loops.
-fn accumulate_i8(weight: &[i8], x: &[f32], y: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU supports the feature the function is compiled for.
-            return unsafe { accumulate_i8_avx512(weight, x, y) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: as above.
-            return unsafe { accumulate_i8_avx2(weight, x, y) };
-        }
-    }
+fn accumulate_narrow_portable<T: Narrow>(weight: &[T], x: &[f32], y: &mut [f32]) {
     let m = y.len();
     for (j, &xj) in x.iter().enumerate() {
         for (yo, &w) in y.iter_mut().zip(&weight[j * m..(j + 1) * m]) {
-            *yo += xj * f32::from(w);
+            *yo += xj * w.into();
         }
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn accumulate_i8_avx512(weight: &[i8], x: &[f32], y: &mut [f32]) {
-    use std::arch::x86_64::*;
-    // SAFETY (both): `o + 16 <= m`, so 16 bytes of each row from `o` exist.
-    unsafe {
-        accumulate_rows_avx512(weight, x, y, |row, o| {
-            _mm512_cvtepi32_ps(_mm512_cvtepi8_epi32(_mm_loadu_si128(
-                row.as_ptr().add(o).cast(),
-            )))
-        })
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn accumulate_i8_avx2(weight: &[i8], x: &[f32], y: &mut [f32]) {
-    use std::arch::x86_64::*;
-    let m = y.len();
-    let lanes = m - m % 8;
-    for (j, &xj) in x.iter().enumerate() {
-        let row = &weight[j * m..(j + 1) * m];
-        let scale = _mm256_set1_ps(xj);
-        for o in (0..lanes).step_by(8) {
-            // SAFETY: o + 8 <= lanes <= m.
-            unsafe {
-                let q = _mm256_cvtepi8_epi32(_mm_loadl_epi64(row.as_ptr().add(o).cast()));
-                let acc = _mm256_loadu_ps(y.as_ptr().add(o));
-                let sum = _mm256_fmadd_ps(_mm256_cvtepi32_ps(q), scale, acc);
-                _mm256_storeu_ps(y.as_mut_ptr().add(o), sum);
+/// Generates a kernel of [`accumulate_narrow`] for one SIMD width: four rows of `W` per load
+/// and store of `y` (one accumulator pass per row would load and store `y` once per weight
+/// row: that, not the weights' memory traffic, bounds the narrow weight types), the rows past
+/// the last multiple of four one by one, the outputs past the last multiple of the width as
+/// scalars.
+macro_rules! narrow_kernel {
+    ($name:ident, $features:literal, $lanes:literal, $load:ident, $set1:ident, $loadu:ident,
+     $storeu:ident, $fmadd:ident) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        unsafe fn $name<T: Narrow>(weight: &[T], x: &[f32], y: &mut [f32]) {
+            use std::arch::x86_64::*;
+            let m = y.len();
+            let lanes = m - m % $lanes;
+            let blocked = 4 * (x.len() / 4);
+            for j in (0..blocked).step_by(4) {
+                let r: [&[T]; 4] = std::array::from_fn(|k| &weight[(j + k) * m..(j + k + 1) * m]);
+                let c = [
+                    $set1(x[j]),
+                    $set1(x[j + 1]),
+                    $set1(x[j + 2]),
+                    $set1(x[j + 3]),
+                ];
+                for o in (0..lanes).step_by($lanes) {
+                    // SAFETY: o + lanes <= m: that many weights of each row and floats of `y`
+                    // exist, and the CPU has the features.
+                    unsafe {
+                        let mut acc = $loadu(y.as_ptr().add(o));
+                        for k in 0..4 {
+                            acc = $fmadd(T::$load(r[k].as_ptr().add(o)), c[k], acc);
+                        }
+                        $storeu(y.as_mut_ptr().add(o), acc);
+                    }
+                }
+                for o in lanes..m {
+                    y[o] += (0..4).map(|k| x[j + k] * r[k][o].into()).sum::<f32>();
+                }
+            }
+            for (j, &xj) in x.iter().enumerate().skip(blocked) {
+                let row = &weight[j * m..(j + 1) * m];
+                let c = $set1(xj);
+                for o in (0..lanes).step_by($lanes) {
+                    // SAFETY: as above.
+                    unsafe {
+                        let acc = $loadu(y.as_ptr().add(o));
+                        $storeu(
+                            y.as_mut_ptr().add(o),
+                            $fmadd(T::$load(row.as_ptr().add(o)), c, acc),
+                        );
+                    }
+                }
+                for o in lanes..m {
+                    y[o] += xj * row[o].into();
+                }
             }
         }
-        for o in lanes..m {
-            y[o] += xj * f32::from(row[o]);
-        }
-    }
+    };
 }
+
+narrow_kernel!(
+    accumulate_narrow_avx512,
+    "avx512f",
+    16,
+    load16,
+    _mm512_set1_ps,
+    _mm512_loadu_ps,
+    _mm512_storeu_ps,
+    _mm512_fmadd_ps
+);
+narrow_kernel!(
+    accumulate_narrow_avx2,
+    "avx2,fma,f16c",
+    8,
+    load8,
+    _mm256_set1_ps,
+    _mm256_loadu_ps,
+    _mm256_storeu_ps,
+    _mm256_fmadd_ps
+);
 
 /// Mean and standard deviation of one input, per feature of one time step.
 #[derive(Debug, Clone)]
@@ -626,5 +610,53 @@ impl Network {
             }
         }
         beyond as f32 / features as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    type Kernel<T> = unsafe fn(&[T], &[f32], &mut [f32]);
+
+    /// Every SIMD kernel the CPU runs gives the plain loop's sums (up to summation order), on
+    /// sizes that leave remainders of rows and lanes.
+    fn kernels_agree<T: Narrow>(weights: Vec<T>, x: &[f32], m: usize) {
+        let mut reference = vec![0.5; m];
+        accumulate_narrow_portable(&weights, x, &mut reference);
+        #[cfg(target_arch = "x86_64")]
+        {
+            let mut kernels: Vec<Kernel<T>> = Vec::new();
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                kernels.push(accumulate_narrow_avx512::<T>);
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+                && std::arch::is_x86_feature_detected!("f16c")
+            {
+                kernels.push(accumulate_narrow_avx2::<T>);
+            }
+            for kernel in kernels {
+                let mut y = vec![0.5; m];
+                // SAFETY: the CPU has the kernel's features (checked above).
+                unsafe { kernel(&weights, x, &mut y) };
+                for (a, b) in y.iter().zip(&reference) {
+                    assert!((a - b).abs() <= 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn narrow_kernels_match_the_plain_loop() {
+        let (inputs, m) = (11, 37);
+        let x: Vec<f32> = (0..inputs).map(|j| (j as f32 * 0.7).sin()).collect();
+        let w: Vec<f32> = (0..inputs * m).map(|k| (k as f32 * 0.37).cos()).collect();
+        kernels_agree(w.iter().map(|&v| half::f16::from_f32(v)).collect(), &x, m);
+        kernels_agree(
+            w.iter().map(|&v| (v * 127.0).round() as i8).collect(),
+            &x,
+            m,
+        );
     }
 }
