@@ -10,7 +10,9 @@
 //! forward pass up to summation order (about 1e-6 relative; the tests compare).
 //!
 //! The step streams every weight from memory (3.5 M of them for the default network, more than
-//! the L2 cache), so its time is about the weights' size over the memory bandwidth.
+//! the L2 cache), so with float32 weights its time is about their size over the memory
+//! bandwidth; narrower weights read fewer bytes, and their kernels add four weight rows per
+//! pass over the accumulator so that its loads and stores do not become the bound instead.
 //! [`Precision::F16`] stores them as IEEE half floats (converted to float32 in registers,
 //! `vcvtph2ps`; accumulation stays float32), which halves the bytes per step at the price of a
 //! relative weight rounding of 2^-11; [`Precision::I8`] stores them as bytes, `W[j, o] ≈
