@@ -60,8 +60,10 @@ def timed(f, *args):
     return out, time.perf_counter() - start
 
 
-def precision_accuracy(stream: Stream, state_folders: list[Path], stride: int) -> dict:
-    """How far the packed network's outputs are from torch's on the checkpoint's test windows,
+def precision_accuracy(
+    stream: Stream, nets: dict[str, object], state_folders: list[Path], stride: int
+) -> dict:
+    """How far the packed networks (``nets``, by precision) are from torch on the test windows,
     per weight precision: max |Δs| and |Δṡ| over all steps, and the change of pMAE at t = 30
     (deg, all joints)."""
     from pinkp.data import WindowDataset
@@ -75,8 +77,7 @@ def precision_accuracy(stream: Stream, state_folders: list[Path], stride: int) -
     truth = w["s"][:, 29].numpy()
     torch_pmae = float(np.degrees(np.abs(ts[:, 29].numpy() - truth).mean()))
     out = {}
-    for precision in PRECISIONS:
-        packed = pack(stream._net, precision)
+    for precision, packed in nets.items():
         ds_max = dv_max = 0.0
         s30 = []
         for i in range(len(ds)):
@@ -97,10 +98,10 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
     stream = Stream.from_checkpoint(checkpoint)
     state = torch.load(checkpoint, weights_only=True, map_location="cpu")
     config = Config.from_dict(state["config"])
-    accuracy = precision_accuracy(stream, checkpoint_folders(state), config.data.eval_stride)
+    nets = {precision: pack(stream._net, precision) for precision in PRECISIONS}
+    accuracy = precision_accuracy(stream, nets, checkpoint_folders(state), config.data.eval_stride)
     refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)
     core = stream._core  # the step's window comes from the stream's own state
-    nets = {precision: pack(stream._net, precision) for precision in PRECISIONS}
     frames = read_replay(sample_dataset() / SAMPLE, stream.imu_links, stream.joint_names)
     count = len(frames["t"])
     stream.reset(frames["s"][0], frames["sdot"][0])
@@ -158,6 +159,10 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
     }
 
 
+def _precision_label(precision: str, r: dict) -> str:
+    return f"{precision} — the stream's" if precision == r["precision"]["used"] else precision
+
+
 def markdown(r: dict) -> str:
     ours = r["refine_us"]
     rows = [
@@ -166,9 +171,9 @@ def markdown(r: dict) -> str:
         f"| `Stream.step` (network + refinement + buffer) | {r['step_us']['p50']:.0f} | "
         f"{r['step_us']['p99']:.0f} | |",
         *(
-            f"| network forward (packed, Rust, {p}{used}) | {t['p50']:.0f} | {t['p99']:.0f} | |"
+            f"| network forward (packed, Rust, {_precision_label(p, r)}) | {t['p50']:.0f} | "
+            f"{t['p99']:.0f} | |"
             for p, t in r["net_us_by_precision"].items()
-            for used in [" — the stream's" if p == r["precision"]["used"] else ""]
         ),
         f"| refinement, pinkp (Rust + Clarabel) | {ours['p50']:.0f} | {ours['p99']:.0f} | 1 |",
     ]

@@ -258,15 +258,20 @@ fn accumulate_narrow<T: Narrow>(weight: &[T], x: &[f32], y: &mut [f32]) {
             // SAFETY: the CPU supports the feature the function is compiled for.
             return unsafe { accumulate_narrow_avx512(weight, x, y) };
         }
-        if std::arch::is_x86_feature_detected!("avx2")
-            && std::arch::is_x86_feature_detected!("fma")
-            && std::arch::is_x86_feature_detected!("f16c")
-        {
+        if has_narrow_avx2() {
             // SAFETY: as above.
             return unsafe { accumulate_narrow_avx2(weight, x, y) };
         }
     }
     accumulate_narrow_portable(weight, x, y)
+}
+
+/// Whether the CPU has what [`accumulate_narrow_avx2`] is compiled for.
+#[cfg(target_arch = "x86_64")]
+fn has_narrow_avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+        && std::arch::is_x86_feature_detected!("f16c")
 }
 
 fn accumulate_narrow_portable<T: Narrow>(weight: &[T], x: &[f32], y: &mut [f32]) {
@@ -632,10 +637,7 @@ mod tests {
             if std::arch::is_x86_feature_detected!("avx512f") {
                 kernels.push(accumulate_narrow_avx512::<T>);
             }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-                && std::arch::is_x86_feature_detected!("f16c")
-            {
+            if has_narrow_avx2() {
                 kernels.push(accumulate_narrow_avx2::<T>);
             }
             for kernel in kernels {
