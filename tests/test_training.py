@@ -23,7 +23,7 @@ from pinkp.data import WindowDataset
 from pinkp.errors import InputError
 from pinkp.evaluate import BUFFERS, evaluate
 from pinkp.kinematics import link_poses, link_twists, physics_loss
-from pinkp.losses import PhysicsLoss, data_losses, link_mask
+from pinkp.losses import LossWeights, PhysicsLoss, data_losses, link_mask
 from pinkp.nets import PINKP
 from pinkp.train import Trainer
 
@@ -62,6 +62,29 @@ def test_data_losses_match_their_formula():
     l_pos, l_vel = data_losses(a, b, c, d)
     assert float(l_pos) == pytest.approx(float(((a - c) ** 2).sum((1, 2)).mean() / 120))
     assert float(l_vel) == pytest.approx(float(((b - d) ** 2).sum((1, 2)).mean() / 120))
+    l_pos, l_vel = data_losses(a, b, c, d, "absolute")
+    assert float(l_pos) == pytest.approx(float((a - c).abs().sum((1, 2)).mean() / 120))
+    assert float(l_vel) == pytest.approx(float((b - d).abs().sum((1, 2)).mean() / 120))
+
+
+def test_absolute_data_loss_fits_the_median_of_the_futures():
+    # One input, futures that are 0 in 8 of 10 windows and 1 in 2: the squared loss is
+    # minimised by their mean (0.2), the absolute one by their median (0).
+    futures = torch.tensor([0.0] * 8 + [1.0] * 2)[:, None, None]
+    for norm, expected in (("squared", 0.2), ("absolute", 0.0)):
+        guess = torch.zeros(1, requires_grad=True)
+        optimizer = torch.optim.SGD([guess], lr=0.01)
+        for _ in range(400):
+            optimizer.zero_grad()
+            prediction = guess.expand_as(futures)
+            sum(data_losses(prediction, prediction, futures, futures, norm)).backward()
+            optimizer.step()
+        assert float(guess) == pytest.approx(expected, abs=0.03)
+
+
+def test_an_unknown_data_norm_is_refused():
+    with pytest.raises(InputError, match="loss data"):
+        LossWeights(data="cubic")
 
 
 def test_fused_physics_loss_equals_the_composite_and_its_gradient(train_set):

@@ -1,6 +1,7 @@
 """Data-fit and physics-informed losses (DESIGN.md §5), each averaged over the batch.
 
-``L_pos = 1/(2K) Σ_t ||s̃_t - s_t||²`` and ``L_vel`` likewise (so ``L_data = L_pos + L_vel``);
+``L_pos = 1/(2K) Σ_t ||s̃_t - s_t||²`` and ``L_vel`` likewise (so ``L_data = L_pos + L_vel``;
+with ``data = "absolute"`` the same sums of absolute errors, see :data:`DATA_NORMS`);
 ``L_FK = 1/(DK) Σ_i Σ_t (||F_p(q̃_t) - p_t||² + ||F_R(q̃_t) - R_t||²)`` with the rotation
 difference taken on the flattened matrices; ``L_DK = 1/(DK) Σ_i Σ_t ||G(q̃_t, ν̃_t) - v_t||²``,
 with ``q̃ = (true base pose, predicted s)`` and ``ν̃ = (true base twist, predicted ṡ)``, over the
@@ -27,21 +28,37 @@ from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, physics_loss
 
 
+#: How ``L_pos`` and ``L_vel`` weigh an error: ``squared`` is the paper's; ``absolute`` fits
+#: the conditional median instead of the mean of the futures a window has, which is what the
+#: MAE metrics score (a person standing still who starts walking in a tenth of the training
+#: windows is predicted to stay still, not to move a tenth of a step).
+DATA_NORMS = ("squared", "absolute")
+
+
 @dataclass(frozen=True)
 class LossWeights:
-    """λ1..λ4 of ``L_total``; a zero weight switches its term off (and skips computing it)."""
+    """λ1..λ4 of ``L_total``; a zero weight switches its term off (and skips computing it);
+    ``data``: one of :data:`DATA_NORMS`."""
 
     pos: float = 1.0
     vel: float = 1.0
     fk: float = 1.0
     dk: float = 1.0
+    data: str = "squared"
+
+    def __post_init__(self):
+        if self.data not in DATA_NORMS:
+            raise InputError(f"loss data = {self.data!r}: expected one of {DATA_NORMS}")
 
 
-def data_losses(s_pred, sdot_pred, s, sdot) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(L_pos, L_vel)``."""
+def data_losses(
+    s_pred, sdot_pred, s, sdot, norm: str = "squared"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(L_pos, L_vel)`` with the errors weighed by ``norm`` (:data:`DATA_NORMS`)."""
     horizon = s.shape[-2]
-    l_pos = (s_pred - s).square().sum((-1, -2)).mean() / (2 * horizon)
-    l_vel = (sdot_pred - sdot).square().sum((-1, -2)).mean() / (2 * horizon)
+    weigh = torch.square if norm == "squared" else torch.abs
+    l_pos = weigh(s_pred - s).sum((-1, -2)).mean() / (2 * horizon)
+    l_vel = weigh(sdot_pred - sdot).sum((-1, -2)).mean() / (2 * horizon)
     return l_pos, l_vel
 
 
