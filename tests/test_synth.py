@@ -13,7 +13,13 @@ from pinkp.body import ARM_TASKS, LOCOMOTION_TASKS, PAPER_JOINTS, TASKS
 from pinkp.data import schema
 from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
+import dataclasses
+
+from pinkp.data import synth
 from pinkp.data.motion import (
+    BOW_HIP_SHIFT,
+    BOW_PELVIS,
+    DEG,
     SPINE,
     GaitStyle,
     MotionModel,
@@ -400,6 +406,50 @@ def test_default_dataset_is_regenerated_when_stale(tmp_path, monkeypatch):
     schema.write_manifest(tmp_path / "default", {"generator_version": 0, "sequences": []})
     synth.ensure_default_dataset()
     assert len(calls) == 2  # stale: regenerated
+
+
+def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
+    urdf_66_text, tmp_path, monkeypatch
+):
+    """A person standing still bows by 40 deg (3 s from 3 s on, held from 4 to 5 s): at the
+    hold the pelvis pitches forward by its share of the bow and the spine flexes by the rest;
+    the hips move back by about BOW_HIP_SHIFT sin(40 deg), so the legs lean back: the hips
+    flex by the pelvis's pitch and the thighs' lean, and the ankles plantar-flex; the feet
+    stay where they are (within 1 cm)."""
+    depth = 40 * DEG
+    rng = np.random.default_rng(3)
+    standing = dataclasses.replace(
+        Schedule.random(rng, 10.0, 1.0),
+        ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
+        arm_bouts=((1000.0, 2.0, 1.0, 1.0),), bows=((3.0, 3.0, depth),),
+    )  # fmt: skip
+    monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_: standing))
+    path = tmp_path / "person.urdf"
+    path.write_text(urdf_66_text)
+    model = KinematicModel.from_urdf(path)
+    motion = synth.synthesize_motion(
+        model, "forward_walking_normal", GaitStyle(), 10 / 60, rng, clap=0.0
+    )
+    index = {name: i for i, name in enumerate(model.joint_names)}
+    before, bowed = int(1.5 * FPS), int(4.5 * FPS)
+
+    def change(joint):
+        return motion.s[bowed, index[joint]] - motion.s[before, index[joint]]
+
+    pose = motion.base.pose
+    pitch = -np.arcsin(pose[:, 2, 0])  # forward pitch of the pelvis's x axis
+    assert pitch[bowed] - pitch[before] == pytest.approx(BOW_PELVIS * depth, abs=3 * DEG)
+    for side in ("Left", "Right"):
+        lean = -change(f"j{side}Hip_roty") - BOW_PELVIS * depth
+        assert 2 * DEG < lean < 12 * DEG
+        assert change(f"j{side}Ankle_roty") > 3 * DEG  # plantar flexion: the shanks lean back
+    spine = sum(change(f"{joint}_roty") for joint, _ in SPINE)
+    assert spine == pytest.approx((1 - BOW_PELVIS) * depth, abs=3 * DEG)
+    forward = pose[before, :3, 0]
+    back = -(pose[bowed, :3, 3] - pose[before, :3, 3]) @ forward
+    assert back == pytest.approx(BOW_HIP_SHIFT * np.sin(depth), abs=0.04)
+    feet = model.forward_kinematics(["LeftFoot", "RightFoot"], pose, motion.s)[..., :3, 3]
+    assert np.abs(feet - feet[0]).max() < 0.01
 
 
 def test_bad_synthesis_arguments_are_input_errors(tmp_path):

@@ -11,7 +11,8 @@ freedom moves: the out-of-plane leg rotations (Kadaba et al., J Orthop Res 8:383
 Lafortune et al., J Biomech 25:347, 1992), the arm swing in three dimensions (Murray et al.,
 Phys Ther 47:272, 1967 and J Bone Joint Surg 52:1267, 1970), the trunk counter-rotation and
 sway (Stokes et al., J Biomech 22:43, 1989; Thorstensson et al., Acta Physiol Scand 121:9,
-1984), the head stabilised in space (Pozzo et al., Exp Brain Res 82:97, 1990). Strides vary
+1984), the head stabilised in space (Pozzo et al., Exp Brain Res 82:97, 1990); standing
+people now and then bow, at the hips and the spine (Esola et al., Spine 21:71, 1996). Strides vary
 smoothly in duration and amplitude by a few per cent (stride-time CV about 2 %: Hausdorff et
 al., J Appl Physiol 78:349, 1995), and a standing person sways (Winter, Gait Posture 3:193,
 1995; Prieto et al., IEEE TBME 43:956, 1996).
@@ -74,6 +75,20 @@ ARM_BOUT_DURATION, ARM_BOUT_GAP, ARM_BOUT_EASE = (1.5, 12.0), (0.5, 6.0), 0.6
 #: Range (s, log-uniform) of a standing pause between walking bouts: from a brief stop to
 #: standing still for a while, so that standing says nothing of when walking resumes.
 STANDING_HOLD = (1.5, 15.0)
+#: A standing person bows now and then: the chance that a standing pause holds a bow, the
+#: bow's duration (s, uniform; easing down, holding and coming up a third each) and its depth
+#: (deg of trunk inclination, uniform; the 15, 30 and 45 deg of the nod, the greeting and the
+#: deep bow of Japanese etiquette, as in the real ``bow`` recordings).
+BOW_CHANCE, BOW_DURATION, BOW_DEPTH = 0.5, (1.5, 4.5), (10.0, 50.0)
+#: Share of a bow's inclination taken by the pelvis (flexing the hips); the rest is spinal
+#: flexion. Forward bending starts in the lumbar spine and the hips take over as it deepens,
+#: about half and half over the whole movement (Esola et al., Spine 21:71, 1996).
+BOW_PELVIS = 0.55
+#: How far (m, times the sine of the inclination) the pelvis moves back in a bow: the upper
+#: body, about 60 % of the mass with its centre about 0.35 m above the hips (de Leva 1996),
+#: leans forward, and the hips move back to keep the centre of mass over the feet, which
+#: plantar-flexes the ankles.
+BOW_HIP_SHIFT = 0.2
 #: Anterior pelvic tilt added in walking at the task's speed level (deg): the pelvis tilts
 #: forward with speed (Murray et al. 1964; Kadaba et al. 1990).
 WALKING_TILT = 1.5
@@ -136,7 +151,7 @@ TRUNK_POSTURE = {
 #: most of their progression angle. Retargeted real walking holds the hip rotated by −22–15 deg
 #: and the knee by −16–9 deg (sequence means, 5th–95th percentiles).
 LEG_POSTURE = {
-    "hip_rotation": ((-12.0, 12.0), (0.5, 2.0)),
+    "hip_rotation": ((-18.0, 18.0), (0.5, 2.0)),
     "knee_rotation": ((-6.0, 6.0), (0.3, 1.0)),
 }
 #: Share of a leg's posture turn (:data:`LEG_POSTURE`) that the ankle undoes.
@@ -259,6 +274,8 @@ class Schedule:
     arm_bouts: tuple[tuple[float, float, float, float], ...]
     """The arm task's bouts, ``(start, duration, left reach, right reach)`` (s): one-handed
     or both, held for :data:`ARM_BOUT_DURATION` with :data:`ARM_BOUT_GAP` between bouts."""
+    bows: tuple[tuple[float, float, float], ...]
+    """Bows while standing, ``(start, duration, depth)`` (s, s, rad): :data:`BOW_CHANCE`."""
     stride_drift: SlowNoise
     """Phase wander (cycles): stride-time variability of a few per cent."""
     amplitude_drift: SlowNoise
@@ -280,7 +297,7 @@ class Schedule:
     @staticmethod
     def random(rng: np.random.Generator, duration: float, speed: float) -> Schedule:
         """Stand, start, walk with speed changes, stop, repeat: each level change a C2 ramp."""
-        starts, durations, steps, signs = [], [], [], []
+        starts, durations, steps, signs, bows = [], [], [], [], []
         t, level, sign = float(rng.uniform(1.0, 3.0)), 0.0, 1.0
         while t < duration:
             if level == 0.0:  # start walking
@@ -297,6 +314,10 @@ class Schedule:
             signs.append(sign)
             level = target
             hold = _log_uniform(rng, STANDING_HOLD) if level == 0.0 else rng.uniform(5.0, 15.0)
+            if level == 0.0 and hold > BOW_DURATION[0] + 1.0 and rng.random() < BOW_CHANCE:
+                length = float(rng.uniform(BOW_DURATION[0], min(BOW_DURATION[1], hold - 1.0)))
+                start = t + ramp + float(rng.uniform(0.5, hold - length - 0.5))
+                bows.append((start, length, float(rng.uniform(*BOW_DEPTH)) * DEG))
             t += ramp + float(hold)
         bouts, t = [], -float(rng.uniform(0.0, ARM_BOUT_DURATION[1]))
         while t < duration:
@@ -313,6 +334,7 @@ class Schedule:
             heading=SlowNoise.random(rng, (0.4, 1.4), (1 / 40, 1 / 12)),
             heading0=float(rng.uniform(-math.pi, math.pi)),
             arm_bouts=tuple(bouts),
+            bows=tuple(bows),
             # Hausdorff et al. 1995: stride-time CV ≈ 2 %; a phase wander of a few hundredths
             # of a cycle at 0.03–0.15 Hz changes the cadence by about that.
             stride_drift=SlowNoise.random(rng, (0.03, 0.06), (0.03, 0.15)),
@@ -337,6 +359,14 @@ class Schedule:
             trunk_posture=_posture_offsets(rng, TRUNK_POSTURE),
             leg_posture=tuple(_posture_offsets(rng, LEG_POSTURE) for _ in ("Left", "Right")),
         )
+
+
+def _activity(t: torch.Tensor, start, length, ease: float) -> torch.Tensor:
+    """``(T, bouts)``: 1 inside each bout ``[start, start + length]`` (tensors of the
+    bouts), easing in and out (C2) over ``min(length / 3, ease)``, 0 outside."""
+    u = t[..., None] - start
+    ramp = torch.clamp(length / 3, max=ease)
+    return smoothstep(u / ramp) * (1 - smoothstep((u - length + ramp) / ramp))
 
 
 def _log_uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
@@ -425,15 +455,16 @@ class MotionModel:
     def trajectories(self, t: torch.Tensor):
         phase, amp, e_integral = self.gait(t)
         pelvis = self.pelvis_angles(t, phase, amp)
+        bow = self.bow(t)
         joints: dict[str, torch.Tensor] = {}
         if self.profile.direction == "side":
             self._side_step(joints, phase, amp, _side_envelope(t, self.schedule))
         else:
             self._walk(joints, phase, amp)
         self._feet(joints, t, phase, amp, pelvis)
-        self._posture(joints)
+        self._posture(joints, bow)
         self._arms(joints, t, phase, amp)
-        self._trunk(joints, t, phase, amp, pelvis)
+        self._trunk(joints, t, phase, amp, pelvis, bow)
         s = torch.zeros(*t.shape, self.n, dtype=t.dtype)
         columns = [s[..., i] for i in range(self.n)]
         for name, value in joints.items():
@@ -447,9 +478,9 @@ class MotionModel:
         heading = self.heading(t, e_integral)
         return (
             s,
-            self._pelvis(heading, pelvis),
+            self._pelvis(heading, pelvis, bow),
             weights,
-            self._sway(t, heading),
+            self._sway(t, heading, bow),
         )
 
     # -- legs -------------------------------------------------------------------------------
@@ -526,12 +557,14 @@ class MotionModel:
             joints[f"j{side}BallFoot_rotx"] = mirror * amp * 2 * bump(p, 0.55, 6) * DEG
             joints[f"j{side}BallFoot_rotz"] = mirror * amp * 1.5 * bump(p, 0.6, 6) * DEG
 
-    def _posture(self, joints: dict) -> None:
-        """Adds the standing knee flexion, with half of it at the hip and half at the ankle."""
+    def _posture(self, joints: dict, bow: torch.Tensor) -> None:
+        """Adds the standing knee flexion, with half of it at the hip and half at the ankle,
+        and the hip flexion of a bow's pelvis tilt (the legs stay upright; their IK,
+        :mod:`pinkp.data.legs`, then follows the hips back)."""
         knee = self.style.knee_flexion * DEG
         for side in ("Left", "Right"):
             joints[f"j{side}Knee_roty"] = joints[f"j{side}Knee_roty"] + knee
-            joints[f"j{side}Hip_roty"] = joints[f"j{side}Hip_roty"] - knee / 2
+            joints[f"j{side}Hip_roty"] = joints[f"j{side}Hip_roty"] - knee / 2 - BOW_PELVIS * bow
             joints[f"j{side}Ankle_roty"] = joints[f"j{side}Ankle_roty"] - knee / 2
 
     # -- arms -------------------------------------------------------------------------------
@@ -590,13 +623,19 @@ class MotionModel:
         (:data:`ARM_BOUTS`). The reach changes only between bouts, where the activity and its
         derivatives vanish."""
         bouts = torch.as_tensor(self.schedule.arm_bouts, dtype=t.dtype)
-        start, length = bouts[:, 0].contiguous(), bouts[:, 1]
-        u = t[..., None] - start
-        ease = torch.clamp(length / 3, max=ARM_BOUT_EASE)
-        active = smoothstep(u / ease) * (1 - smoothstep((u - length + ease) / ease))
+        start = bouts[:, 0].contiguous()
+        active = _activity(t, start, bouts[:, 1], ARM_BOUT_EASE)
         index = (torch.searchsorted(start, t.contiguous(), right=True) - 1).clamp(min=0)
         reach = bouts[index, 2:]
         return active.sum(-1), {"Left": reach[..., 0], "Right": reach[..., 1]}
+
+    def bow(self, t: torch.Tensor) -> torch.Tensor:
+        """The trunk's inclination (rad) of the schedule's bows at times ``t``: down, held and
+        up again a third of each bow's duration each (C2), 0 between bows."""
+        if not self.schedule.bows:
+            return torch.zeros_like(t)
+        bows = torch.as_tensor(self.schedule.bows, dtype=t.dtype)
+        return (_activity(t, bows[:, 0], bows[:, 1], math.inf) * bows[:, 2]).sum(-1)
 
     def _arm_task(self, pose: dict, side: str, t, active, reach) -> dict:
         """Blends the swing ``pose`` of one arm towards the task posture by ``active``."""
@@ -644,14 +683,16 @@ class MotionModel:
 
     # -- trunk and head ---------------------------------------------------------------------
 
-    def _trunk(self, joints: dict, t, phase, amp, pelvis) -> None:
+    def _trunk(self, joints: dict, t, phase, amp, pelvis, bow) -> None:
         """Spine and head. The thorax counter-rotates against the pelvis (±7 deg relative:
         Stokes et al. 1989), bends laterally against the pelvic list (±3 deg: Thorstensson
         et al. 1984) and flexes twice a stride (±1.5 deg) about a forward lean that grows
         with speed; the head is held steady in space, pitching ±2 deg twice a stride
         (Pozzo et al. 1990), and looks around slowly. Standing, the trunk sways by about
         0.5 deg (Winter 1995). The lumbosacral joint takes up most of the pelvis's tilt and list
-        (:data:`PELVIS_COMPENSATION`), so the trunk stays upright over a rocking pelvis."""
+        (:data:`PELVIS_COMPENSATION`), so the trunk stays upright over a rocking pelvis. In a
+        bow the spine flexes by the share the pelvis leaves (:data:`BOW_PELVIS`) and the head
+        goes down with the trunk."""
         style, sch = self.style, self.schedule
         sway_pitch, sway_roll = (s(t) * 1.5 for s in sch.sway)  # m -> ~rad: 0.5 deg per 6 mm
         posture = _posture_at(t, TRUNK_POSTURE, sch.trunk_posture)
@@ -659,10 +700,11 @@ class MotionModel:
         bending = -amp * _wave(phase, 3.0, 0.35) * DEG + sway_roll + posture["bending"]
         flexion = (style.trunk_lean + amp * (2 + _wave(phase, 1.5, 0.3, 2))) * DEG
         flexion = flexion + sway_pitch + posture["flexion"]
+        bending_forward = (1 - BOW_PELVIS) * bow
         for joint, share in SPINE:
             joints[f"{joint}_rotz"] = share * rotation
             joints[f"{joint}_rotx"] = share * bending
-            joints[f"{joint}_roty"] = share * flexion
+            joints[f"{joint}_roty"] = share * (flexion + bending_forward)
         _, obliquity, tilt = pelvis
         joints["jL5S1_rotx"] = joints["jL5S1_rotx"] - PELVIS_COMPENSATION * obliquity
         joints["jL5S1_roty"] = joints["jL5S1_roty"] - PELVIS_COMPENSATION * tilt
@@ -696,14 +738,16 @@ class MotionModel:
         tilt = amp * (WALKING_TILT + _wave(phase, style.tilt, 0.05, 2)) * DEG + posture[0](t)
         return rotation, obliquity, tilt
 
-    def _pelvis(self, heading, angles) -> torch.Tensor:
+    def _pelvis(self, heading, angles, bow) -> torch.Tensor:
         rotation, obliquity, tilt = angles
-        return rot_z(heading + rotation) @ rot_y(tilt) @ rot_x(obliquity)
+        return rot_z(heading + rotation) @ rot_y(tilt + BOW_PELVIS * bow) @ rot_x(obliquity)
 
-    def _sway(self, t, heading) -> torch.Tensor:
+    def _sway(self, t, heading, bow) -> torch.Tensor:
         """Quiet-standing sway of the pelvis ``(T, 2)`` in the world, forward and lateral
-        (Prieto et al. 1996); it goes on while walking, where it is lost in the gait."""
+        (Prieto et al. 1996); it goes on while walking, where it is lost in the gait. A bow
+        moves the hips back (:data:`BOW_HIP_SHIFT`)."""
         forward, left = (sway(t) for sway in self.schedule.sway)
+        forward = forward - BOW_HIP_SHIFT * torch.sin(bow)
         c, s = torch.cos(heading), torch.sin(heading)
         return torch.stack([c * forward - s * left, s * forward + c * left], -1)
 
