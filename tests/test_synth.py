@@ -3,6 +3,7 @@ motion (joint limits, gait shape, foot skate, arm tasks), schema, determinism.""
 
 from __future__ import annotations
 
+import dataclasses
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -10,12 +11,9 @@ import polars as pl
 import pytest
 
 from pinkp.body import ARM_TASKS, LOCOMOTION_TASKS, PAPER_JOINTS, TASKS
-from pinkp.data import schema
+from pinkp.data import schema, synth
 from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
-import dataclasses
-
-from pinkp.data import synth
 from pinkp.data.motion import (
     BOW_HIP_SHIFT,
     BOW_PELVIS,

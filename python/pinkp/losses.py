@@ -27,7 +27,6 @@ from pinkp.data.windows import PHYSICS_KEYS, WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, physics_loss
 
-
 #: How ``L_pos`` and ``L_vel`` weigh an error: ``squared`` is the paper's; ``absolute`` fits
 #: the conditional median instead of the mean of the futures a window has, which is what the
 #: MAE metrics score (a person standing still who starts walking in a tenth of the training
