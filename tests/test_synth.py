@@ -335,8 +335,9 @@ def test_arm_tasks_look_like_the_activity(clean_dataset):
             assert gap.min() < 0.05 and np.ptp(gap) > 0.2
         elif record["task"] == "forward_walking_lifting_arms":
             assert (right - head).max() > 0.1 and (left - head).max() > 0.1
-        else:  # waving: the right hand up, the left one down
-            assert (right - head).max() > 0.1 and (left - head).max() < -0.2
+        else:  # waving: one hand up while the other hangs
+            up = (right - head > 0.1) & (left - head < -0.2)
+            assert (up | (left - head > 0.1) & (right - head < -0.2)).any()
 
 
 def test_motion_is_c2_smooth(clean_dataset):
@@ -419,7 +420,7 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     standing = dataclasses.replace(
         Schedule.random(rng, 10.0, 1.0),
         ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        arm_bouts=((1000.0, 2.0, 1.0, 1.0),), bows=((3.0, 3.0, depth),),
+        arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0),), bows=((3.0, 3.0, depth),),
     )  # fmt: skip
     monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_: standing))
     path = tmp_path / "person.urdf"

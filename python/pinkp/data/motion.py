@@ -68,6 +68,14 @@ SPINE = (("jL5S1", 0.15), ("jL4L3", 0.15), ("jL1T12", 0.3), ("jT9T8", 0.4))
 #: The (left, right) reach of one raise of the arm tasks: both arms, or one arm leading or
 #: alone, as in everyday bimanual and one-handed reaching.
 ARM_BOUTS = ((1.0, 1.0), (1.0, 0.15), (0.15, 1.0), (0.9, 0.7), (0.7, 0.9))
+#: A wave's two extreme postures (deg, the keys of :meth:`MotionModel._set_arm`): the hand
+#: held high in front, or the arm raised sideways to the horizontal with the forearm up, as
+#: in real waving (Bandai ``bye``: abducted about 90 deg, the humerus rotated about -40 deg,
+#: the elbow bent about 50 deg); each bout waves in a random blend of the two, at a random
+#: rate (Hz), with the arm of the larger reach or both (:data:`ARM_BOUTS`).
+WAVE_HIGH = {"elevation": 150.0, "azimuth": -80.0, "pronation": -20.0, "elbow": 55.0}
+WAVE_SIDEWAYS = {"elevation": 20.0, "azimuth": -40.0, "pronation": -30.0, "elbow": 50.0}
+WAVE_SIDEWAYS_ABDUCTION, WAVE_RATE = 88.0, (1.5, 2.5)
 #: Range (s) of an arm-task bout's duration and of the pause after it (log-uniform), and the
 #: longest easing in and out of a bout: people raise, wave or clap for a moment or hold it
 #: for many seconds, so a raised arm says nothing of when it comes down.
@@ -271,9 +279,11 @@ class Schedule:
     side_sign: tuple[float, ...]  # per ramp, for side stepping: +1 left, -1 right
     heading: SlowNoise
     heading0: float
-    arm_bouts: tuple[tuple[float, float, float, float], ...]
-    """The arm task's bouts, ``(start, duration, left reach, right reach)`` (s): one-handed
-    or both, held for :data:`ARM_BOUT_DURATION` with :data:`ARM_BOUT_GAP` between bouts."""
+    arm_bouts: tuple[tuple[float, float, float, float, float, float], ...]
+    """The arm task's bouts, ``(start, duration, left reach, right reach, wave posture, wave
+    rate)`` (s, s, -, -, 0 for :data:`WAVE_HIGH` to 1 for :data:`WAVE_SIDEWAYS`, Hz):
+    one-handed or both, held for :data:`ARM_BOUT_DURATION` with :data:`ARM_BOUT_GAP` between
+    bouts."""
     bows: tuple[tuple[float, float, float], ...]
     """Bows while standing, ``(start, duration, depth)`` (s, s, rad): :data:`BOW_CHANCE`."""
     stride_drift: SlowNoise
@@ -323,7 +333,8 @@ class Schedule:
         while t < duration:
             length = _log_uniform(rng, ARM_BOUT_DURATION)
             reach = ARM_BOUTS[int(rng.integers(len(ARM_BOUTS)))]
-            bouts.append((t, length, *reach))
+            wave = (float(rng.uniform()), float(rng.uniform(*WAVE_RATE)))
+            bouts.append((t, length, *reach, *wave))
             t += length + _log_uniform(rng, ARM_BOUT_GAP)
         return Schedule(
             duration=duration,
@@ -619,15 +630,20 @@ class MotionModel:
 
     def _bout(self, t: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Activity of the arm task: on during each bout of the schedule, easing in and out
-        over :data:`ARM_BOUT_EASE` (C2), and each arm's reach in that bout
-        (:data:`ARM_BOUTS`). The reach changes only between bouts, where the activity and its
-        derivatives vanish."""
+        over :data:`ARM_BOUT_EASE` (C2), and the bout's parameters: each arm's reach
+        (:data:`ARM_BOUTS`), the wave's posture and rate. They change only between bouts,
+        where the activity and its derivatives vanish."""
         bouts = torch.as_tensor(self.schedule.arm_bouts, dtype=t.dtype)
         start = bouts[:, 0].contiguous()
         active = _activity(t, start, bouts[:, 1], ARM_BOUT_EASE)
         index = (torch.searchsorted(start, t.contiguous(), right=True) - 1).clamp(min=0)
-        reach = bouts[index, 2:]
-        return active.sum(-1), {"Left": reach[..., 0], "Right": reach[..., 1]}
+        bout = bouts[index]
+        return active.sum(-1), {
+            "Left": bout[..., 2],
+            "Right": bout[..., 3],
+            "wave posture": bout[..., 4],
+            "wave rate": bout[..., 5],
+        }
 
     def bow(self, t: torch.Tensor) -> torch.Tensor:
         """The trunk's inclination (rad) of the schedule's bows at times ``t``: down, held and
@@ -652,12 +668,23 @@ class MotionModel:
             pose["elevation"] = pose["elevation"] + lift * (160 * DEG - pose["elevation"])
             pose["elbow"] = pose["elbow"] * (1 - lift)
             pose["girdle_elevation"] = pose["girdle_elevation"] + lift * 20 * DEG
-        elif arms == "waving" and side == "Right":
-            wave = torch.sin(TAU * 2.0 * t)
-            towards("elevation", torch.full_like(t, 150 * DEG))
-            towards("azimuth", torch.full_like(t, -80 * DEG))  # raised sideways
-            towards("elbow", (55 + 30 * wave) * DEG)
-            towards("pronation", torch.full_like(t, -20 * DEG))  # palm forward
+        elif arms == "waving":
+            other = reach["Right" if side == "Left" else "Left"]
+            # The leading arm waves, or both (``towards`` blends by this activity too).
+            active = active * (reach[side] >= other).to(t.dtype)
+            wave = torch.sin(TAU * reach["wave rate"] * t)
+            sideways = reach["wave posture"]
+            target = {
+                key: ((1 - sideways) * high + sideways * WAVE_SIDEWAYS[key]) * DEG
+                for key, high in WAVE_HIGH.items()
+            }
+            for key in ("elevation", "azimuth", "pronation"):  # pronation: palm forward
+                towards(key, target[key])
+            towards("elbow", target["elbow"] + 30 * DEG * wave)
+            abduction = pose["abduction"] + sideways * (
+                WAVE_SIDEWAYS_ABDUCTION * DEG - pose["abduction"]
+            )
+            towards("abduction", abduction)
             flexion, deviation, twist = pose["wrist"]
             pose["wrist"] = (flexion + active * 15 * DEG * wave, deviation, twist)
         elif arms == "clapping":
