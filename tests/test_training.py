@@ -79,7 +79,7 @@ def test_absolute_data_loss_fits_the_median_of_the_futures():
             prediction = guess.expand_as(futures)
             sum(data_losses(prediction, prediction, futures, futures, norm)).backward()
             optimizer.step()
-        assert float(guess) == pytest.approx(expected, abs=0.03)
+        assert float(guess.detach()) == pytest.approx(expected, abs=0.03)
 
 
 def test_an_unknown_data_norm_is_refused():
