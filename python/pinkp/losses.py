@@ -31,7 +31,7 @@ from pinkp.kinematics import KinematicModel, physics_loss
 #: the conditional median instead of the mean of the futures a window has, which is what the
 #: MAE metrics score (a person standing still who starts walking in a tenth of the training
 #: windows is predicted to stay still, not to move a tenth of a step).
-DATA_NORMS = ("squared", "absolute")
+DATA_NORMS = {"squared": torch.square, "absolute": torch.abs}
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class LossWeights:
 
     def __post_init__(self):
         if self.data not in DATA_NORMS:
-            raise InputError(f"loss data = {self.data!r}: expected one of {DATA_NORMS}")
+            raise InputError(f"loss data = {self.data!r}: expected one of {tuple(DATA_NORMS)}")
 
 
 def data_losses(
@@ -55,7 +55,7 @@ def data_losses(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``(L_pos, L_vel)`` with the errors weighed by ``norm`` (:data:`DATA_NORMS`)."""
     horizon = s.shape[-2]
-    weigh = torch.square if norm == "squared" else torch.abs
+    weigh = DATA_NORMS[norm]
     l_pos = weigh(s_pred - s).sum((-1, -2)).mean() / (2 * horizon)
     l_vel = weigh(sdot_pred - sdot).sum((-1, -2)).mean() / (2 * horizon)
     return l_pos, l_vel

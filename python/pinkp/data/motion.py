@@ -653,8 +653,9 @@ class MotionModel:
         bows = torch.as_tensor(self.schedule.bows, dtype=t.dtype)
         return (_activity(t, bows[:, 0], bows[:, 1], math.inf) * bows[:, 2]).sum(-1)
 
-    def _arm_task(self, pose: dict, side: str, t, active, reach) -> dict:
-        """Blends the swing ``pose`` of one arm towards the task posture by ``active``."""
+    def _arm_task(self, pose: dict, side: str, t, active, bout) -> dict:
+        """Blends the swing ``pose`` of one arm towards the task posture by ``active``, with
+        the bout's parameters ``bout`` (:meth:`_bout`)."""
         arms = self.profile.arms
 
         def towards(key, target):
@@ -664,16 +665,16 @@ class MotionModel:
             # Raised forward to 120–160 deg by the arm's reach, elbow straight; the girdle
             # elevates about a third of the humerus above 90 deg (Inman et al., J Bone Joint
             # Surg 26:1, 1944, scapulohumeral rhythm).
-            lift = active * reach[side]
+            lift = active * bout[side]
             pose["elevation"] = pose["elevation"] + lift * (160 * DEG - pose["elevation"])
             pose["elbow"] = pose["elbow"] * (1 - lift)
             pose["girdle_elevation"] = pose["girdle_elevation"] + lift * 20 * DEG
         elif arms == "waving":
-            other = reach["Right" if side == "Left" else "Left"]
+            other = bout["Right" if side == "Left" else "Left"]
             # The leading arm waves, or both (``towards`` blends by this activity too).
-            active = active * (reach[side] >= other).to(t.dtype)
-            wave = torch.sin(TAU * reach["wave rate"] * t)
-            sideways = reach["wave posture"]
+            active = active * (bout[side] >= other).to(t.dtype)
+            wave = torch.sin(TAU * bout["wave rate"] * t)
+            sideways = bout["wave posture"]
             target = {
                 key: ((1 - sideways) * high + sideways * WAVE_SIDEWAYS[key]) * DEG
                 for key, high in WAVE_HIGH.items()
@@ -697,7 +698,7 @@ class MotionModel:
         return pose
 
     def _arms(self, joints: dict, t: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor) -> None:
-        active, reach = self._bout(t)
+        active, bout = self._bout(t)
         for (side, offset), posture in zip(
             (("Left", 0.45), ("Right", 0.95)), self.schedule.arm_posture, strict=True
         ):
@@ -705,7 +706,7 @@ class MotionModel:
             for key, angle in _posture_at(t, ARM_POSTURE, posture).items():
                 pose[key] = pose[key] + angle
             if self.profile.arms:
-                pose = self._arm_task(pose, side, t, active, reach)
+                pose = self._arm_task(pose, side, t, active, bout)
             self._set_arm(joints, side, pose)
 
     # -- trunk and head ---------------------------------------------------------------------
