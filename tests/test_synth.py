@@ -166,9 +166,16 @@ def test_joint_angles_stay_within_the_models_anatomical_limits(clean_dataset):
             )
 
 
+#: Pelvis speed (m/s) above which nobody walks: the runs of forward_walking_fast.
+RUNNING_SPEED = 2.2
+
+
 def _walking(frame, fraction=0.5):
+    """Frames walking at more than ``fraction`` of the sequence's brisk walking speed (the 95th
+    percentile below :data:`RUNNING_SPEED`), and the pelvis speed ``(T,)``."""
     speed = np.linalg.norm(schema.read_block(frame, schema.vector_columns("base/v"))[:, :2], axis=1)
-    return speed > fraction * np.percentile(speed, 95), speed
+    walk = speed < RUNNING_SPEED
+    return walk & (speed > fraction * np.percentile(speed[walk], 95)), speed
 
 
 def test_gait_shape_and_speed(clean_dataset):
@@ -278,13 +285,18 @@ def test_posture_varies_between_sequences(clean_dataset):
 def test_knee_rotation_is_smooth_and_anatomical(clean_dataset):
     """The knee's axial rotation, which the leg IK solves, stays within the ±20 deg a flexed
     knee allows and moves no faster than about 4 rad/s (no jumps where the knee straightens or
-    a foot turns)."""
+    a foot turns); running, within ±35 deg and at most twice as fast (imported real running:
+    up to 33 deg, and a median of 150 and up to 530 deg/s)."""
     for record, frame in _sequences(clean_dataset):
+        _, speed = _walking(frame)
+        running = speed > RUNNING_SPEED
         for side in ("Left", "Right"):
             rotation = np.degrees(frame[f"s/j{side}Knee_rotz"].to_numpy())
-            rate = np.degrees(frame[f"sdot/j{side}Knee_rotz"].to_numpy())
-            assert np.abs(rotation).max() < 20, (record["task"], side, np.abs(rotation).max())
-            assert np.abs(rate).max() < 250, (record["task"], side, np.abs(rate).max())
+            rate = np.abs(np.degrees(frame[f"sdot/j{side}Knee_rotz"].to_numpy()))
+            walking = np.abs(rotation[~running]).max()
+            assert walking < 20 and np.abs(rotation).max() < 35, (record["task"], side, walking)
+            assert rate[~running].max() < 250, (record["task"], side, rate[~running].max())
+            assert rate.max() < 500, (record["task"], side, rate.max())
 
 
 def _heading_frame(frame, vectors):
@@ -420,9 +432,10 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     standing = dataclasses.replace(
         Schedule.random(rng, 10.0, 1.0),
         ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0),), bows=((3.0, 3.0, depth),),
+        run_steps=(0.0,), arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0),),
+        bows=((3.0, 3.0, depth),),
     )  # fmt: skip
-    monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_: standing))
+    monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_, **__: standing))
     path = tmp_path / "person.urdf"
     path.write_text(urdf_66_text)
     model = KinematicModel.from_urdf(path)
@@ -449,6 +462,50 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     assert back == pytest.approx(BOW_HIP_SHIFT * np.sin(depth), abs=0.04)
     feet = model.forward_kinematics(["LeftFoot", "RightFoot"], pose, motion.s)[..., :3, 3]
     assert np.abs(feet - feet[0]).max() < 0.01
+
+
+def test_a_run_has_flight_phases_and_a_bouncing_pelvis(urdf_66_text, tmp_path, monkeypatch):
+    """A fast walker breaks into a run (from 4 s, at 1.35 times the walking level) and keeps
+    running: in the steady run (8–14 s) both feet are off the floor in flight phases, where the
+    pelvis falls freely (its acceleration about -g); the pelvis bounces by 4–12 cm; the
+    slowest point of the feet moves no faster than in real running (imported Bandai runs and
+    dashes: a median of 40 and 70 cm/s over all frames, flights included), and slower on the
+    floor; the cadence and speed are a run's (1.3–1.8 strides/s,
+    2.2–4.5 m/s) and so are the knees (about 40 deg at mid-stance, 90–130 deg in swing:
+    Novacheck 1998)."""
+    rng = np.random.default_rng(5)
+    level = synth.PROFILES["forward_walking_fast"].speed
+    running = dataclasses.replace(
+        Schedule.random(rng, 14.0, level),
+        ramp_starts=(1.0, 4.0), ramp_durations=(1.0, 1.5), ramp_steps=(level, 0.35 * level),
+        side_sign=(1.0, 1.0), run_steps=(0.0, 1.0),
+    )  # fmt: skip
+    monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_, **__: running))
+    path = tmp_path / "person.urdf"
+    path.write_text(urdf_66_text)
+    model = KinematicModel.from_urdf(path)
+    columns = synth.synthesize(
+        model, "forward_walking_fast", GaitStyle(), 14 / 60, rng, noise=None, clap=0.0
+    )
+    frame = pl.DataFrame(columns)[8 * FPS :]
+    lowest, slowest = _sole_motion(frame, model)
+    flight = lowest > 0.01
+    assert 0.1 < flight.mean() < 0.45, flight.mean()
+    acc = schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])[:, 2]
+    assert -12 < np.mean(acc[flight]) < -6, np.mean(acc[flight])
+    height = schema.read_block(frame, schema.vector_columns("base/p"))[:, 2]
+    assert 0.04 < np.ptp(height) < 0.12, np.ptp(height)
+    assert np.median(slowest) < 0.5 and np.median(slowest[lowest < 0.005]) < 0.3
+    speed = np.linalg.norm(schema.read_block(frame, schema.vector_columns("base/v"))[:, :2], axis=1)
+    assert 2.2 < np.median(speed) < 4.5, np.median(speed)
+    knee = np.degrees(frame["s/jLeftKnee_roty"].to_numpy())
+    swings = np.flatnonzero((knee[1:-1] > knee[:-2]) & (knee[1:-1] >= knee[2:]) & (knee[1:-1] > 70))
+    assert 1.3 < FPS / np.median(np.diff(swings)) < 1.8
+    assert 90 < np.median(knee[swings + 1]) < 130
+    T = model.forward_kinematics(["LeftFoot", "LeftToe"], np.eye(4), np.zeros(model.dofs))
+    ball = np.linalg.solve(T[0], T[1])[:3, 3]
+    left_down = _point_motion(frame, "LeftFoot", ball)[0] < 0.005
+    assert 30 < np.median(knee[left_down]) < 55, np.median(knee[left_down])
 
 
 def test_bad_synthesis_arguments_are_input_errors(tmp_path):

@@ -6,8 +6,10 @@ flat on the floor and rolling over its heel or ball as the gait shapes pitch it.
 then goes where the body's centre of mass takes it over them (:func:`pelvis_path`):
 horizontally the centre of mass is a linear inverted pendulum over the centre of pressure and
 the pelvis moves against it as the limbs swing; vertically the pelvis rides the arc the
-stance leg gives it. The leg joints are solved by inverse kinematics onto the footprints
-(:func:`adapt_legs`), so the legs adapt to the pelvis, not the other way round.
+stance leg gives it. A run goes with the foot-pinned base horizontally, sinks in each stance
+and flies between stances (a ballistic arc). The leg joints are solved by inverse kinematics
+onto the footprints (:func:`adapt_legs`), so the legs adapt to the pelvis, not the other way
+round.
 
 Targets per frame: the pose of each Foot link (position and orientation, so the foot pitch of
 the textbook gait shapes is kept) and, with a tiny weight, the orientations of each LowerLeg
@@ -61,12 +63,17 @@ SEGMENTS = (
         )
     ),
 )
-#: The straightest knee (rad) the pelvis height asks of a leg on or near the ground: about 5 deg
-#: at initial contact and in terminal stance (Perry & Burnfield 2010). It keeps the legs off
-#: full extension, where the IK would lose them.
-KNEE_MIN = 5.0 * np.pi / 180
-#: Softness (m) of the minimum that keeps the pelvis within the legs' reach.
-HEIGHT_SOFTNESS = 0.005
+#: The straightest knee (rad) the pelvis height asks of a leg on or near the ground: a walking
+#: knee is at about 5 deg at initial contact and in terminal stance (Perry & Burnfield 2010), a
+#: standing one from locked straight to a few degrees (retargeted real standing: 0–5). It keeps
+#: the legs just off full extension, where the IK would lose them.
+KNEE_MIN = 2.0 * np.pi / 180
+#: Softness (m) of the minimum that keeps the pelvis within the legs' reach. Near full
+#: extension a millimetre of hip height is several degrees of knee flexion, and a soft minimum
+#: of two nearly equal heights lies ``softness * ln 2`` below both (a standing person's nominal
+#: and straightest legs): at 5 mm that bent the standing knees by about 8 deg more than asked;
+#: the corners it rounds at heel strike are rounded by :data:`VERTICAL_CUTOFF` too.
+HEIGHT_SOFTNESS = 0.0005
 #: Low-pass cutoff (Hz) of the pelvis height: it keeps the vault over each step (about 2 Hz)
 #: and rounds off the corners where the legs' reach takes over around heel strike (a real
 #: step-to-step transition spreads over the double support, about 0.1 s). Measured on the
@@ -75,6 +82,26 @@ HEIGHT_SOFTNESS = 0.005
 #: --statistics) and at most 3.7 in steady walking up to 1.5 m/s; at 5 Hz, subjects with long
 #: steps walking fast pass 4.
 VERTICAL_CUTOFF = 4.0
+#: The same in a run, whose steps come at up to 3.5 Hz and whose flight arcs start and end
+#: abruptly (the ground reaction force rises within a few tens of ms: Cavanagh & Lafortune,
+#: J Biomech 13:397, 1980).
+RUNNING_CUTOFF = 10.0
+#: Low-pass cutoff (Hz) of a running pelvis's horizontal path, the foot-pinned base's
+#: (:func:`pelvis_path`): below the stride frequency, so the pelvis goes at the run's speed
+#: and the legs, solved by IK, carry it over the stance foot.
+RUNNING_PATH_CUTOFF = 1.0
+#: Share of the body on the ground (the two feet's :func:`planted`, summed) below which a
+#: running pelvis is in flight.
+FLIGHT_BELOW = 0.5
+#: How far (m) a running pelvis sinks below the line from landing to take-off at mid-stance:
+#: with the leg's angle at landing and take-off it makes the 8–10 cm of vertical excursion
+#: of running (the centre of mass: 4–7 cm in stance at 3–5 m/s, Cavagna et al., J Physiol
+#: 262:639, 1976; McMahon & Cheng, J Biomech 23:65, 1990) and the knee flexed by about 50 deg
+#: at mid-stance (Novacheck 1998: 45 jogging).
+RUN_COMPRESSION = 0.03
+#: Longest stance (s) of a run: a running foot is on the ground for 0.15–0.3 s (Cavanagh &
+#: Kram 1989).
+RUN_STANCE_LONGEST = 0.5
 #: Foot pitch (the z component of the foot's forward axis) over which the pivot of a planted
 #: foot passes from the heel (toes up) to the ball (heel off).
 PIVOT_SCALE = 0.03
@@ -166,10 +193,11 @@ def rolling_foot(R: np.ndarray, sole) -> np.ndarray:
     return heel + toes_down[:, None] * (ball - heel)
 
 
-def planted(weights: np.ndarray) -> np.ndarray:
-    """How firmly each foot stays on its footprint, ``(T, 2)`` in [0, 1], from its stance
-    weight: 0 in swing, 1 once it carries :data:`PLANT_FULL` (C2 in the log of the weight)."""
-    ramp = np.log(np.maximum(weights, 1e-300) / PLANT_FROM) / np.log(PLANT_FULL / PLANT_FROM)
+def planted(contact: np.ndarray) -> np.ndarray:
+    """How firmly each foot stays on its footprint, ``(T, 2)`` in [0, 1], from how much it is
+    on the ground (walking: its stance weight): 0 in swing, 1 from :data:`PLANT_FULL` (C2 in
+    the log of ``contact``)."""
+    ramp = np.log(np.maximum(contact, 1e-300) / PLANT_FROM) / np.log(PLANT_FULL / PLANT_FROM)
     return smoothstep(torch.as_tensor(ramp)).numpy()
 
 
@@ -197,13 +225,14 @@ class Footprints:
     pivot: np.ndarray  # (T, 2, 3) the point on the floor it rolls over (its centre of pressure)
     swing: np.ndarray  # (T, 2) height (m) of its origin above the planted pose's in swing
     plant: np.ndarray  # (T, 2) how firmly it is planted (:func:`planted`)
+    free: np.ndarray  # (T,) how much the gait is a run: a foot in the air goes with the legs
 
     def __getitem__(self, frames) -> Footprints:
         """The footprints at ``frames`` (an index or slice of time)."""
         return Footprints(*(getattr(self, f.name)[frames] for f in fields(self)))
 
 
-def footprints(model: KinematicModel, s, pinned, weights) -> Footprints:
+def footprints(model: KinematicModel, s, pinned, weights, contact, running) -> Footprints:
     """The feet's footprints under the foot-pinned base ``pinned``: a planted foot stays where
     that base put it, averaged over the stance, with its heading, flat on the floor
     (:func:`_planted_tilt`) but for the nominal pitch of the joint angles ``s`` with which it
@@ -211,9 +240,11 @@ def footprints(model: KinematicModel, s, pinned, weights) -> Footprints:
     stances the footprint is carried to the next one and the heading turns with it
     (:func:`footprint_path`: a person turning re-aims the foot in swing). A swinging foot
     keeps its height under the foot-pinned base, above the floor
-    (:data:`CLEARANCE_SOFTNESS`). ``weights``: stance weights ``(T, 2)``."""
+    (:data:`CLEARANCE_SOFTNESS`); in a run it goes with the legs (:func:`foot_targets`).
+    ``weights``: stance weights ``(T, 2)``; ``contact (T, 2)``: how much each foot is on the
+    ground (:func:`planted`); ``running (T,)``: how much the gait is a run."""
     placed = model.forward_kinematics(list(FEET), pinned, s)
-    plant, sole = planted(weights), sole_points(model)
+    plant, sole = planted(contact), sole_points(model)
     pose, pivot, swing = placed.copy(), np.zeros((len(s), 2, 3)), np.zeros((len(s), 2))
     for f in range(len(FEET)):
         R = placed[:, f, :3, :3]
@@ -229,20 +260,24 @@ def footprints(model: KinematicModel, s, pinned, weights) -> Footprints:
         pose[:, f, :3, :3] = rotation
         pose[:, f, :3, 3] = pivot[:, f] - np.einsum("tij,tj->ti", rotation, sole_point)
         swing[:, f] = _soft_positive(placed[:, f, 2, 3] - pose[:, f, 2, 3], CLEARANCE_SOFTNESS)
-    return Footprints(pose, pivot, swing, plant)
+    return Footprints(pose, pivot, swing, plant, np.asarray(running, dtype=np.float64))
 
 
 def foot_targets(model: KinematicModel, s, pose, feet: Footprints) -> np.ndarray:
     """World poses ``(T, 6, 4, 4)`` of the feet, shanks and thighs for the legs under the base
     poses ``pose``: a planted foot on its footprint (:func:`footprints`); a swinging one keeps
     its nominal place relative to the pelvis horizontally (the joint angles ``s`` under
-    ``pose``), its swing height and the footprints' heading. The shank and thigh targets are
-    nominal, turned with the foot."""
+    ``pose``), its swing height and the footprints' heading; in a run (``feet.free``) its
+    nominal height under the pelvis too, above the floor, so both feet leave the ground in
+    flight. The shank and thigh targets are nominal, turned with the foot."""
     targets = model.forward_kinematics([*FEET, *SHANKS, *THIGHS], pose, s)
     weight = feet.plant[..., None]
     held = feet.pose[..., :3, 3]
     targets[:, :2, :2, 3] = weight * held[..., :2] + (1 - weight) * targets[:, :2, :2, 3]
-    targets[:, :2, 2, 3] = held[..., 2] + (1 - feet.plant) * feet.swing
+    flying = _soft_positive(targets[:, :2, 2, 3] - held[..., 2], CLEARANCE_SOFTNESS)
+    free = feet.free[:, None]
+    lift = (1 - free) * feet.swing + free * flying
+    targets[:, :2, 2, 3] = held[..., 2] + (1 - feet.plant) * lift
     for f in range(len(FEET)):
         # A foot turned away from its nominal heading turns the whole leg with it: the hip
         # takes up the turn, not the knee (whose axial rotation the segment targets would
@@ -290,15 +325,10 @@ def _leg_lengths(model: KinematicModel) -> tuple[float, float]:
     return tuple(float(np.linalg.norm(T[i + 1, :3, 3] - T[i, :3, 3])) for i in range(2))
 
 
-def base_height(model: KinematicModel, s, pose, feet: Footprints, weights) -> np.ndarray:
-    """Base heights ``(T,)`` over the feet's targets (:func:`foot_targets`) with the base at
-    the horizontal positions and rotations of ``pose``: where the stance legs, with their
-    nominal knee flexion (the joint angles ``s``, weighted by the stance ``weights``), put
-    the hips, which makes the pelvis vault over the stance leg (the inverted pendulum) and
-    sink in loading response (the stance knee flexion of Saunders et al., J Bone Joint Surg
-    35:543, 1953); but never so high that a leg, planted or about to land, needs a knee
-    straighter than :data:`KNEE_MIN` (a smooth minimum, :data:`HEIGHT_SOFTNESS`). So the
-    pelvis is lowest in double support, with both legs long."""
+def leg_heights(model: KinematicModel, s, pose, feet: Footprints):
+    """Base heights ``(T, 2)`` over each foot's target (:func:`foot_targets`) with the base at
+    the horizontal positions and rotations of ``pose``: where the leg puts the hip with its
+    nominal knee flexion (the joint angles ``s``), and at its straightest (:data:`KNEE_MIN`)."""
     level = pose.copy()
     level[:, 2, 3] = 0.0
     T = model.forward_kinematics([*THIGHS, *FEET], level, s)
@@ -311,9 +341,52 @@ def base_height(model: KinematicModel, s, pose, feet: Footprints, weights) -> np
 
     thigh, shank = _leg_lengths(model)
     longest = np.sqrt(thigh**2 + shank**2 + 2 * thigh * shank * np.cos(KNEE_MIN))
-    nominal = height(np.linalg.norm(hip - T[:, 2:, :3, 3], axis=-1))
-    heights = np.c_[(weights * nominal).sum(-1), height(longest)]
+    return height(np.linalg.norm(hip - T[:, 2:, :3, 3], axis=-1)), height(longest)
+
+
+def walking_height(nominal: np.ndarray, straightest: np.ndarray, weights) -> np.ndarray:
+    """Base heights ``(T,)`` of a walk from the legs' heights (:func:`leg_heights`): where the
+    stance legs put the hips (weighted by the stance ``weights``), which makes the pelvis
+    vault over the stance leg (the inverted pendulum) and sink in loading response (the stance
+    knee flexion of Saunders et al., J Bone Joint Surg 35:543, 1953); but never so high that a
+    leg, planted or about to land, needs a knee straighter than :data:`KNEE_MIN` (a smooth
+    minimum, :data:`HEIGHT_SOFTNESS`). So the pelvis is lowest in double support, with both
+    legs long."""
+    heights = np.c_[(weights * nominal).sum(-1), straightest]
     return -HEIGHT_SOFTNESS * logsumexp(-heights / HEIGHT_SOFTNESS, axis=-1)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, stop)`` of each run of ``True`` in ``mask (T,)``."""
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(int), 0]))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def running_height(nominal: np.ndarray, plant: np.ndarray, fps: float) -> np.ndarray:
+    """Base heights ``(T,)`` of a run from the legs' nominal heights (:func:`leg_heights`):
+    a stance (at least :data:`FLIGHT_BELOW` of the body planted) lands and takes off where the
+    planted leg's nominal angles put the hips, nearly straight, and sinks by
+    :data:`RUN_COMPRESSION` (a half sine) in between, the leg's spring; a flight is a
+    ballistic arc, free fall from take-off to landing. Only stances shorter than
+    :data:`RUN_STANCE_LONGEST` are runs' (longer ones are the walking of a transition)."""
+    share = plant.sum(-1)
+    height = (plant * nominal).sum(-1) / np.maximum(share, 1e-12)
+    ground = share >= FLIGHT_BELOW
+    end = len(height)
+    for start, stop in _runs(ground):
+        if stop - start < 2 or stop - start > RUN_STANCE_LONGEST * fps or start == 0 or stop == end:
+            continue
+        u = np.linspace(0.0, 1.0, stop - start)
+        line = height[start] + (height[stop - 1] - height[start]) * u
+        height[start:stop] = line - RUN_COMPRESSION * np.sin(np.pi * u)
+    for start, stop in _runs(~ground):
+        if start == 0 or stop == end:  # no take-off or no landing within the clip
+            continue
+        t = np.arange(start - 1, stop + 1) / fps
+        t0, t1 = t[0], t[-1]
+        line = height[start - 1] + (height[stop] - height[start - 1]) * (t - t0) / (t1 - t0)
+        height[start - 1 : stop + 1] = line - 0.5 * GRAVITY[2] * (t - t0) * (t1 - t)
+    return height
 
 
 def pelvis_path(model, s, body, pinned, feet: Footprints, weights, sway, fps: float) -> np.ndarray:
@@ -322,8 +395,10 @@ def pelvis_path(model, s, body, pinned, feet: Footprints, weights, sway, fps: fl
     joint angles ``body``) follows a linear inverted pendulum over the feet's centre of
     pressure (:func:`pendulum`; the footprints' pivots weighted by the stance ``weights``)
     within each stride and the foot-pinned base's progression on average (below
-    :data:`PROGRESSION_CUTOFF`), plus the postural ``sway (T, 2)``; vertically the height
-    the legs give (:func:`base_height`)."""
+    :data:`PROGRESSION_CUTOFF`), plus the postural ``sway (T, 2)``; running, the foot-pinned
+    base (by how much the gait is a run, ``feet.free``); vertically the height
+    the legs give, walking (:func:`walking_height`) or running (:func:`running_height`), by
+    how much the gait is a run (``feet.free``)."""
     pose = pinned.copy()
     cop = np.einsum("tf,tfi->ti", weights, feet.pivot[..., :2])
     # Where the centre of mass is relative to the base, as the limbs swing and the trunk turns.
@@ -335,7 +410,19 @@ def pelvis_path(model, s, body, pinned, feet: Footprints, weights, sway, fps: fl
     # are placed for that progression, through starts, stops and turns.
     offset = lowpass(pinned[:, :2, 3] + centre[:, :2] - vault, fps, PROGRESSION_CUTOFF)
     pose[:, :2, 3] = vault + offset - centre[:, :2] + sway
-    pose[:, 2, 3] = lowpass(base_height(model, s, pose, feet, weights), fps, VERTICAL_CUTOFF)
+    running = feet.free[:, None]
+    if np.any(running > 0):
+        # A run's long, fast steps leave the pendulum's path too far from the stance foot for
+        # the leg to reach: the pelvis goes with the foot-pinned base, where the nominal legs
+        # keep the stance foot on its footprint.
+        held = lowpass(pinned[:, :2, 3], fps, RUNNING_PATH_CUTOFF) + sway
+        pose[:, :2, 3] = pose[:, :2, 3] + running * (held - pose[:, :2, 3])
+    nominal, straightest = leg_heights(model, s, pose, feet)
+    height = lowpass(walking_height(nominal, straightest, weights), fps, VERTICAL_CUTOFF)
+    if np.any(running > 0):
+        run = lowpass(running_height(nominal, feet.plant, fps), fps, RUNNING_CUTOFF)
+        height = height + feet.free * (run - height)
+    pose[:, 2, 3] = height
     return pose
 
 

@@ -7,7 +7,9 @@ Given joint trajectories, the pelvis orientation and smooth stance weights ``w_f
 contact point of the feet is at rest: ``ṗ_B = -Σ_f w_f ṙ_f`` with ``r_f`` the contact point
 relative to the base. Vertically the same weighting holds the contact point on the ground
 (``z = 0``) in closed form; horizontally the velocity is integrated with a fourth-order
-Hermite rule that also uses the (analytic) acceleration.
+Hermite rule that also uses the (analytic) acceleration. In the flight phases of a run no foot
+is on the ground to pin: there the base keeps the horizontal velocity it had at take-off,
+passing linearly to the one it has at landing.
 """
 
 from __future__ import annotations
@@ -70,10 +72,24 @@ def hermite_integral(v: np.ndarray, a: np.ndarray, dt: float) -> np.ndarray:
     return np.concatenate([np.zeros((1, *v.shape[1:])), np.cumsum(steps, axis=0)])
 
 
-def place_base(model: KinematicModel, dt: float, s, sdot, sddot, R, Rd, Rdd, weights) -> BaseMotion:
+def _carried_through_flight(v: np.ndarray, airborne: np.ndarray, dt: float):
+    """Horizontal velocities ``v (T, 2)`` blended, by ``airborne (T,)``, towards the line from
+    each take-off's velocity to the next landing's, and their rates (finite differences: the
+    blend has no analytic derivative, and the base it places only fixes the footprints)."""
+    frames = np.arange(len(v))
+    ground = airborne < 0.5
+    carried = np.stack([np.interp(frames, frames[ground], v[ground, k]) for k in range(2)], -1)
+    blended = v + airborne[:, None] * (carried - v)
+    return blended, np.gradient(blended, dt, axis=0)
+
+
+def place_base(
+    model: KinematicModel, dt: float, s, sdot, sddot, R, Rd, Rdd, weights, airborne=None
+) -> BaseMotion:
     """The base trajectory that keeps the stance-weighted foot contact point at rest.
 
-    ``weights`` is ``(w, ẇ, ẅ)``, each ``(T, 2)`` for the left and right foot.
+    ``weights`` is ``(w, ẇ, ẅ)``, each ``(T, 2)`` for the left and right foot; ``airborne``
+    ``(T,)``, in [0, 1], how much a frame is in flight (none if omitted).
     """
     count = len(s)
     w, wd, wdd = (x[..., None] for x in weights)
@@ -92,6 +108,8 @@ def place_base(model: KinematicModel, dt: float, s, sdot, sddot, R, Rd, Rdd, wei
     # closed form above holds the contact point on the ground, z = 0.
     v_xy = -(w * rd).sum(1)[:, :2]
     a_xy = -(wd * rd + w * rdd).sum(1)[:, :2]
+    if airborne is not None and np.any(airborne > 0):
+        v_xy, a_xy = _carried_through_flight(v_xy, airborne, dt)
     p[:, :2] = hermite_integral(v_xy, a_xy, dt)
     pd[:, :2], pdd[:, :2] = v_xy, a_xy
     pose[:, :3, 3] = p

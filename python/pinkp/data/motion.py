@@ -12,7 +12,9 @@ Lafortune et al., J Biomech 25:347, 1992), the arm swing in three dimensions (Mu
 Phys Ther 47:272, 1967 and J Bone Joint Surg 52:1267, 1970), the trunk counter-rotation and
 sway (Stokes et al., J Biomech 22:43, 1989; Thorstensson et al., Acta Physiol Scand 121:9,
 1984), the head stabilised in space (Pozzo et al., Exp Brain Res 82:97, 1990); standing
-people now and then bow, at the hips and the spine (Esola et al., Spine 21:71, 1996). Strides vary
+people now and then bow, at the hips and the spine (Esola et al., Spine 21:71, 1996), and fast
+walkers now and then break into a run, with a flight phase (Novacheck, Gait Posture 7:77, 1998).
+Strides vary
 smoothly in duration and amplitude by a few per cent (stride-time CV about 2 %: Hausdorff et
 al., J Appl Physiol 78:349, 1995), and a standing person sways (Winter, Gait Posture 3:193,
 1995; Prieto et al., IEEE TBME 43:956, 1996).
@@ -59,6 +61,39 @@ KNEES = ((0.15, 4.0, 13.0), (0.72, 2.6, 52.0))
 #: and 60 Hz signal consistency on generated data) so the weight passes to the leading foot
 #: when the two feet move alike, and gradually enough for the base acceleration.
 STANCE_WALKING, STANCE_SIDE = (0.3, 2.0, 2), (0.3, 2.0, 2)
+#: Running (Novacheck 1998, jogging at about 3 m/s; Cavanagh & Kram, Med Sci Sports Exerc
+#: 21:467, 1989): the chance that a speed change (other than a stop) of a task that runs
+#: (:class:`TaskProfile`) breaks into a run or, running, changes its pace (about half of
+#: the moving time is then a run), and the running envelope level over the task's walking level (uniform):
+#: the cadence rises with it, to 160–200 steps/min from the fast walk's 130. The gait passes
+#: from walking to running over the speed ramp (0.8–2 s, a few steps, as people break into a
+#: run; :attr:`Schedule.run_steps`).
+RUN_CHANCE, RUN_LEVEL = 0.7, (1.2, 1.4)
+#: Phase of toe-off in a running stride (each foot is on the ground from 0 to here, then in
+#: the air: the flight phases are the gaps between the two feet's stances), and the phase width
+#: over which a foot lands or leaves (smooth).
+RUN_TOE_OFF, RUN_CONTACT_EDGE = 0.34, 0.03
+#: The stance weights (:data:`STANCE_WALKING`) of a run: centred on mid-stance, so the weight
+#: passes to the landing foot in mid-flight, where neither carries it (:func:`_running_contact`
+#: says which foot is down).
+STANCE_RUNNING = (RUN_TOE_OFF / 2, 4.0, 2)
+#: Running knee flexion on top of 15 deg, (peak phase, sharpness, amplitude in deg) as
+#: :data:`KNEES`: about 45 deg at mid-stance, the leg's spring (Novacheck 1998; Cavagna et al.,
+#: J Physiol 262:639, 1976), then, in swing, flexing fast after toe-off to about 60 deg at
+#: half the stride and 85–110 deg at 60–70 % of it, more the faster the run (the swing bumps
+#: scale with the run's speed).
+RUN_KNEES = ((RUN_TOE_OFF / 2, 6.0, 30.0), (0.56, 3.5, 55.0), (0.68, 3.5, 55.0))
+#: Running ankle dorsiflexion on top of 5 deg, as :data:`RUN_KNEES`: dorsiflexed by about 20
+#: deg at mid-stance, the shank rolling over the foot, and plantar-flexed by about 20 deg just
+#: after toe-off, the push-off (Novacheck 1998).
+RUN_ANKLES = ((RUN_TOE_OFF / 2, 8.0, 15.0), (RUN_TOE_OFF + 0.03, 10.0, -28.0))
+#: Running hip flexion: mean and amplitude (deg) of a cosine peaking in late swing, about
+#: +45 deg, and extended by about 10 deg at toe-off (Novacheck 1998).
+RUN_HIP_PEAK, RUN_HIP_MEAN, RUN_HIP_AMPLITUDE = 0.85, 15.0, 32.0
+#: Extra anterior pelvic tilt and forward trunk lean when running (deg; Novacheck 1998:
+#: pelvic tilt about 5 deg more than walking; Thorstensson et al. 1984), the arm's swing
+#: (shoulder flexion amplitude, deg) and the elbow flexion it is held at (deg; about 90).
+RUN_TILT, RUN_LEAN, RUN_ARM_SWING, RUN_ELBOW = 4.0, 5.0, 30.0, 85.0
 #: Gait amplitude (share of the task's speed level) below which the stance weights pass from
 #: alternating to even: starting and stopping take the weight off and onto both feet.
 STANDING_LEVEL = 0.3
@@ -231,11 +266,12 @@ class TaskProfile:
     cadence: float  # multiplies the subject's cadence
     direction: str  # forward | backward | side
     arms: str | None = None  # lifting | waving | clapping
+    runs: bool = False  # speed changes may break into a run (:data:`RUN_CHANCE`)
 
 
 PROFILES = {
     "forward_walking_normal": TaskProfile(1.0, 1.0, "forward"),
-    "forward_walking_fast": TaskProfile(1.1, 1.15, "forward"),
+    "forward_walking_fast": TaskProfile(1.1, 1.15, "forward", runs=True),
     "backward_walking": TaskProfile(0.8, 0.85, "backward"),
     "side_stepping": TaskProfile(1.0, 0.75, "side"),
     "forward_walking_lifting_arms": TaskProfile(1.0, 1.0, "forward", "lifting"),
@@ -277,6 +313,7 @@ class Schedule:
     ramp_durations: tuple[float, ...]
     ramp_steps: tuple[float, ...]
     side_sign: tuple[float, ...]  # per ramp, for side stepping: +1 left, -1 right
+    run_steps: tuple[float, ...]  # per ramp: +1 breaks into a run, -1 back to a walk, else 0
     heading: SlowNoise
     heading0: float
     arm_bouts: tuple[tuple[float, float, float, float, float, float], ...]
@@ -305,18 +342,27 @@ class Schedule:
     """Per leg (left, right), for each of :data:`LEG_POSTURE`: offset and drift (rad)."""
 
     @staticmethod
-    def random(rng: np.random.Generator, duration: float, speed: float) -> Schedule:
-        """Stand, start, walk with speed changes, stop, repeat: each level change a C2 ramp."""
-        starts, durations, steps, signs, bows = [], [], [], [], []
-        t, level, sign = float(rng.uniform(1.0, 3.0)), 0.0, 1.0
+    def random(
+        rng: np.random.Generator, duration: float, speed: float, runs: bool = False
+    ) -> Schedule:
+        """Stand, start, walk with speed changes, stop, repeat: each level change a C2 ramp.
+        With ``runs``, a speed change breaks into a run or back to a walk
+        (:data:`RUN_CHANCE`, :data:`RUN_LEVEL`)."""
+        starts, durations, steps, signs, bows, run_steps = [], [], [], [], [], []
+        t, level, sign, running = float(rng.uniform(1.0, 3.0)), 0.0, 1.0, False
         while t < duration:
             if level == 0.0:  # start walking
                 target = speed * float(rng.uniform(0.85, 1.1))
                 sign = float(rng.choice([-1.0, 1.0]))
             elif rng.random() < 0.35:  # stop
                 target = 0.0
-            else:  # change speed
+            elif runs and rng.random() < RUN_CHANCE:  # break into a run, or run at a new pace
+                target = speed * float(rng.uniform(*RUN_LEVEL))
+            else:  # change speed (from a run: back to a walk)
                 target = speed * float(rng.uniform(0.75, 1.15))
+            run = target > 1.15 * speed
+            run_steps.append(float(run) - float(running))
+            running = run
             ramp = float(rng.uniform(0.8, 2.0))
             starts.append(t)
             durations.append(ramp)
@@ -342,6 +388,7 @@ class Schedule:
             ramp_durations=tuple(durations),
             ramp_steps=tuple(steps),
             side_sign=tuple(signs),
+            run_steps=tuple(run_steps),
             heading=SlowNoise.random(rng, (0.4, 1.4), (1 / 40, 1 / 12)),
             heading0=float(rng.uniform(-math.pi, math.pi)),
             arm_bouts=tuple(bouts),
@@ -418,6 +465,12 @@ def _wave(p: torch.Tensor, amplitude, peak: float, harmonic: int = 1) -> torch.T
     return amplitude * torch.cos(TAU * harmonic * (p - peak))
 
 
+def _legs(style: GaitStyle) -> tuple[tuple[str, float, float], ...]:
+    """``(side, phase offset, amplitude gain)`` of the left and right leg: the right half a
+    cycle behind, the amplitudes split by the subject's asymmetry."""
+    return (("Left", 0.0, 1 + style.asymmetry / 2), ("Right", 0.5, 1 - style.asymmetry / 2))
+
+
 def _mirror(side: str) -> float:
     return 1.0 if side == "Left" else -1.0
 
@@ -425,11 +478,13 @@ def _mirror(side: str) -> float:
 class MotionModel:
     """Joint angles, pelvis orientation and postural sway of one subject performing one task.
 
-    Call :meth:`trajectories` with times ``(T,)``; it returns ``(s, R_B, weights, sway)``:
-    joint positions in ``joint_names`` order, the pelvis rotation, the stance weights of the
-    left and right foot ``(T, 2)``, which sum to one, and the postural sway of the pelvis
-    ``(T, 2)`` that :func:`pinkp.data.legs.pelvis_path` adds to its centre-of-mass path. All
-    are smooth torch functions of time.
+    Call :meth:`trajectories` with times ``(T,)``; it returns
+    ``(s, R_B, weights, sway, contact, running)``: joint positions in ``joint_names`` order,
+    the pelvis rotation, the stance weights of the left and right foot ``(T, 2)``, which sum to
+    one, the postural sway of the pelvis ``(T, 2)`` that :func:`pinkp.data.legs.pelvis_path`
+    adds to its centre-of-mass path, how much each foot is on the ground ``(T, 2)`` (walking:
+    its stance weight; running: 0 in flight) and how much the gait is a run ``(T,)``. All are
+    smooth torch functions of time.
     """
 
     def __init__(
@@ -451,6 +506,13 @@ class MotionModel:
         sch = self.schedule
         return ramps(t, sch.ramp_starts, sch.ramp_durations, sch.ramp_steps)
 
+    def running(self, t: torch.Tensor) -> torch.Tensor:
+        """How much the gait is a run, 0 (walking) to 1: C2 over the speed ramps of the
+        schedule that break into a run or back to a walk."""
+        sch = self.schedule
+        run, _ = ramps(t, sch.ramp_starts, sch.ramp_durations, sch.run_steps)
+        return run.clamp(0.0, 1.0)
+
     def gait(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(phase, amplitude, ∫e)``. At the task's speed level the gait runs at the subject's
         cadence, wandering by a few per cent; amplitudes scale with the level (a faster task
@@ -465,17 +527,19 @@ class MotionModel:
 
     def trajectories(self, t: torch.Tensor):
         phase, amp, e_integral = self.gait(t)
-        pelvis = self.pelvis_angles(t, phase, amp)
+        run = self.running(t)
+        pelvis = self.pelvis_angles(t, phase, amp, run)
         bow = self.bow(t)
         joints: dict[str, torch.Tensor] = {}
         if self.profile.direction == "side":
             self._side_step(joints, phase, amp, _side_envelope(t, self.schedule))
         else:
             self._walk(joints, phase, amp)
+            self._run(joints, phase, amp, run)
         self._feet(joints, t, phase, amp, pelvis)
         self._posture(joints, bow)
-        self._arms(joints, t, phase, amp)
-        self._trunk(joints, t, phase, amp, pelvis, bow)
+        self._arms(joints, t, phase, amp, run)
+        self._trunk(joints, t, phase, amp, pelvis, bow, run)
         s = torch.zeros(*t.shape, self.n, dtype=t.dtype)
         columns = [s[..., i] for i in range(self.n)]
         for name, value in joints.items():
@@ -484,24 +548,27 @@ class MotionModel:
         s = torch.stack(columns, -1)
         # A person standing still stands on both feet: the weights even out as the gait stops.
         walking = smoothstep(amp / (STANDING_LEVEL * self.profile.speed))[..., None]
-        stepping = _stance_weights(phase, self.profile.direction == "side")
+        side = self.profile.direction == "side"
+        stepping = _stance_weights(phase, STANCE_SIDE if side else STANCE_WALKING)
+        running = run[..., None]
+        stepping = stepping + running * (_stance_weights(phase, STANCE_RUNNING) - stepping)
         weights = walking * stepping + (1 - walking) * 0.5
+        contact = weights + running * (_running_contact(phase) - weights)
         heading = self.heading(t, e_integral)
         return (
             s,
             self._pelvis(heading, pelvis, bow),
             weights,
             self._sway(t, heading, bow),
+            contact,
+            run,
         )
 
     # -- legs -------------------------------------------------------------------------------
 
     def _walk(self, joints: dict, phase: torch.Tensor, amp: torch.Tensor) -> None:
         style = self.style
-        for side, offset, gain in (
-            ("Left", 0.0, 1 + style.asymmetry / 2),
-            ("Right", 0.5, 1 - style.asymmetry / 2),
-        ):
+        for side, offset, gain in _legs(style):
             p = phase + offset
             a = amp * gain * style.step_scale
             mirror = _mirror(side)
@@ -515,6 +582,27 @@ class MotionModel:
             joints[f"j{side}Knee_roty"] = (amp * 4 + a * (knee_flexion - 4)) * DEG
             joints[f"j{side}Ankle_roty"] = -amp * dorsiflexion * DEG
             joints[f"j{side}Hip_rotx"] = mirror * amp * abduction * DEG
+
+    def _run(self, joints: dict, phase: torch.Tensor, amp: torch.Tensor, run) -> None:
+        """Blends the sagittal leg angles towards the running gait by ``run``
+        (:meth:`running`): :data:`RUN_HIP_AMPLITUDE`, :data:`RUN_KNEES`,
+        :data:`RUN_ANKLES`. The swing grows with the speed of the run."""
+        if not self.profile.runs:
+            return
+        style = self.style
+        stride = amp / (self.profile.speed * RUN_LEVEL[0]) * style.step_scale
+        (stance_peak, stance_sharp, stance_size), *swing = RUN_KNEES
+        for side, offset, gain in _legs(style):
+            p = phase + offset
+            a = stride * gain
+            hip = RUN_HIP_MEAN + a * RUN_HIP_AMPLITUDE * torch.cos(TAU * (p - RUN_HIP_PEAK))
+            knee = 15 + stance_size * bump(p, stance_peak, stance_sharp)
+            knee = knee + a * sum(size * bump(p, peak, sharp) for peak, sharp, size in swing)
+            dorsiflexion = 5 + sum(size * bump(p, peak, sharp) for peak, sharp, size in RUN_ANKLES)
+            angles = {"Hip_roty": -hip, "Knee_roty": knee, "Ankle_roty": -dorsiflexion}
+            for joint, angle in angles.items():
+                key = f"j{side}{joint}"
+                joints[key] = joints[key] + run * (angle * DEG - joints[key])
 
     def _side_step(self, joints: dict, phase: torch.Tensor, amp: torch.Tensor, direction) -> None:
         """Lateral steps: the leading leg abducts in its swing, the trailing one closes in."""
@@ -598,24 +686,28 @@ class MotionModel:
         joints[f"j{side}C7Shoulder_roty"] = pose["girdle_protraction"]
         joints[f"j{side}C7Shoulder_rotz"] = mirror * pose["girdle_tilt"]
 
-    def _swing(self, p: torch.Tensor, amp: torch.Tensor) -> dict:
+    def _swing(self, p: torch.Tensor, amp: torch.Tensor, run: torch.Tensor) -> dict:
         """Walking arm swing (Murray et al. 1967, 1970): shoulder flexion ±15 deg, elbow 15 ±8
         deg, with a little abduction (about ±2 deg) and humeral rotation (±3 deg), the forearm
         and wrist following passively (±4 deg), the shoulder girdle bobbing (±1.5 deg) twice a
         stride. Side stepping swings the arms sideways instead (abduction about ±4 deg). The
         abduction oscillates about the subject's offset and never crosses zero (the URDF's
-        limit)."""
+        limit). A run (``run``, :meth:`running`) swings the arm by :data:`RUN_ARM_SWING` with the
+        elbow held at about :data:`RUN_ELBOW`."""
         style = self.style
         a = amp * style.arm_swing
         side = self.profile.direction == "side"
         sagittal = 0.3 if side else 1.0
+        swing = torch.cos(TAU * p)
+        running_elevation = RUN_ARM_SWING * a / (self.profile.speed * RUN_LEVEL[0]) * swing
+        running_elbow = RUN_ELBOW + 10 * swing
         return {
-            "elevation": sagittal * a * 15 * torch.cos(TAU * p) * DEG,
+            "elevation": ((1 - run) * sagittal * a * 15 * swing + run * running_elevation) * DEG,
             "azimuth": a * _wave(p, 3.0, 0.1) * DEG,
             "abduction": style.arm_abduction
             * DEG
             * (1 + a * _wave(p, 0.55 if side else 0.25, 0.25)),
-            "elbow": (15 + a * 8 * torch.cos(TAU * p)) * DEG,
+            "elbow": ((1 - run) * (15 + a * 8 * swing) + run * running_elbow) * DEG,
             "pronation": (style.pronation + a * _wave(p, 4.0, 0.1)) * DEG,
             "carrying": torch.full_like(p, style.carrying * DEG),
             "wrist": (
@@ -697,12 +789,12 @@ class MotionModel:
             towards("azimuth", -0.3 + clap * (self.clap_azimuth + 0.3))
         return pose
 
-    def _arms(self, joints: dict, t: torch.Tensor, phase: torch.Tensor, amp: torch.Tensor) -> None:
+    def _arms(self, joints: dict, t: torch.Tensor, phase, amp, run) -> None:
         active, bout = self._bout(t)
         for (side, offset), posture in zip(
             (("Left", 0.45), ("Right", 0.95)), self.schedule.arm_posture, strict=True
         ):
-            pose = self._swing(phase + offset, amp)
+            pose = self._swing(phase + offset, amp, run)
             for key, angle in _posture_at(t, ARM_POSTURE, posture).items():
                 pose[key] = pose[key] + angle
             if self.profile.arms:
@@ -711,7 +803,7 @@ class MotionModel:
 
     # -- trunk and head ---------------------------------------------------------------------
 
-    def _trunk(self, joints: dict, t, phase, amp, pelvis, bow) -> None:
+    def _trunk(self, joints: dict, t, phase, amp, pelvis, bow, run) -> None:
         """Spine and head. The thorax counter-rotates against the pelvis (±7 deg relative:
         Stokes et al. 1989), bends laterally against the pelvic list (±3 deg: Thorstensson
         et al. 1984) and flexes twice a stride (±1.5 deg) about a forward lean that grows
@@ -720,13 +812,13 @@ class MotionModel:
         0.5 deg (Winter 1995). The lumbosacral joint takes up most of the pelvis's tilt and list
         (:data:`PELVIS_COMPENSATION`), so the trunk stays upright over a rocking pelvis. In a
         bow the spine flexes by the share the pelvis leaves (:data:`BOW_PELVIS`) and the head
-        goes down with the trunk."""
+        goes down with the trunk. A run leans the trunk forward (:data:`RUN_LEAN`)."""
         style, sch = self.style, self.schedule
         sway_pitch, sway_roll = (s(t) * 1.5 for s in sch.sway)  # m -> ~rad: 0.5 deg per 6 mm
         posture = _posture_at(t, TRUNK_POSTURE, sch.trunk_posture)
         rotation = -amp * _wave(phase, 7.0, 0.1) * DEG + posture["twist"]
         bending = -amp * _wave(phase, 3.0, 0.35) * DEG + sway_roll + posture["bending"]
-        flexion = (style.trunk_lean + amp * (2 + _wave(phase, 1.5, 0.3, 2))) * DEG
+        flexion = (style.trunk_lean + amp * (2 + _wave(phase, 1.5, 0.3, 2)) + run * RUN_LEAN) * DEG
         flexion = flexion + sway_pitch + posture["flexion"]
         bending_forward = (1 - BOW_PELVIS) * bow
         for joint, share in SPINE:
@@ -753,17 +845,18 @@ class MotionModel:
         del t
         return self.schedule.heading0 + self.schedule.heading(e_integral)
 
-    def pelvis_angles(self, t, phase, amp) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def pelvis_angles(self, t, phase, amp, run) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(rotation, obliquity, tilt)`` of the pelvis (rad): the rotation forward with the
         swinging leg, the list (the swing side drops after loading, once a stride) and the
         tilt (twice a stride) of Kadaba et al. 1990, with the anterior tilt that grows with
-        walking speed (Murray 1964), and slow posture changes. Side stepping does not rotate
-        the pelvis."""
+        walking speed (Murray 1964) and more in a run (``run``, :data:`RUN_TILT`), and slow
+        posture changes. Side stepping does not rotate the pelvis."""
         style, posture = self.style, self.schedule.posture
         side = self.profile.direction == "side"
         rotation = amp * _wave(phase, 0.0 if side else style.pelvis_rotation, 0.1) * DEG
         obliquity = amp * _wave(phase, style.obliquity, 0.15) * DEG + posture[1](t)
         tilt = amp * (WALKING_TILT + _wave(phase, style.tilt, 0.05, 2)) * DEG + posture[0](t)
+        tilt = tilt + run * RUN_TILT * DEG
         return rotation, obliquity, tilt
 
     def _pelvis(self, heading, angles, bow) -> torch.Tensor:
@@ -780,10 +873,24 @@ class MotionModel:
         return torch.stack([c * forward - s * left, s * forward + c * left], -1)
 
 
-def _stance_weights(phase: torch.Tensor, side_stepping: bool) -> torch.Tensor:
+def _stance_weights(phase: torch.Tensor, shape: tuple[float, float, int]) -> torch.Tensor:
     """Smooth stance weights ``(T, 2)`` of the left and right foot (left heel strike at phase
-    0, the right foot half a cycle later); they sum to one."""
-    centre, sharpness, power = STANCE_SIDE if side_stepping else STANCE_WALKING
+    0, the right foot half a cycle later) of the ``(centre, sharpness, power)`` of
+    :data:`STANCE_WALKING`, :data:`STANCE_SIDE` or :data:`STANCE_RUNNING`; they sum to one."""
+    centre, sharpness, power = shape
     left = bump(phase, centre, sharpness) ** power
     right = bump(phase + 0.5, centre, sharpness) ** power
     return torch.stack([left, right], -1) / (left + right)[..., None]
+
+
+def _running_contact(phase: torch.Tensor) -> torch.Tensor:
+    """``(T, 2)``: 1 while the left and right foot are on the ground in a running stride (from
+    landing at phase 0 of its own cycle to :data:`RUN_TOE_OFF`), 0 in the air, with smooth
+    edges :data:`RUN_CONTACT_EDGE` wide."""
+    half, edge = RUN_TOE_OFF / 2, RUN_CONTACT_EDGE / 2
+    low, high = math.cos(TAU * (half + edge)), math.cos(TAU * (half - edge))
+
+    def down(p):
+        return smoothstep((torch.cos(TAU * (p - half)) - low) / (high - low))
+
+    return torch.stack([down(phase), down(phase + 0.5)], -1)

@@ -34,7 +34,14 @@ from pinkp.data import schema
 from pinkp.data.columns import STORED_LINKS, sequence_columns
 from pinkp.data.folders import output_folder
 from pinkp.data.imu import ImuNoise
-from pinkp.data.legs import adapt_legs, fit_limits, footprints, pelvis_path, within_limits
+from pinkp.data.legs import (
+    adapt_legs,
+    fit_limits,
+    footprints,
+    pelvis_path,
+    planted,
+    within_limits,
+)
 from pinkp.data.locomotion import BaseMotion, place_base
 from pinkp.data.motion import (
     CLAP_POSTURE,
@@ -56,12 +63,16 @@ FPS = 60
 DEFAULT_NOISE = ImuNoise()
 GENERATOR = "pinkp.data.synth"
 #: Bumped whenever the synthesis changes, so a cached default dataset is regenerated.
-GENERATOR_VERSION = 9
+GENERATOR_VERSION = 10
 #: Low-pass cutoff (Hz) applied to the joint trajectories after the leg IK, and to the pelvis
 #: path with them: it keeps what the IK adds above the gait's harmonics (where a leg runs near
 #: full extension or into a limit) out of the 60 Hz signals' differences (Winter 2009, §3.4,
 #: recommends 6 Hz for gait kinematics).
 SMOOTHING_CUTOFF = 8.0
+#: The same in a run, whose steps are twice as fast and whose stance lasts 0.15–0.3 s: at 8 Hz
+#: the filter spreads landing and take-off over most of the stance and the planted foot
+#: slides (running kinematics are filtered at 10–15 Hz: Winter 2009, §3.4).
+RUNNING_SMOOTHING_CUTOFF = 10.0
 #: Seconds synthesised before and after each sequence and cropped away (filter transients).
 MARGIN_SECONDS = 4.0
 
@@ -147,6 +158,15 @@ class Motion:
     base: BaseMotion
 
 
+def _smoothed(x: np.ndarray, running: np.ndarray) -> np.ndarray:
+    """``x (T, k)`` low-passed at :data:`SMOOTHING_CUTOFF`, or, by how much the gait is a run
+    (``running (T,)``), at :data:`RUNNING_SMOOTHING_CUTOFF`."""
+    out = lowpass(x, FPS, SMOOTHING_CUTOFF)
+    if np.any(running > 0):
+        out = out + running[:, None] * (lowpass(x, FPS, RUNNING_SMOOTHING_CUTOFF) - out)
+    return out
+
+
 def synthesize_motion(
     model: KinematicModel,
     task: str,
@@ -170,14 +190,16 @@ def synthesize_motion(
     # pelvis path and of the resampling are not exact within a few seconds of an end.
     margin = round(MARGIN_SECONDS * FPS)
     t = (torch.arange(count + 2 * margin, dtype=torch.float64) - margin) * dt
-    schedule = Schedule.random(rng, count * dt, PROFILES[task].speed)
+    profile = PROFILES[task]
+    schedule = Schedule.random(rng, count * dt, profile.speed, runs=profile.runs)
     motion = MotionModel(model.joint_names, task, style, schedule, clap_azimuth=clap)
     values, rates, accels = time_derivatives(motion.trajectories, t)
-    (s, R, w, sway), (sd, Rd, wd, _), (sdd, Rdd, wdd, _) = (
+    (s, R, w, sway, contact, running), (sd, Rd, wd, *_), (sdd, Rdd, wdd, *_) = (
         tuple(x.numpy() for x in triple) for triple in (values, rates, accels)
     )
-    pinned = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd)).pose
-    feet = footprints(model, s, pinned, w)
+    airborne = running * np.clip(1 - planted(contact).sum(-1), 0.0, 1.0)
+    pinned = place_base(model, dt, s, sd, sdd, R, Rd, Rdd, (w, wd, wdd), airborne).pose
+    feet = footprints(model, s, pinned, w, contact, running)
     # The legs the IK solves move the body's centre of mass, under which the pelvis goes: a
     # first pass at half the frame rate finds them (enough for the centre of mass), the
     # second places the pelvis with them and solves the legs for good.
@@ -187,9 +209,9 @@ def synthesize_motion(
     pose = pelvis_path(model, s, legs, pinned, feet, w, sway, FPS)
     s, _ = adapt_legs(model, s, pose, feet)
     limits = model.joint_limits
-    s = fit_limits(lowpass(within_limits(s, limits), FPS, SMOOTHING_CUTOFF), limits)
+    s = fit_limits(_smoothed(within_limits(s, limits), running), limits)
     # The pelvis through the same filter, so a planted foot stays where the legs put it.
-    pose[:, :3, 3] = lowpass(pose[:, :3, 3], FPS, SMOOTHING_CUTOFF)
+    pose[:, :3, 3] = _smoothed(pose[:, :3, 3], running)
     # Already smooth: the resampling only fits the splines (its cutoff is at Nyquist).
     times, (s, sd, sdd), base = resample(t.numpy(), s, pose[:, :3, 3], pose[:, :3, :3], FPS, FPS)
     keep = slice(margin, margin + count)
