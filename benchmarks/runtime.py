@@ -5,10 +5,13 @@ A checkpoint (default ``runs/quick/best.pt``, the README's main command) replays
 sample recording (``data/sample``, forward walking, cycled) through ``pinkp.runtime.Stream``
 with the Clarabel refinement on the 4 refinement links (lower legs and forearms, angular
 velocities from the IMUs) and the paper's 31 joints. After ``--warmup`` steps, ``--steps``
-steps are timed (``time.perf_counter``): the network's forward pass (the packed Rust network
-on the step's window, with its weights in each of ``pinkp.runtime.network.PRECISIONS``), the
-refinement alone (the Rust refiner on the step's prediction and measurement) and the whole
-``Stream.step``; p50/p99 in microseconds.
+steps are timed (``time.perf_counter``): the whole ``Stream.step``, frame after frame as an
+application calls it; then, each in its own loop over the windows and refinement problems
+those steps met (the same warm-up first), the network's forward pass (the packed Rust network,
+with its weights in each of ``pinkp.runtime.network.PRECISIONS``) and the refinement alone
+(the Rust refiner on the step's prediction and measurement); p50/p99 in microseconds. Each
+loop runs one thing at a time, so no other network's weights pass through the caches between
+two calls.
 
 Peers, same process, same refinement problems (the first ``--peer-steps`` of the timed steps,
 after the same warm-up count): the same cone program assembled per step from the public
@@ -60,6 +63,21 @@ def timed(f, *args):
     return out, time.perf_counter() - start
 
 
+def machine_jitter(steps: int, warmup: int) -> dict[str, float]:
+    """p50/p99 (µs) of a fixed arithmetic workload of about a step's length (the same float32
+    matrix-vector products every time, 4 MB of matrix): what this machine's scheduling and
+    caches alone spread a constant amount of work over, next to which the p99s above read."""
+    rng = np.random.default_rng(0)
+    matrix = rng.normal(size=(1024, 1024)).astype(np.float32)
+    vector = rng.normal(size=1024).astype(np.float32)
+
+    def work():
+        for _ in range(8):
+            matrix @ vector
+
+    return percentiles([timed(work)[1] for _ in range(warmup + steps)][warmup:])
+
+
 def precision_accuracy(
     stream: Stream, nets: dict[str, object], state_folders: list[Path], stride: int
 ) -> dict:
@@ -105,25 +123,29 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
     frames = read_replay(sample_dataset() / SAMPLE, stream.imu_links, stream.joint_names)
     count = len(frames["t"])
     stream.reset(frames["s"][0], frames["sdot"][0])
-    net_s: dict[str, list[float]] = {precision: [] for precision in PRECISIONS}
-    refine_s, step_s, problems, iterations = [], [], [], []
+    step_s, windows, problems = [], [], []
     for k in range(warmup + steps):
         i = k % count
         acc, ori, gyro = frames["acc"][i], frames["ori"][i], frames["gyro"][i]
         pred = stream.step(acc, ori, gyro)
-        window = core.window()
-        t_net = {p: timed(net.forward, *window)[1] for p, net in nets.items()}
+        if k >= warmup:
+            step_s.append(pred.latency_s)
+        windows.append(tuple(np.copy(a) for a in core.window()))
         m = stream._measure(ori, gyro)
         x = (m.base_pose, m.base_twist, pred.s[0], pred.sdot[0], m.link_velocity, m.mask)
-        _, t_refine = timed(refiner.refine, *x)
+        problems.append(tuple(np.copy(a) for a in x))
+
+    def loop(f, inputs) -> list[float]:
+        return [timed(f, *args)[1] for args in inputs][warmup:]
+
+    net_s = {precision: loop(net.forward, windows) for precision, net in nets.items()}
+    refine_s, iterations = [], []
+    for k, x in enumerate(problems):
+        _, t = timed(refiner.refine, *x)
         if k >= warmup:
-            for precision, t in t_net.items():
-                net_s[precision].append(t)
-            refine_s.append(t_refine)
+            refine_s.append(t)
             iterations.append(refiner.iterations)
-            step_s.append(pred.latency_s)
-            if len(problems) < peer_steps + warmup:
-                problems.append(x)
+    problems = problems[warmup : 2 * warmup + peer_steps]  # the peers' own warm-up first
     peers: dict[str, list[float]] = {"clarabel_python_us": [], "casadi_ipopt_us": []}
     agree = 0.0
     eps = [DEFAULT_EPSILON] * len(stream.refine_links)
@@ -152,6 +174,7 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
         },
         "peers": {k: percentiles(v) for k, v in peers.items()},
         "agree": agree,
+        "machine_jitter_us": machine_jitter(steps, warmup),
         "precision": {"used": DEFAULT_PRECISION, **accuracy},
         "steps": steps,
         "peer_steps": len(peers["casadi_ipopt_us"]),
@@ -177,6 +200,7 @@ def markdown(r: dict) -> str:
         ),
         f"| refinement, pinkp (Rust + Clarabel) | {ours['p50']:.0f} | {ours['p99']:.0f} | 1 |",
     ]
+    jitter = r["machine_jitter_us"]
     for key, label in (
         ("clarabel_python_us", "refinement, numpy/scipy + clarabel-python, built per step"),
         ("casadi_ipopt_us", "refinement, CasADi + IPOPT, built per step"),
@@ -185,6 +209,10 @@ def markdown(r: dict) -> str:
         rows.append(
             f"| {label} | {p['p50']:.0f} | {p['p99']:.0f} | {p['p50'] / ours['p50']:.0f}x |"
         )
+    rows.append(
+        f"| fixed workload (8 float32 matrix-vector products, 4 MB): the machine's own spread | "
+        f"{jitter['p50']:.0f} | {jitter['p99']:.0f} | |"
+    )
     acc = r["precision"]
     errors = "; ".join(
         f"{p}: max |Δs| {acc[p]['max_ds']:.1e} rad, |Δṡ| {acc[p]['max_dsdot']:.1e} rad/s, "
