@@ -419,6 +419,14 @@ def test_default_dataset_is_regenerated_when_stale(tmp_path, monkeypatch):
     assert len(calls) == 2  # stale: regenerated
 
 
+def _scheduled_person(monkeypatch, tmp_path, urdf_text: str, schedule) -> KinematicModel:
+    """The model of ``urdf_text``, with every sequence synthesised on ``schedule``."""
+    monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_, **__: schedule))
+    path = tmp_path / "person.urdf"
+    path.write_text(urdf_text)
+    return KinematicModel.from_urdf(path)
+
+
 def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     urdf_66_text, tmp_path, monkeypatch
 ):
@@ -435,10 +443,7 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
         run_steps=(0.0,), arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0),),
         bows=((3.0, 3.0, depth),),
     )  # fmt: skip
-    monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_, **__: standing))
-    path = tmp_path / "person.urdf"
-    path.write_text(urdf_66_text)
-    model = KinematicModel.from_urdf(path)
+    model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, standing)
     motion = synth.synthesize_motion(
         model, "forward_walking_normal", GaitStyle(), 10 / 60, rng, clap=0.0
     )
@@ -471,7 +476,7 @@ def test_a_run_has_flight_phases_and_a_bouncing_pelvis(urdf_66_text, tmp_path, m
     slowest point of the feet moves no faster than in real running (imported Bandai runs and
     dashes: a median of 40 and 70 cm/s over all frames, flights included), and slower on the
     floor; the cadence and speed are a run's (1.3–1.8 strides/s,
-    2.2–4.5 m/s) and so are the knees (about 40 deg at mid-stance, 90–130 deg in swing:
+    2.2–4.5 m/s) and so are the knees (30–55 deg at mid-stance, 90–130 deg in swing:
     Novacheck 1998)."""
     rng = np.random.default_rng(5)
     level = synth.PROFILES["forward_walking_fast"].speed
@@ -480,10 +485,7 @@ def test_a_run_has_flight_phases_and_a_bouncing_pelvis(urdf_66_text, tmp_path, m
         ramp_starts=(1.0, 4.0), ramp_durations=(1.0, 1.5), ramp_steps=(level, 0.35 * level),
         side_sign=(1.0, 1.0), run_steps=(0.0, 1.0),
     )  # fmt: skip
-    monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_, **__: running))
-    path = tmp_path / "person.urdf"
-    path.write_text(urdf_66_text)
-    model = KinematicModel.from_urdf(path)
+    model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, running)
     columns = synth.synthesize(
         model, "forward_walking_fast", GaitStyle(), 14 / 60, rng, noise=None, clap=0.0
     )
