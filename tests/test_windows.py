@@ -27,10 +27,13 @@ def train(clean_dataset) -> WindowDataset:
 def test_window_count_and_boundaries(clean_dataset, train):
     records = list(schema.sequences(schema.read_manifest(clean_dataset), "train"))
     assert len(train) == sum(r["frames"] - M - K + 2 for r in records)
-    # Inside a window, consecutive frames are one step apart: buffer end -> current frame.
+    # Inside a window, consecutive frames are one step apart: from the buffer's end to the
+    # current frame the joints move by what their velocities integrate to over 1/60 s
+    # (trapezoid rule; a skipped frame would double the step).
     w = train[torch.arange(len(train))]
-    step = (w["s"][:, 0] - w["s_buffer"][:, -1]).abs().max()
-    assert step < 0.2
+    step = w["s"][:, 0] - w["s_buffer"][:, -1]
+    integral = 0.5 * (w["sdot"][:, 0] + w["sdot_buffer"][:, -1]) / 60
+    assert (step - integral).abs().max() < 0.1 * step.abs().max()
 
 
 def test_windows_match_the_parquet_frames(clean_dataset, train):

@@ -63,9 +63,10 @@ KNEES = ((0.15, 4.0, 13.0), (0.72, 2.6, 52.0))
 STANCE_WALKING, STANCE_SIDE = (0.3, 2.0, 2), (0.3, 2.0, 2)
 #: Running (Novacheck 1998, jogging at about 3 m/s; Cavanagh & Kram, Med Sci Sports Exerc
 #: 21:467, 1989): the chance that a speed change (other than a stop) of a task that runs
-#: (:class:`TaskProfile`) breaks into a run or, running, changes its pace (about half of
-#: the moving time is then a run), and the running envelope level over the task's walking level (uniform):
-#: the cadence rises with it, to 160–200 steps/min from the fast walk's 130. The gait passes
+#: (:class:`TaskProfile`) breaks into a run or, running, changes its pace (in the default
+#: dataset a quarter of forward_walking_fast's frames are then a run), and the running
+#: envelope level over the task's walking level (uniform): the cadence rises with it, to
+#: 160–190 steps/min from the fast walk's 130. The gait passes
 #: from walking to running over the speed ramp (0.8–2 s, a few steps, as people break into a
 #: run; :attr:`Schedule.run_steps`).
 RUN_CHANCE, RUN_LEVEL = 0.7, (1.2, 1.4)
