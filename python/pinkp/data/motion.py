@@ -66,7 +66,7 @@ STANCE_WALKING, STANCE_SIDE = (0.3, 2.0, 2), (0.3, 2.0, 2)
 #: (:class:`TaskProfile`) breaks into a run or, running, changes its pace (in the default
 #: dataset a quarter of forward_walking_fast's frames are then a run), and the running
 #: envelope level over the task's walking level (uniform): the cadence rises with it, to
-#: 160–190 steps/min from the fast walk's 130. The gait passes
+#: 145–195 steps/min from the fast walk's 120–140. The gait passes
 #: from walking to running over the speed ramp (0.8–2 s, a few steps, as people break into a
 #: run; :attr:`Schedule.run_steps`).
 RUN_CHANCE, RUN_LEVEL = 0.7, (1.2, 1.4)
