@@ -395,10 +395,9 @@ def pelvis_path(model, s, body, pinned, feet: Footprints, weights, sway, fps: fl
     joint angles ``body``) follows a linear inverted pendulum over the feet's centre of
     pressure (:func:`pendulum`; the footprints' pivots weighted by the stance ``weights``)
     within each stride and the foot-pinned base's progression on average (below
-    :data:`PROGRESSION_CUTOFF`), plus the postural ``sway (T, 2)``; running, the foot-pinned
-    base (by how much the gait is a run, ``feet.free``); vertically the height
-    the legs give, walking (:func:`walking_height`) or running (:func:`running_height`), by
-    how much the gait is a run (``feet.free``)."""
+    :data:`PROGRESSION_CUTOFF`), plus the postural ``sway (T, 2)``; vertically the height
+    the legs give (:func:`walking_height`). A run (by how much the gait is one, ``feet.free``)
+    goes with the foot-pinned base horizontally and at :func:`running_height` vertically."""
     pose = pinned.copy()
     cop = np.einsum("tf,tfi->ti", weights, feet.pivot[..., :2])
     # Where the centre of mass is relative to the base, as the limbs swing and the trunk turns.
@@ -410,16 +409,16 @@ def pelvis_path(model, s, body, pinned, feet: Footprints, weights, sway, fps: fl
     # are placed for that progression, through starts, stops and turns.
     offset = lowpass(pinned[:, :2, 3] + centre[:, :2] - vault, fps, PROGRESSION_CUTOFF)
     pose[:, :2, 3] = vault + offset - centre[:, :2] + sway
-    running = feet.free[:, None]
-    if np.any(running > 0):
+    runs = np.any(feet.free > 0)
+    if runs:
         # A run's long, fast steps leave the pendulum's path too far from the stance foot for
         # the leg to reach: the pelvis goes with the foot-pinned base, where the nominal legs
         # keep the stance foot on its footprint.
         held = lowpass(pinned[:, :2, 3], fps, RUNNING_PATH_CUTOFF) + sway
-        pose[:, :2, 3] = pose[:, :2, 3] + running * (held - pose[:, :2, 3])
+        pose[:, :2, 3] = pose[:, :2, 3] + feet.free[:, None] * (held - pose[:, :2, 3])
     nominal, straightest = leg_heights(model, s, pose, feet)
     height = lowpass(walking_height(nominal, straightest, weights), fps, VERTICAL_CUTOFF)
-    if np.any(running > 0):
+    if runs:
         run = lowpass(running_height(nominal, feet.plant, fps), fps, RUNNING_CUTOFF)
         height = height + feet.free * (run - height)
     pose[:, 2, 3] = height
