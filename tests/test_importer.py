@@ -178,11 +178,18 @@ def _depth_first(links: tuple[str, ...]) -> list[str]:
 
 
 def _as_bvh(
-    model: KinematicModel, s, pose, fps: float, skeleton=XSENS, rest_s: np.ndarray | None = None
+    model: KinematicModel,
+    s,
+    pose,
+    fps: float,
+    skeleton=XSENS,
+    rest_s: np.ndarray | None = None,
+    toe_dip_deg: float = 0.0,
 ) -> Bvh:
     """The motion as a BVH of ``skeleton``'s joint names whose rest pose is the model at
     ``rest_s`` (default: the T-pose): global joint frames are the links' rotations relative to
-    that rest, in the file's axes."""
+    that rest, in the file's axes. The skeleton's toe joints sit ``toe_dip_deg`` further down
+    the foot than the model's (a skeleton convention, as Bandai's)."""
     links = _depth_first(skeleton.links())
     T = model.forward_kinematics(list(links), pose, s)
     rest_s = np.zeros(model.dofs) if rest_s is None else rest_s
@@ -199,9 +206,11 @@ def _as_bvh(
     root = 100 * T[:, 0, :3, 3] @ Y_UP  # world -> file axes, centimetres
     motion = np.concatenate([root, euler.reshape(len(s), -1)], axis=1)
     offsets = np.zeros((len(links), 3))
+    dip = Rotation.from_euler("y", toe_dip_deg, degrees=True).as_matrix()
     for i, p in enumerate(parents):
         if p >= 0:
-            offsets[i] = 100 * (rest[i, :3, 3] - rest[p, :3, 3]) @ Y_UP
+            bone = rest[i, :3, 3] - rest[p, :3, 3]
+            offsets[i] = 100 * (dip @ bone if links[i].endswith("Toe") else bone) @ Y_UP
     rotations = ("Zrotation", "Xrotation", "Yrotation")
     channels = [("Xposition", "Yposition", "Zposition", *rotations)] + [rotations] * (
         len(links) - 1
@@ -280,6 +289,40 @@ def test_round_trip_of_every_family_and_rest_pose(tmp_path, subject, name, rest)
     legs = [i for i, j in enumerate(LIMB_JOINTS) if "Hip" in j or "Knee" in j]
     assert error[legs].max() < 1.0, dict(zip(LIMB_JOINTS, error.round(2), strict=True))
     assert error.max() < 5.0, dict(zip(LIMB_JOINTS, error.round(2), strict=True))
+
+
+def test_a_skeleton_whose_toes_sit_lower_stands_on_flat_feet(tmp_path, subject):
+    """A standing person (feet flat and still, arms waving) in a skeleton whose ankle-to-toe
+    line dips 20 degrees more than the model's: the importer raises the toes by those 20
+    degrees and the legs return as they were, the ankles not plantar-flexed by 20."""
+    urdf, model = subject
+    t = np.arange(180) / 60.0
+    s = np.zeros((len(t), model.dofs))
+    # Bent knees over flat feet: each ankle undoes its hip's and knee's pitch.
+    truth = {}
+    for side, hip, knee in (("Left", -10.0, 16.0), ("Right", -4.0, 7.0)):
+        pitches = {"Hip": hip, "Knee": knee, "Ankle": -hip - knee}
+        truth |= {f"j{side}{joint}_roty": deg * DEG for joint, deg in pitches.items()}
+    for name, value in truth.items():
+        s[:, model.joint_names.index(name)] = value
+    feet = model.forward_kinematics(["LeftFoot", "RightFoot"], np.eye(4), s[0])
+    np.testing.assert_allclose(feet[:, :3, 2], [[0, 0, 1], [0, 0, 1]], atol=1e-12)
+    for name in ("jLeftShoulder_rotx", "jRightElbow_rotz"):
+        s[:, model.joint_names.index(name)] = 0.4 * np.sin(2 * np.pi * t)
+    pose = np.tile(np.eye(4), (len(t), 1, 1))
+    pose[:, 2, 3] = 0.95
+    path = tmp_path / "standing.bvh"
+    write_bvh(path, _as_bvh(model, s, pose, fps=60.0, toe_dip_deg=20.0))
+    out, reports = import_recordings(
+        "bvh", [path], tmp_path / "ds", urdf=urdf, noise=None, progress=False, task="stand"
+    )
+    assert reports[0].status == "ok"
+    raised = schema.read_manifest(out)["subjects"][0]["toe_raise_deg"]
+    assert raised == pytest.approx({"Left": 20.0, "Right": 20.0}, abs=0.1)
+    frame = pl.read_parquet(next(out.glob("*.parquet")))
+    for name, value in truth.items():
+        ankle = frame[f"s/{name}"].to_numpy()[30:-30]
+        assert np.abs(ankle - value).max() < 0.5 * DEG, (name, np.degrees(ankle).round(2))
 
 
 # ---------------------------------------------------------------------------------------------

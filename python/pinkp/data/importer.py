@@ -41,7 +41,7 @@ from pinkp.data.columns import STORED_LINKS, sequence_columns
 from pinkp.data.folders import check_output, output_folder
 from pinkp.data.imu import ImuNoise, ImuSignals, free_acceleration, sensor_frame
 from pinkp.data.mvnx import Mvnx, read_mvnx
-from pinkp.data.retarget import Retargeted, SourceMotion, retarget
+from pinkp.data.retarget import Retargeted, SourceMotion, retarget, toe_raise
 from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, SkeletonMap, detect, family, resolve
 from pinkp.data.trajectory import DEFAULT_CUTOFF, lowpass, resample
 from pinkp.data.windows import compute_statistics
@@ -269,9 +269,15 @@ def _subject_model(
 
 
 def _sequence(
-    rec: Recording, model: KinematicModel, fps: float, cutoff: float, rng, noise
+    rec: Recording,
+    model: KinematicModel,
+    raise_toes: dict[str, float],
+    fps: float,
+    cutoff: float,
+    rng,
+    noise,
 ) -> tuple[dict[str, np.ndarray], Retargeted]:
-    result = retarget(model, rec.motion)
+    result = retarget(model, rec.motion, raise_toes)
     times = np.arange(len(result.s)) / rec.motion.fps
     if len(times) < 2:
         raise RecordingError(f"{rec.path}: {len(times)} frame(s): too short to import")
@@ -403,14 +409,22 @@ def import_recordings(
             text, model = _subject_model(name, h, mass, Path(urdf) if urdf else None)
             (staging / "urdf" / f"{name}.urdf").write_text(text)
             sha = hashlib.sha256(text.encode()).hexdigest()
-            models[name] = (model, sha, h)
-            info.update(name=name, height=round(h, 3), urdf=f"urdf/{name}.urdf", urdf_sha256=sha)
+            # One skeleton per subject: its standing clips set the toe raise of its runs too.
+            raise_toes = toe_raise(model, [r.motion for r in recordings if r.subject == name])
+            models[name] = (model, sha, h, raise_toes)
+            info.update(
+                name=name,
+                height=round(h, 3),
+                urdf=f"urdf/{name}.urdf",
+                urdf_sha256=sha,
+                toe_raise_deg={k: round(float(np.degrees(v)), 2) for k, v in raise_toes.items()},
+            )
 
         def work(index: int):
             rec = recordings[index]
-            model, sha, h = models[rec.subject]
+            model, sha, h, raise_toes = models[rec.subject]
             rng = np.random.default_rng([seed, index])
-            columns, result = _sequence(rec, model, fps, cutoff, rng, noise)
+            columns, result = _sequence(rec, model, raise_toes, fps, cutoff, rng, noise)
             name = f"{index:04d}_{rec.path.stem}.parquet"
             metadata = {
                 "pinkp.schema_version": schema.SCHEMA_VERSION,

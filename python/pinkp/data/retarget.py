@@ -9,6 +9,12 @@ copied. Instead, for the model links a skeleton map names (pinkp.data.skeletons)
    pelvis, scaled by the ratio of the model's leg length to the recording's (so strides and
    feet stay consistent with the model's legs). The targets are thus reachable by the model
    up to its rigid segments (pelvis, shoulder girdle), whatever the recording's proportions.
+   One segment's direction is a skeleton convention rather than a posture: where a skeleton
+   puts its ankle and toe joints. Bandai's ankle sits 12 cm above the floor, so its
+   ankle-to-toe line dips 40 degrees in quiet standing where the model's dips 20; copied, it
+   plantar-flexes every imported ankle by 20 degrees. So the toe's direction is raised by
+   the angle that makes a flat foot flat (:func:`toe_raise`: the median dip of the recorded
+   line over the frames where that foot stands still, minus the model's).
 2. **Positions first.** Multi-target IK (the Rust ``inverse_kinematics``, warm started frame
    to frame, joint limits on) on those positions fixes every swing angle.
 3. **Frames next** (skipped when the recording's frames already are the model's link frames,
@@ -26,12 +32,12 @@ The per-frame residuals of the final pass are reported.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from pinkp.data.skeletons import MODEL_PARENT
+from pinkp.data.skeletons import MODEL_PARENT, SIDES
 from pinkp.errors import RecordingError
 from pinkp.humanmodel import BodyDimensions
 from pinkp.kinematics import KinematicModel
@@ -46,6 +52,10 @@ POSITION_WEIGHTS = {"Pelvis": 0.5, "L5": 0.5, "L3": 0.5, "T12": 0.5, "T8": 0.5}
 ORIENTATION_WEIGHT = 0.2
 #: A rest pose whose legs and spine are this close to the model's T-pose gives the offsets.
 REST_TOLERANCE_DEG = 15.0
+#: A foot stands flat where its ankle and toe joints both move slower than this (m/s).
+FLAT_FOOT_SPEED = 0.1
+#: Standing time (seconds, over all of a subject's clips) below which no toe raise is taken.
+FLAT_FOOT_MIN_SECONDS = 0.5
 _LEGS = (
     ("LeftUpperLeg", "LeftLowerLeg", "LeftFoot"),
     ("RightUpperLeg", "RightLowerLeg", "RightFoot"),
@@ -101,6 +111,58 @@ class Retargeted:
     links: tuple[str, ...]
 
 
+def _dip(direction: np.ndarray) -> np.ndarray:
+    """Angle (radians) of ``(..., 3)`` directions below the horizontal."""
+    return np.arctan2(-direction[..., 2], np.hypot(direction[..., 0], direction[..., 1]))
+
+
+def flat_foot_dips(motion: SourceMotion) -> dict[str, np.ndarray]:
+    """``{side: dips}``: the recorded ankle-to-toe line's angle below the horizontal
+    (radians) in each frame where that foot stands still (:data:`FLAT_FOOT_SPEED`); sides
+    whose toe the recording does not map are left out."""
+    dips = {}
+    for side in SIDES:
+        foot, toe = f"{side}Foot", f"{side}Toe"
+        if toe not in motion.links or len(motion.positions) < 2:
+            continue
+        ankle, tip = motion.point(foot), motion.point(toe)
+        still = np.ones(len(ankle), dtype=bool)
+        for point in (ankle, tip):
+            speed = np.linalg.norm(np.gradient(point, axis=0), axis=-1) * motion.fps
+            still &= speed < FLAT_FOOT_SPEED
+        dips[side] = _dip(tip[still] - ankle[still])
+    return dips
+
+
+def toe_raise(model: KinematicModel, motions: Sequence[SourceMotion]) -> dict[str, float]:
+    """``{side: radians}`` by which to raise the ankle-to-toe directions of ``motions`` (one
+    or several clips of one skeleton): the median of their :func:`flat_foot_dips` minus the
+    model's own dip at rest, where its feet are flat. A side with less than
+    :data:`FLAT_FOOT_MIN_SECONDS` of standing in all of them is not raised."""
+    dips = [(flat_foot_dips(motion), motion.fps) for motion in motions]
+    raised = {}
+    for side in SIDES:
+        samples = [d[side] for d, _ in dips if side in d]
+        if sum(len(d[side]) / fps for d, fps in dips if side in d) < FLAT_FOOT_MIN_SECONDS:
+            continue
+        samples = np.concatenate(samples)
+        rest = model.forward_kinematics(
+            [f"{side}Foot", f"{side}Toe"], np.eye(4), np.zeros(model.dofs)
+        )
+        raised[side] = float(np.median(samples) - _dip(rest[1, :3, 3] - rest[0, :3, 3]))
+    return raised
+
+
+def _raised(direction: np.ndarray, angle: float) -> np.ndarray:
+    """``(T, 3)`` directions turned up by ``angle`` about their own horizontal normal (a
+    vertical direction, which has none, is kept)."""
+    axis = np.cross(direction, [0.0, 0.0, 1.0])
+    norm = np.linalg.norm(axis, axis=-1, keepdims=True)
+    axis = np.divide(axis, norm, out=np.zeros_like(axis), where=norm > 1e-9)
+    turned = direction * np.cos(angle) + np.cross(axis, direction) * np.sin(angle)
+    return np.where(norm > 1e-9, turned, direction)
+
+
 def _mapped_parent(link: str, mapped: Sequence[str]) -> str:
     parent = MODEL_PARENT[link]
     while parent not in mapped:
@@ -108,9 +170,13 @@ def _mapped_parent(link: str, mapped: Sequence[str]) -> str:
     return parent
 
 
-def scaled_targets(model: KinematicModel, motion: SourceMotion) -> np.ndarray:
+def scaled_targets(
+    model: KinematicModel, motion: SourceMotion, raise_toes: Mapping[str, float] | None = None
+) -> np.ndarray:
     """Step 1: ``(T, L, 3)`` targets with the model's segment lengths and the recording's
-    segment directions (links ordered parents first, as :class:`SourceMotion` holds them)."""
+    segment directions (links ordered parents first, as :class:`SourceMotion` holds them),
+    the toes' raised by ``raise_toes`` (``{side: radians}``, from :func:`toe_raise`)."""
+    raise_toes = raise_toes or {}
     rest = model.forward_kinematics(list(motion.links), np.eye(4), np.zeros(model.dofs))[..., :3, 3]
     model_legs = np.mean(
         [
@@ -129,7 +195,11 @@ def scaled_targets(model: KinematicModel, motion: SourceMotion) -> np.ndarray:
             raise RecordingError(
                 f"{motion.source}: the joints of {link} and {motion.links[j]} coincide"
             )
-        targets[:, i] = targets[:, j] + np.linalg.norm(rest[i] - rest[j]) * direction / norm
+        direction = direction / norm
+        side = link.removesuffix("Toe")
+        if side != link and side in raise_toes:
+            direction = _raised(direction, raise_toes[side])
+        targets[:, i] = targets[:, j] + np.linalg.norm(rest[i] - rest[j]) * direction
     return targets
 
 
@@ -199,10 +269,19 @@ def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.
     }
 
 
-def retarget(model: KinematicModel, motion: SourceMotion, max_iterations: int = 30) -> Retargeted:
-    """Steps 1-3 of the module docstring for one recording."""
+def retarget(
+    model: KinematicModel,
+    motion: SourceMotion,
+    raise_toes: Mapping[str, float] | None = None,
+    max_iterations: int = 30,
+) -> Retargeted:
+    """Steps 1-3 of the module docstring for one recording. ``raise_toes`` defaults to
+    :func:`toe_raise` of this recording alone; an importer of several clips of one skeleton
+    passes the raise of all of them (a running clip has no foot standing still)."""
+    if raise_toes is None:
+        raise_toes = toe_raise(model, [motion])
     links = list(motion.links)
-    targets = scaled_targets(model, motion)
+    targets = scaled_targets(model, motion, raise_toes)
     weights = np.array([POSITION_WEIGHTS.get(link, 1.0) for link in links])
     base0 = _initial_base(targets, links)
     common = dict(
