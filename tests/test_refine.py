@@ -141,12 +141,21 @@ ARM = """<robot name="arm">
 </robot>"""
 
 
-@pytest.mark.parametrize("limit, expected", [(0.5, "fallback: PrimalInfeasible"), (2.0, "solved")])
-def test_joint_limits_against_a_far_measurement(limit, expected):
+@pytest.mark.parametrize(
+    "lo, hi, expected",
+    [
+        (-0.5, 0.5, "fallback: PrimalInfeasible"),
+        (-2.0, 2.0, "solved"),
+        # The upper limit is the nearer one, the lower one is what stops the correction.
+        (-0.5, 0.1, "fallback: PrimalInfeasible"),
+        (-2.0, 0.1, "solved"),
+    ],
+)
+def test_joint_limits_against_a_far_measurement(lo, hi, expected):
     """`lower` sits 1 m out on a joint about z at s = 0 turning at 1 rad/s: its velocity is
     (0, 1, 0). Measuring (1, 0, 0) needs the joint turned by -1 rad (linearised: v_x = -Δs),
-    out of reach within ±0.5 rad, within reach within ±2."""
-    model = KinematicModel.from_urdf_string(ARM.format(lo=-limit, hi=limit))
+    out of reach above -0.5 rad, within reach above -2, whichever limit is the nearer."""
+    model = KinematicModel.from_urdf_string(ARM.format(lo=lo, hi=hi))
     refiner = Refiner(model, ["lower"], 0.01)
     mask = np.array([[1.0, 0, 0, 0, 0, 0]])
     measured = np.array([[1.0, 0, 0, 0, 0, 0]])

@@ -15,8 +15,9 @@
 //! `s` is large.
 //!
 //! In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` the unknowns are steps from the
-//! linearisation point, `P = 2 diag(W²)`, `q = P (x_l - x̃)`, one non-negative row pair per
-//! limited position and one second-order cone `(√ε_i, M_i (G_i + ∂G_i x - v_i))` per frame.
+//! linearisation point, `P = 2 diag(W²)`, `q = P (x_l - x̃)`, one non-negative row per
+//! limited position (below) and one second-order cone `(√ε_i, M_i (G_i + ∂G_i x - v_i))` per
+//! frame.
 //! What the program leaves out is what makes it small and well posed:
 //!
 //! - A component with weight 0 is a zero row of its cone, so only the measured components are
@@ -51,7 +52,13 @@
 //!
 //! Joint-limit rows are kept in the one program rather than tried as a relaxation first: in
 //! the run-time benchmark a limit is active at the optimum in over 90% of the steps, so a
-//! limit-free solve would almost always be followed by the full one.
+//! limit-free solve would almost always be followed by the full one. But each joint has one
+//! row, for the limit nearer its linearisation point (the row's sign is a value, so the
+//! sparsity stays fixed): the other is at least half the joint's range away, further than any
+//! correction the refinement makes. Should a solution cross it all the same, the step is
+//! solved again from the prediction with both rows of every joint (a second program of the
+//! same pattern). Half the limit rows took the benchmark's refinement from 67–79 to 60 µs p50
+//! (p99 172–227 -> 138–169) with the same solutions.
 //!
 //! Static regularisation is off too: every variable has a positive weight, so `P` is
 //! positive definite and the KKT matrix `[P Aᵀ; A -H]` is quasi-definite, factorisable as it
@@ -136,8 +143,9 @@ pub enum RefineStatus {
 /// What one column entry of the constraint matrix `A` holds (listed in CSC order).
 #[derive(Debug, Clone, Copy)]
 enum Entry {
-    /// `±1` of a joint limit row.
-    Limit(f64),
+    /// `±1` of the row of joint limit `usize` (one-sided: the side nearer the
+    /// linearisation point; two-sided, `true` is the lower limit's row).
+    Limit(usize, bool),
     /// `-M ∂v/∂s` (or `∂v/∂ṡ`) of twist component `row` of frame `frame` for joint `dof`.
     Twist {
         frame: usize,
@@ -158,6 +166,9 @@ struct Program {
     velocities: Vec<usize>,
     /// `(dof, lower, upper)` of every joint in `positions` with finite limits.
     limits: Vec<(usize, f64, f64)>,
+    /// One row per limit, for the nearer limit (`sign` +1: upper, -1: lower), or two.
+    two_sided: bool,
+    sign: Vec<f64>,
     /// The same of the other joints (clipped in closed form).
     clipped: Vec<(usize, f64, f64)>,
     /// `(row, frame, component)` of every measured twist component.
@@ -178,6 +189,7 @@ impl Program {
         options: &RefineOptions,
         settings: &DefaultSettings<f64>,
         pattern: &[bool],
+        two_sided: bool,
     ) -> Result<Program> {
         let n = model.dofs();
         let measured = |i: usize| pattern[6 * i..6 * i + 6].iter().any(|&m| m);
@@ -218,7 +230,8 @@ impl Program {
         let mut residual_rows = Vec::new();
         let mut bounds = Vec::new();
         let mut row_of = vec![usize::MAX; 6 * frames.len()];
-        let mut rows = 2 * limits.len();
+        let sides = if two_sided { 2 } else { 1 };
+        let mut rows = sides * limits.len();
         for i in (0..frames.len()).filter(|&i| measured(i)) {
             let first = rows;
             rows += 1;
@@ -237,8 +250,13 @@ impl Program {
             for &dof in columns {
                 if !by_velocity {
                     if let Some(l) = limits.iter().position(|&(d, _, _)| d == dof) {
-                        rowval.extend([2 * l, 2 * l + 1]);
-                        entries.extend([Entry::Limit(1.0), Entry::Limit(-1.0)]);
+                        if two_sided {
+                            rowval.extend([2 * l, 2 * l + 1]);
+                            entries.extend([Entry::Limit(l, false), Entry::Limit(l, true)]);
+                        } else {
+                            rowval.push(l);
+                            entries.push(Entry::Limit(l, false));
+                        }
                     }
                 }
                 // Frames are visited in order, so each column's rows come out sorted.
@@ -282,7 +300,7 @@ impl Program {
             );
             let mut cones = Vec::new();
             if !limits.is_empty() {
-                cones.push(SupportedConeT::NonnegativeConeT(2 * limits.len()));
+                cones.push(SupportedConeT::NonnegativeConeT(sides * limits.len()));
             }
             cones.extend(
                 bounds
@@ -301,7 +319,9 @@ impl Program {
             pattern: pattern.to_vec(),
             positions,
             velocities,
+            sign: vec![1.0; limits.len()],
             limits,
+            two_sided,
             clipped,
             residual_rows,
             a_values: vec![0.0; entries.len()],
@@ -457,7 +477,14 @@ impl Refiner {
         let d = frames.len();
         // Every component measured: the motion-capture case, built now so that the
         // construction's errors surface here.
-        let full = Program::new(model, frames, &options, &settings, &vec![true; 6 * d])?;
+        let full = Program::new(
+            model,
+            frames,
+            &options,
+            &settings,
+            &vec![true; 6 * d],
+            false,
+        )?;
         Ok(Refiner {
             frames: frames.to_vec(),
             options,
@@ -492,21 +519,28 @@ impl Refiner {
 
     /// The program of this step's mask pattern (`self.pattern`, or `self.reduced`), built on
     /// its first use.
-    fn program(&mut self, model: &Model, reduced: bool) -> Result<usize> {
+    fn program(&mut self, model: &Model, reduced: bool, two_sided: bool) -> Result<usize> {
         let pattern = if reduced {
             &self.reduced
         } else {
             &self.pattern
         };
-        if self.programs[self.current].pattern == *pattern {
+        let fits = |p: &Program| p.pattern == *pattern && p.two_sided == two_sided;
+        if fits(&self.programs[self.current]) {
             return Ok(self.current);
         }
-        let found = self.programs.iter().position(|p| p.pattern == *pattern);
+        let found = self.programs.iter().position(fits);
         self.current = match found {
             Some(k) => k,
             None => {
-                let program =
-                    Program::new(model, &self.frames, &self.options, &self.settings, pattern)?;
+                let program = Program::new(
+                    model,
+                    &self.frames,
+                    &self.options,
+                    &self.settings,
+                    pattern,
+                    two_sided,
+                )?;
                 if self.programs.len() < PATTERNS {
                     self.programs.push(program);
                     self.programs.len() - 1
@@ -560,20 +594,19 @@ impl Refiner {
             *p = m > 0.0;
         }
         self.iterations = 0;
-        let k = self.program(model, false)?;
+        let k = self.program(model, false, false)?;
         let work = &mut self.work;
         work.s.copy_from_slice(s);
         work.sdot.copy_from_slice(sdot);
         for &(dof, lo, hi) in &self.programs[k].clipped {
             work.s[dof] = work.s[dof].clamp(lo, hi);
         }
-        let mut k = k;
+        let mut reduced = false;
         if self.programs[k].solver.is_some() {
             work.linearize(model, &self.frames, &self.pattern, base_pose, base_twist);
             // A component whose cones hold at the prediction, within its limits, is at its
             // own optimum there: it leaves the program for this step.
             self.reduced.copy_from_slice(&self.pattern);
-            let mut reduced = false;
             for component in &self.components {
                 let holds = component.frames.iter().all(|&i| {
                     let residual: f64 = (6 * i..6 * i + 6)
@@ -593,43 +626,93 @@ impl Refiner {
                     reduced = true;
                 }
             }
-            if reduced {
-                k = self.program(model, true)?;
+        }
+        let k = if reduced {
+            self.program(model, true, false)?
+        } else {
+            k
+        };
+        let mut outcome = self.solve(k, model, base_pose, base_twist, s, sdot, measured, mask)?;
+        if outcome == Outcome::FarLimit {
+            // Start again from the prediction, both limits of every joint in the program.
+            let k = self.program(model, reduced, true)?;
+            let (program, work) = (&self.programs[k], &mut self.work);
+            work.s.copy_from_slice(s);
+            work.sdot.copy_from_slice(sdot);
+            for &(dof, lo, hi) in &program.clipped {
+                work.s[dof] = work.s[dof].clamp(lo, hi);
+            }
+            work.linearize(model, &self.frames, &program.pattern, base_pose, base_twist);
+            outcome = self.solve(k, model, base_pose, base_twist, s, sdot, measured, mask)?;
+        }
+        match outcome {
+            Outcome::Fallback(status) => Ok(RefineStatus::Fallback(status)),
+            _ => {
+                s.copy_from_slice(&self.work.s);
+                sdot.copy_from_slice(&self.work.sdot);
+                Ok(RefineStatus::Solved)
             }
         }
-        let (program, work) = (&mut self.programs[k], &mut self.work);
-        if program.solver.is_some() {
-            for linearization in 0..=self.options.relinearizations {
-                if linearization > 0 {
-                    work.linearize(model, &self.frames, &program.pattern, base_pose, base_twist);
-                }
-                program.update(work, s, sdot, measured, mask);
-                let solver = program.solver.as_mut().expect("checked");
-                // `P` (the weights) is the program's own and never changes.
-                let updated = solver
-                    .update_q(&program.q)
-                    .and_then(|_| solver.update_A(&program.a_values))
-                    .and_then(|_| solver.update_b(&program.b));
-                updated.map_err(|e| invalid("refinement problem", e.to_string()))?;
-                solver.solve();
-                self.iterations += solver.solution.iterations;
-                let status = solver.solution.status;
-                if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
-                    return Ok(RefineStatus::Fallback(status));
-                }
-                let (dx, dv) = solver.solution.x.split_at(program.positions.len());
-                for (&j, step) in program.positions.iter().zip(dx) {
-                    work.s[j] += step;
-                }
-                for (&j, step) in program.velocities.iter().zip(dv) {
-                    work.sdot[j] += step;
-                }
-            }
-        }
-        s.copy_from_slice(&work.s);
-        sdot.copy_from_slice(&work.sdot);
-        Ok(RefineStatus::Solved)
     }
+
+    /// Solves program `k` from the linearisation in the workspace (and re-linearises), the
+    /// solution left in the workspace.
+    #[allow(clippy::too_many_arguments)]
+    fn solve(
+        &mut self,
+        k: usize,
+        model: &Model,
+        base_pose: &Pose,
+        base_twist: &[f64],
+        s_pred: &[f64],
+        sdot_pred: &[f64],
+        measured: &[f64],
+        mask: &[f64],
+    ) -> Result<Outcome> {
+        let (program, work) = (&mut self.programs[k], &mut self.work);
+        if program.solver.is_none() {
+            return Ok(Outcome::Solved);
+        }
+        for linearization in 0..=self.options.relinearizations {
+            if linearization > 0 {
+                work.linearize(model, &self.frames, &program.pattern, base_pose, base_twist);
+            }
+            program.update(work, s_pred, sdot_pred, measured, mask);
+            let solver = program.solver.as_mut().expect("checked");
+            // `P` (the weights) is the program's own and never changes.
+            let updated = solver
+                .update_q(&program.q)
+                .and_then(|_| solver.update_A(&program.a_values))
+                .and_then(|_| solver.update_b(&program.b));
+            updated.map_err(|e| invalid("refinement problem", e.to_string()))?;
+            solver.solve();
+            self.iterations += solver.solution.iterations;
+            let status = solver.solution.status;
+            if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+                return Ok(Outcome::Fallback(status));
+            }
+            let (dx, dv) = solver.solution.x.split_at(program.positions.len());
+            for (&j, step) in program.positions.iter().zip(dx) {
+                work.s[j] += step;
+            }
+            for (&j, step) in program.velocities.iter().zip(dv) {
+                work.sdot[j] += step;
+            }
+            if program.crosses_far_limit(&work.s) {
+                return Ok(Outcome::FarLimit);
+            }
+        }
+        Ok(Outcome::Solved)
+    }
+}
+
+/// How [`Refiner::solve`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Outcome {
+    Solved,
+    Fallback(SolverStatus),
+    /// A one-sided program's solution is beyond the limit it left out.
+    FarLimit,
 }
 
 impl Workspace {
@@ -663,6 +746,24 @@ impl Workspace {
 }
 
 impl Program {
+    /// Whether a one-sided program's solution `s` is beyond a limit it has no row for.
+    fn crosses_far_limit(&self, s: &[f64]) -> bool {
+        !self.two_sided
+            && self
+                .limits
+                .iter()
+                .zip(&self.sign)
+                .any(
+                    |(&(dof, lo, hi), &sign)| {
+                        if sign > 0.0 {
+                            s[dof] < lo
+                        } else {
+                            s[dof] > hi
+                        }
+                    },
+                )
+    }
+
     /// Writes `q`, `A` and `b` for the linearisation in `work`, the objective still measured
     /// from the prediction `(s̃, ṡ̃)`.
     fn update(
@@ -683,8 +784,15 @@ impl Program {
             qv[c] = pv[c] * (work.sdot[j] - sdot_pred[j]);
         }
         for (l, &(dof, lo, hi)) in self.limits.iter().enumerate() {
-            self.b[2 * l] = hi - work.s[dof];
-            self.b[2 * l + 1] = work.s[dof] - lo;
+            let (up, down) = (hi - work.s[dof], work.s[dof] - lo);
+            if self.two_sided {
+                self.b[2 * l] = up;
+                self.b[2 * l + 1] = down;
+            } else if up <= down {
+                (self.sign[l], self.b[l]) = (1.0, up);
+            } else {
+                (self.sign[l], self.b[l]) = (-1.0, down);
+            }
         }
         for &(row, frame, c) in &self.residual_rows {
             let k = 6 * frame + c;
@@ -692,7 +800,13 @@ impl Program {
         }
         for (value, entry) in self.a_values.iter_mut().zip(&self.entries) {
             *value = match *entry {
-                Entry::Limit(sign) => sign,
+                Entry::Limit(l, lower) => {
+                    if lower {
+                        -self.sign[l]
+                    } else {
+                        self.sign[l]
+                    }
+                }
                 Entry::Twist {
                     frame,
                     row,
