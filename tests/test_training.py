@@ -23,7 +23,7 @@ from pinkp.data import WindowDataset
 from pinkp.errors import InputError
 from pinkp.evaluate import BUFFERS, evaluate
 from pinkp.kinematics import link_poses, link_twists, physics_loss
-from pinkp.losses import LossWeights, PhysicsLoss, data_losses, link_mask
+from pinkp.losses import RELATIVE_FLOOR, LossWeights, PhysicsLoss, data_losses, link_mask
 from pinkp.nets import PINKP
 from pinkp.train import Trainer
 
@@ -65,6 +65,30 @@ def test_data_losses_match_their_formula():
     l_pos, l_vel = data_losses(a, b, c, d, "absolute")
     assert float(l_pos) == pytest.approx(float((a - c).abs().sum((1, 2)).mean() / 120))
     assert float(l_vel) == pytest.approx(float((b - d).abs().sum((1, 2)).mean() / 120))
+
+
+def test_relative_data_loss_weighs_each_window_by_its_movement():
+    """Two windows, one whose truth moves 0.3 rad from the last buffered state and one that
+    stays, with errors of 0.01 and 0.02 rad: the relative loss weighs them (0.3 + floor)^-1 :
+    floor^-1, normalised to mean 1 (so equal errors give the absolute loss); without the
+    buffered state it is refused."""
+    s_last = torch.zeros(2, 31)
+    truth = torch.zeros(2, 60, 31)
+    truth[0] = 0.3
+    error = torch.ones(2, 60, 31) * torch.tensor([0.01, 0.02])[:, None, None]
+    weights = torch.tensor([1 / (0.3 + RELATIVE_FLOOR), 1 / RELATIVE_FLOOR])
+    weights = weights / weights.mean()
+    l_pos, l_vel = data_losses(truth + error, truth + error, truth, truth, "relative", s_last)
+    expected = float((weights * torch.tensor([0.01, 0.02])).mean() * 60 * 31 / 120)
+    assert float(l_pos) == pytest.approx(expected) and float(l_vel) == pytest.approx(expected)
+    absolute = float(data_losses(truth + error, truth, truth, truth, "absolute")[0])
+    assert expected > 1.2 * absolute  # the still window's larger error counts more
+    same = truth + 0.01
+    assert float(data_losses(same, same, truth, truth, "relative", s_last)[0]) == pytest.approx(
+        float(data_losses(same, same, truth, truth, "absolute")[0])
+    )
+    with pytest.raises(InputError, match="last buffered state"):
+        data_losses(truth, truth, truth, truth, "relative")
 
 
 def test_absolute_data_loss_fits_the_median_of_the_futures():

@@ -1,7 +1,8 @@
 """Data-fit and physics-informed losses (DESIGN.md §5), each averaged over the batch.
 
 ``L_pos = 1/(2K) Σ_t ||s̃_t - s_t||²`` and ``L_vel`` likewise (so ``L_data = L_pos + L_vel``;
-with ``data = "absolute"`` the same sums of absolute errors, see :data:`DATA_NORMS`);
+with ``data = "absolute"`` the same sums of absolute errors, ``"relative"`` those weighed per
+window by how little its truth moves, see :data:`DATA_NORMS`);
 ``L_FK = 1/(DK) Σ_i Σ_t (||F_p(q̃_t) - p_t||² + ||F_R(q̃_t) - R_t||²)`` with the rotation
 difference taken on the flattened matrices; ``L_DK = 1/(DK) Σ_i Σ_t ||G(q̃_t, ν̃_t) - v_t||²``,
 with ``q̃ = (true base pose, predicted s)`` and ``ν̃ = (true base twist, predicted ṡ)``, over the
@@ -31,7 +32,12 @@ from pinkp.kinematics import KinematicModel, physics_loss
 #: the conditional median instead of the mean of the futures a window has, which is what the
 #: MAE metrics score (a person standing still who starts walking in a tenth of the training
 #: windows is predicted to stay still, not to move a tenth of a step).
-DATA_NORMS = {"squared": torch.square, "absolute": torch.abs}
+DATA_NORMS = {"squared": torch.square, "absolute": torch.abs, "relative": torch.abs}
+#: ``relative`` is ``absolute`` with each window's errors divided by how far its true future
+#: moves from the last buffered state (mean over steps and joints, radians) plus this floor,
+#: the weights normalised to mean 1 over the batch: a still window's error then counts as
+#: much, relative to holding the last state, as a walking window's.
+RELATIVE_FLOOR = 0.02
 
 
 @dataclass(frozen=True)
@@ -51,13 +57,20 @@ class LossWeights:
 
 
 def data_losses(
-    s_pred, sdot_pred, s, sdot, norm: str = "squared"
+    s_pred, sdot_pred, s, sdot, norm: str = "squared", s_last=None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(L_pos, L_vel)`` with the errors weighed by ``norm`` (:data:`DATA_NORMS`)."""
+    """``(L_pos, L_vel)`` with the errors weighed by ``norm`` (:data:`DATA_NORMS`;
+    ``relative`` needs the last buffered state ``s_last (B, n)``)."""
     horizon = s.shape[-2]
     weigh = DATA_NORMS[norm]
-    l_pos = weigh(s_pred - s).sum((-1, -2)).mean() / (2 * horizon)
-    l_vel = weigh(sdot_pred - sdot).sum((-1, -2)).mean() / (2 * horizon)
+    window = torch.ones(s.shape[0], dtype=s.dtype, device=s.device)
+    if norm == "relative":
+        if s_last is None:
+            raise InputError("the relative data loss needs the last buffered state")
+        window = 1 / ((s - s_last[:, None]).abs().mean((-1, -2)) + RELATIVE_FLOOR)
+        window = window / window.mean()
+    l_pos = (window * weigh(s_pred - s).sum((-1, -2))).mean() / (2 * horizon)
+    l_vel = (window * weigh(sdot_pred - sdot).sum((-1, -2))).mean() / (2 * horizon)
     return l_pos, l_vel
 
 

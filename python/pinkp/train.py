@@ -132,7 +132,9 @@ class Trainer:
     def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         inputs = (batch[k] for k in NETWORK_INPUTS)
         s, sdot = self.net(*inputs, loop=batch.get("buffer_loop"))
-        l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"], self.weights.data)
+        l_pos, l_vel = data_losses(
+            s, sdot, batch["s"], batch["sdot"], self.weights.data, batch["s_buffer"][:, -1]
+        )
         terms = {"pos": l_pos, "vel": l_vel}
         w = self.weights
         if w.fk or w.dk:
@@ -208,7 +210,9 @@ class Trainer:
         for index in torch.arange(len(self.val_set)).split(512):
             batch = to_device(self.val_set[index], self.device)
             s, sdot = self.net(*(batch[k] for k in NETWORK_INPUTS))
-            l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"], self.weights.data)
+            l_pos, l_vel = data_losses(
+                s, sdot, batch["s"], batch["sdot"], self.weights.data, batch["s_buffer"][:, -1]
+            )
             sums["pos"] += float(l_pos) * len(index)
             sums["vel"] += float(l_vel) * len(index)
             abs30 += float((s[:, step] - batch["s"][:, step]).abs().mean()) * len(index)
