@@ -72,7 +72,7 @@ class LossConfig:
     vel: float = 0.1
     fk: float = 1.0
     dk: float = 0.1
-    data: str = "absolute"  # absolute | squared (the paper's): pinkp.losses.DATA_NORMS
+    data: str = "relative"  # relative | absolute | squared (the paper's): pinkp.losses.DATA_NORMS
 
 
 @dataclass
