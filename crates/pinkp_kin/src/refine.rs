@@ -57,8 +57,8 @@
 //! sparsity stays fixed): the other is at least half the joint's range away, further than any
 //! correction the refinement makes. Should a solution cross it all the same, the step is
 //! solved again from the prediction with both rows of every joint (a second program of the
-//! same pattern). Half the limit rows took the benchmark's refinement from 67–79 to 60 µs p50
-//! (p99 172–227 -> 138–169) with the same solutions.
+//! same pattern). Half the limit rows took the benchmark's refinement from 67–92 to 60–70 µs
+//! p50 (p99 167–213 -> 135–156) with the same solutions.
 //!
 //! Static regularisation is off too: every variable has a positive weight, so `P` is
 //! positive definite and the KKT matrix `[P Aᵀ; A -H]` is quasi-definite, factorisable as it
@@ -596,11 +596,7 @@ impl Refiner {
         self.iterations = 0;
         let k = self.program(model, false, false)?;
         let work = &mut self.work;
-        work.s.copy_from_slice(s);
-        work.sdot.copy_from_slice(sdot);
-        for &(dof, lo, hi) in &self.programs[k].clipped {
-            work.s[dof] = work.s[dof].clamp(lo, hi);
-        }
+        work.start_at(s, sdot, &self.programs[k].clipped);
         let mut reduced = false;
         if self.programs[k].solver.is_some() {
             work.linearize(model, &self.frames, &self.pattern, base_pose, base_twist);
@@ -637,11 +633,7 @@ impl Refiner {
             // Start again from the prediction, both limits of every joint in the program.
             let k = self.program(model, reduced, true)?;
             let (program, work) = (&self.programs[k], &mut self.work);
-            work.s.copy_from_slice(s);
-            work.sdot.copy_from_slice(sdot);
-            for &(dof, lo, hi) in &program.clipped {
-                work.s[dof] = work.s[dof].clamp(lo, hi);
-            }
+            work.start_at(s, sdot, &program.clipped);
             work.linearize(model, &self.frames, &program.pattern, base_pose, base_twist);
             outcome = self.solve(k, model, base_pose, base_twist, s, sdot, measured, mask)?;
         }
@@ -716,6 +708,15 @@ enum Outcome {
 }
 
 impl Workspace {
+    /// The linearisation point at the prediction, the `clipped` joints within their limits.
+    fn start_at(&mut self, s: &[f64], sdot: &[f64], clipped: &[(usize, f64, f64)]) {
+        self.s.copy_from_slice(s);
+        self.sdot.copy_from_slice(sdot);
+        for &(dof, lo, hi) in clipped {
+            self.s[dof] = self.s[dof].clamp(lo, hi);
+        }
+    }
+
     /// Kinematics, twists and twist derivatives of the measured frames at `(s, sdot)`.
     fn linearize(
         &mut self,

@@ -142,10 +142,10 @@ def toe_raise(model: KinematicModel, motions: Sequence[SourceMotion]) -> dict[st
     dips = [(flat_foot_dips(motion), motion.fps) for motion in motions]
     raised = {}
     for side in SIDES:
-        samples = [d[side] for d, _ in dips if side in d]
-        if sum(len(d[side]) / fps for d, fps in dips if side in d) < FLAT_FOOT_MIN_SECONDS:
+        found = [(d[side], fps) for d, fps in dips if side in d]
+        if sum(len(x) / fps for x, fps in found) < FLAT_FOOT_MIN_SECONDS:
             continue
-        samples = np.concatenate(samples)
+        samples = np.concatenate([x for x, _ in found])
         rest = model.forward_kinematics(
             [f"{side}Foot", f"{side}Toe"], np.eye(4), np.zeros(model.dofs)
         )
