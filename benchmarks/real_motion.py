@@ -136,29 +136,40 @@ def guards_line(results: dict[str, dict[str, dict]]) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Statistics of the synthetic person against real walking.
+# Statistics of the synthetic person against real walking and running.
+
+#: Synthetic frames of forward walking fast at this speed or more (m/s) are running: its
+#: fast walk stays below 2 m/s, its runs go at 2.6–3.8 (5th–95th percentile).
+SYNTHETIC_RUN_SPEED = 2.2
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2)))
+
+
+def _pelvis_acceleration(frame: pl.DataFrame, R: np.ndarray) -> np.ndarray:
+    """The pelvis IMU's free acceleration ``(T, 3)`` in the heading frame (forward, lateral,
+    up): rotated by the pelvis's yaw (``R``: base orientations)."""
+    acc = schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([c * acc[:, 0] + s * acc[:, 1], -s * acc[:, 0] + c * acc[:, 1], acc[:, 2]], -1)
 
 
 def _sequence_statistics(folder: Path, record: dict, model: KinematicModel) -> dict[str, float]:
     frame = pl.read_parquet(folder / record["file"])
     s = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "s"))
     constant = int((np.degrees(s.std(axis=0)) < 0.5).sum())
-    acc = schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])
-    base = schema.base_columns()
-    R = schema.read_block(frame, base["R"], (3, 3))
+    R = schema.read_block(frame, schema.base_columns()["R"], (3, 3))
     tilt = np.degrees(np.arcsin(np.clip(-R[:, 2, 0], -1, 1)))  # pitch of the pelvis x axis
     obliquity = np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1)))  # roll of its y axis
     speed = stance_speed(model, frame)
-    # Heading-frame horizontal acceleration: rotate by the pelvis yaw.
-    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-    c, s_ = np.cos(yaw), np.sin(yaw)
-    forward = c * acc[:, 0] + s_ * acc[:, 1]
-    lateral = -s_ * acc[:, 0] + c * acc[:, 1]
+    acc = _pelvis_acceleration(frame, R)
     return {
         "constant joints (of 31)": constant,
-        "pelvis acc RMS forward (m/s²)": float(np.sqrt(np.mean(forward**2))),
-        "pelvis acc RMS lateral (m/s²)": float(np.sqrt(np.mean(lateral**2))),
-        "pelvis acc RMS vertical (m/s²)": float(np.sqrt(np.mean(acc[:, 2] ** 2))),
+        "pelvis acc RMS forward (m/s²)": _rms(acc[:, 0]),
+        "pelvis acc RMS lateral (m/s²)": _rms(acc[:, 1]),
+        "pelvis acc RMS vertical (m/s²)": _rms(acc[:, 2]),
         "pelvis tilt std (deg)": float(tilt.std()),
         "pelvis obliquity std (deg)": float(obliquity.std()),
         "stance foot speed median (cm/s)": float(100 * np.median(speed)),
@@ -177,20 +188,68 @@ def walking_statistics(folder: Path, task: re.Pattern) -> dict[str, float]:
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
 
 
+def running_statistics(folder: Path, task: re.Pattern, min_speed: float) -> dict[str, float]:
+    """Over all frames of the sequences of ``folder`` whose task matches ``task`` where the
+    pelvis goes at least ``min_speed`` (m/s) horizontally: the speed and the RMS free
+    accelerations of the IMUs."""
+    speeds, pelvis, forearm, shank = [], [], [], []
+    manifest = schema.read_manifest(folder)
+    for r in (r for r in manifest["sequences"] if task.search(r["task"])):
+        frame = pl.read_parquet(folder / r["file"])
+        base = schema.base_columns()
+        speed = np.linalg.norm(schema.read_block(frame, base["v"])[:, :2], axis=1)
+        keep = speed >= min_speed
+        acc = {
+            link: np.linalg.norm(schema.read_block(frame, schema.imu_columns(link)["acc"]), axis=1)
+            for link in ("LeftForeArm", "RightForeArm", "LeftLowerLeg", "RightLowerLeg")
+        }
+        R = schema.read_block(frame, base["R"], (3, 3))
+        speeds.append(speed[keep])
+        pelvis.append(_pelvis_acceleration(frame, R)[keep])
+        forearm += [acc["LeftForeArm"][keep], acc["RightForeArm"][keep]]
+        shank += [acc["LeftLowerLeg"][keep], acc["RightLowerLeg"][keep]]
+    pelvis_acc = np.concatenate(pelvis)
+    return {
+        "speed median (m/s)": float(np.median(np.concatenate(speeds))),
+        "pelvis acc RMS forward (m/s²)": _rms(pelvis_acc[:, 0]),
+        "pelvis acc RMS lateral (m/s²)": _rms(pelvis_acc[:, 1]),
+        "pelvis acc RMS vertical (m/s²)": _rms(pelvis_acc[:, 2]),
+        "forearm acc RMS (m/s²)": _rms(np.concatenate(forearm)),
+        "lower leg acc RMS (m/s²)": _rms(np.concatenate(shank)),
+    }
+
+
+def _table(title: str, columns: dict[str, dict[str, float]]) -> str:
+    names = list(columns)
+    lines = [f"| {title} | " + " | ".join(names) + " |", "|" + "---|" * (1 + len(names))]
+    for key in next(iter(columns.values())):
+        lines.append(f"| {key} | " + " | ".join(f"{columns[n][key]:.2f}" for n in names) + " |")
+    return "\n".join(lines)
+
+
 def statistics_table(folders: dict[str, Path]) -> str:
-    columns = {
+    """The synthetic default against real walking, and its runs against real runs."""
+    synthetic = ensure_default_dataset()
+    walking = {
         "synthetic default (forward walking)": walking_statistics(
-            ensure_default_dataset(), re.compile(r"^forward_walking_normal$")
+            synthetic, re.compile(r"^forward_walking_normal$")
         ),
         "Bandai walk (real)": walking_statistics(folders["bandai1"], re.compile(r"^walk$")),
         "GAMES-105 walk (real)": walking_statistics(folders["games105"], re.compile(r"^walk$")),
     }
-    names = list(columns)
-    lines = ["| statistic (median over sequences) | " + " | ".join(names) + " |"]
-    lines.append("|" + "---|" * (1 + len(names)))
-    for key in next(iter(columns.values())):
-        lines.append(f"| {key} | " + " | ".join(f"{columns[n][key]:.2f}" for n in names) + " |")
-    return "\n".join(lines)
+    fast = re.compile(r"^forward_walking_fast$")
+    running = {
+        f"synthetic default (forward walking fast, >= {SYNTHETIC_RUN_SPEED} m/s)": (
+            running_statistics(synthetic, fast, SYNTHETIC_RUN_SPEED)
+        ),
+        "Bandai run (real)": running_statistics(folders["bandai1"], re.compile(r"^run$"), 0.0),
+        "Bandai dash (real)": running_statistics(folders["bandai1"], re.compile(r"^dash$"), 0.0),
+    }
+    return (
+        _table("statistic (median over sequences)", walking)
+        + "\n\n"
+        + _table("running (over all running frames)", running)
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
