@@ -41,24 +41,15 @@ def net(stats):
 
 
 @pytest.fixture(scope="module")
-def dropout_net(stats):
-    """Trained with dropout (the quick config's): in eval mode, the same network without."""
-    torch.manual_seed(0)
-    return PINKP(PAPER_JOINTS, stats, hidden=32, trunk=64, dropout=0.5).eval()
-
-
-@pytest.fixture(scope="module")
 def model():
     return KinematicModel.from_urdf(default_urdf(), joints=PAPER_JOINTS)
 
 
 @pytest.mark.parametrize("precision, atol", [("float32", 1e-5), ("float16", 5e-3), ("int8", 5e-2)])
-@pytest.mark.parametrize("kind", ["net", "dropout_net"])
-def test_packed_network_matches_torch(kind, precision, atol, request):
+def test_packed_network_matches_torch(net, precision, atol):
     """float32 weights: torch's outputs up to summation order; float16: within the rounding
     of the weights (2^-11 relative), int8 within theirs (half a step of 1/127 of each output's
     largest weight), measured on this network's outputs of size ~1-10."""
-    net = request.getfixturevalue(kind)
     rng = np.random.default_rng(1)
     packed = pack(net, precision)
     for scale in (1.0, 30.0):  # 30: far beyond the clip, and out of distribution

@@ -317,9 +317,6 @@ def test_bad_configs(tmp_path):
     bad.write_text("[optim]\nepochs = 'many'\n")
     with pytest.raises(InputError, match="epochs must be int"):
         Config.load(bad)
-    bad.write_text("[model]\ndropout = 1.0\n")
-    with pytest.raises(InputError, match="dropout must be in"):
-        Config.load(bad)
     assert Config.load("paper").optim.epochs == 30 and Config.load(None).optim.batch_size == 256
     assert Config.load("quick") == Config()  # the dataclass defaults are the quick config
     done = subprocess.run(

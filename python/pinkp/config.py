@@ -54,8 +54,7 @@ class ModelConfig:
     is the ablation without the joint-state buffer. ``buffer_source`` (``pinkp`` with the
     buffer only, as ``hidden`` and ``trunk`` are): the network is told whether its buffer is
     ground truth or its own closed loop (:mod:`pinkp.nets.base`); the windows trained on a
-    perturbed or closed-loop buffer count as the loop. ``dropout`` (``pinkp``): the share of
-    the trunk's and body blocks' features dropped while training (0 switches it off)."""
+    perturbed or closed-loop buffer count as the loop."""
 
     kind: str = "pinkp"
     hidden: int = 256
@@ -65,7 +64,6 @@ class ModelConfig:
     heads: int = 4
     use_buffer: bool = True
     buffer_source: bool = True
-    dropout: float = 0.1
 
 
 @dataclass
@@ -137,8 +135,6 @@ class Config:
             )
         if d.closed_loop_from < 1:
             raise InputError(f"[data] closed_loop_from must be >= 1, got {d.closed_loop_from}")
-        if not 0.0 <= out.model.dropout < 1.0:
-            raise InputError(f"[model] dropout must be in [0, 1), got {out.model.dropout}")
         return out
 
     @staticmethod

@@ -158,8 +158,6 @@ class Trainer:
         o = self.config.optim
         # The order is a function of (seed, epoch) alone, so a resumed run sees the same batches.
         generator = torch.Generator().manual_seed(self.config.run.seed * 100_003 + self.epoch)
-        # Dropout draws from torch's global generator: seeded per epoch too, for the resume.
-        torch.manual_seed(self.config.run.seed * 100_003 + self.epoch + 1)
         order = torch.randperm(len(self.train_set), generator=generator)
         batches = order.split(o.batch_size)
         if o.max_steps_per_epoch:

@@ -6,10 +6,7 @@ go through their own ``Linear(-> 256) + ELU``; the concatenation goes through a 
 one for the upper and one for the lower body, each with linear heads giving s and ṡ of its
 joints for all K steps. Which block a joint belongs to comes from :func:`pinkp.body.body_part`.
 Normalisation, clipping and output decoding: :class:`pinkp.nets.base.WindowNet`. With
-``buffer_source``, the closed-loop flag is one more input of the s buffer's layer. With
-``dropout``, each ELU of the trunk and of the two blocks is followed by dropout while training
-(the input layers and heads have none; evaluation, the packed network and the stream see the
-plain network).
+``buffer_source``, the closed-loop flag is one more input of the s buffer's layer.
 """
 
 from __future__ import annotations
@@ -24,10 +21,8 @@ from pinkp.data.windows import Normalization
 from pinkp.nets.base import WindowNet
 
 
-def _block(inputs: int, outputs: int, dropout: float = 0.0) -> nn.Sequential:
-    # Dropout, having no weights, comes last: the weights keep their names (``trunk.0.0``).
-    layers = [nn.Linear(inputs, outputs), nn.ELU()]
-    return nn.Sequential(*layers, *([nn.Dropout(dropout)] if dropout else []))
+def _block(inputs: int, outputs: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inputs, outputs), nn.ELU())
 
 
 class PINKP(WindowNet):
@@ -42,7 +37,6 @@ class PINKP(WindowNet):
         trunk: int = 512,
         use_buffer: bool = True,
         buffer_source: bool = False,
-        dropout: float = 0.0,
     ):
         super().__init__(joints, normalization, window, horizon, use_buffer, buffer_source)
         n = len(self.joints)
@@ -60,11 +54,9 @@ class PINKP(WindowNet):
             self.s_in = _block((window - 1) * n + int(buffer_source), hidden)
             self.sdot_in = _block((window - 1) * n, hidden)
             inputs = 4
-        self.trunk = nn.Sequential(
-            _block(inputs * hidden, trunk, dropout), _block(trunk, trunk, dropout)
-        )
-        self.upper = _block(trunk, trunk, dropout)
-        self.lower = _block(trunk, trunk, dropout)
+        self.trunk = nn.Sequential(_block(inputs * hidden, trunk), _block(trunk, trunk))
+        self.upper = _block(trunk, trunk)
+        self.lower = _block(trunk, trunk)
         self.upper_head = nn.Linear(trunk, horizon * 2 * len(self.upper_index))
         self.lower_head = nn.Linear(trunk, horizon * 2 * len(self.lower_index))
 
