@@ -22,7 +22,6 @@ frame of every test sequence.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -32,7 +31,7 @@ import torch
 from pinkp.checkpoint import checkpoint_folders, load_checkpoint
 from pinkp.evaluate import evaluation_joints, evaluation_windows
 from pinkp.kinematics import KinematicModel
-from pinkp.markdown import write_block
+from pinkp.markdown import publish
 from pinkp.resources import default_urdf
 from pinkp.runtime.closed_loop import MODES, closed_loop_states
 
@@ -105,12 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--every must be >= 1")
     torch.set_num_threads(2)
     result = observability(args.checkpoint, args.mode, args.every)
-    text = markdown(result)
-    print(text)
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=1) + "\n")
-    if args.markdown:
-        write_block(args.markdown, "observability", text)
+    publish(markdown(result), result, "observability", args.json, args.markdown)
     return 0
 
 

@@ -21,7 +21,6 @@ walking (constant joints, pelvis acceleration and tilt, stance-foot speed).
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from pathlib import Path
@@ -38,7 +37,7 @@ from pinkp.data.legs import stance_speed
 from pinkp.data.synth import ensure_default_dataset
 from pinkp.evaluate import evaluate, evaluation_windows
 from pinkp.kinematics import KinematicModel
-from pinkp.markdown import write_block
+from pinkp.markdown import publish
 
 ROOT = Path(__file__).resolve().parents[1]
 MOCAP = ROOT.parent / "shared" / "mocap"
@@ -281,11 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     text += "\n\n" + guards_line(results)
     if args.statistics:
         text += "\n\n" + statistics_table(folders)
-    print(text)
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1) + "\n")
-    if args.markdown:
-        write_block(args.markdown, "real_motion", text)
+    publish(text, results, "real_motion", args.json, args.markdown)
     return 0
 
 

@@ -29,7 +29,6 @@ import os
 os.environ.setdefault("RAYON_NUM_THREADS", "1")  # before pinkp starts its thread pool
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -40,7 +39,7 @@ import torch
 from pinkp.checkpoint import checkpoint_folders
 from pinkp.config import Config
 from pinkp.data.windows import NETWORK_INPUTS
-from pinkp.markdown import write_block
+from pinkp.markdown import publish
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
 from pinkp.runtime.network import DEFAULT_PRECISION, PRECISIONS, pack
@@ -245,11 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no checkpoint {args.checkpoint}: run bash scripts/main.sh first", file=sys.stderr)
         return 2
     result = run(args.checkpoint, args.steps, args.warmup, args.peer_steps)
-    print(markdown(result))
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
-    if args.markdown:
-        write_block(args.markdown, "runtime", markdown(result))
+    publish(markdown(result), result, "runtime", args.json, args.markdown)
     return 0
 
 

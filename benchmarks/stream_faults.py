@@ -13,7 +13,6 @@ size (VmRSS) after the first 1 % of the steps and at the end.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -21,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pinkp.errors import InputError
-from pinkp.markdown import write_block
+from pinkp.markdown import publish
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
 from pinkp.runtime.stream import read_replay
@@ -132,11 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"no checkpoint {args.checkpoint}: run bash scripts/main.sh first", file=sys.stderr)
         return 2
     result = run(args.checkpoint, args.steps, args.bad)
-    print(markdown(result))
-    if args.json:
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
-    if args.markdown:
-        write_block(args.markdown, "faults", markdown(result))
+    publish(markdown(result), result, "faults", args.json, args.markdown)
     return 0 if result["crashes"] == 0 and result["reported"] == result["faults"] else 1
 
 

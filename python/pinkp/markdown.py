@@ -1,10 +1,12 @@
 """README tables written by the commands that measured them: :func:`write_block` replaces the
 text between ``<!-- NAME:start -->`` and ``<!-- NAME:end -->`` in a Markdown file, so a table is
 regenerated, never copied by hand (``python -m pinkp.evaluate --markdown``,
-``benchmarks/real_motion.py --markdown``)."""
+``benchmarks/real_motion.py --markdown``); :func:`publish` is the print / ``--json`` /
+``--markdown`` ending every benchmark script shares."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -24,3 +26,15 @@ def write_block(path: str | Path, name: str, text: str) -> None:
     if not pattern.search(document):
         raise InputError(f"{path} has no {start} ... {end} block")
     path.write_text(pattern.sub(lambda _: f"{start}\n{text}\n{end}", document))
+
+
+def publish(
+    text: str, data, name: str, json_path: str | Path | None, markdown: str | Path | None
+) -> None:
+    """What a benchmark script does with its result: prints ``text``, writes ``data`` as JSON
+    to ``json_path`` and ``text`` into the ``name`` block of ``markdown`` (each when given)."""
+    print(text)
+    if json_path:
+        Path(json_path).write_text(json.dumps(data, indent=1) + "\n")
+    if markdown:
+        write_block(markdown, name, text)
