@@ -38,12 +38,13 @@ from pinkp.runtime.closed_loop import MODES, closed_loop_states
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def null_space_part(jacobian: np.ndarray, e: np.ndarray) -> np.ndarray:
-    """``e (F, n)`` less its projection onto the row space of ``jacobian (F, r, n)``."""
+def null_space_part(jacobian: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, int]:
+    """``e (F, n)`` less its projection onto the row space of ``jacobian (F, r, n)``, and the
+    largest rank of the frames' Jacobians."""
     _, sv, vt = np.linalg.svd(jacobian, full_matrices=False)
-    rows = sv > 1e-9 * sv[:, :1]  # (F, r): the rank per frame
+    rows = sv > 1e-9 * sv[:, :1]  # (F, r): the row space's basis vectors per frame
     basis = vt * rows[..., None]
-    return e - np.einsum("fri,frj,fj->fi", basis, basis, e)
+    return e - np.einsum("fri,frj,fj->fi", basis, basis, e), int(rows.sum(-1).max())
 
 
 def observability(checkpoint: Path, mode: str, every: int) -> dict:
@@ -57,8 +58,7 @@ def observability(checkpoint: Path, mode: str, every: int) -> dict:
     jacobian = model.jacobian(state["imu_links"], np.eye(4), truth[frames])[..., 3:, 6:]
     jacobian = jacobian.reshape(len(frames), -1, model.dofs)
     e = s_loop.double().numpy()[frames] - truth[frames]
-    null = null_space_part(jacobian, e)
-    rank = int(np.linalg.matrix_rank(jacobian[0]))
+    null, rank = null_space_part(jacobian, e)
     result = {"checkpoint": str(checkpoint), "mode": mode, "rank": rank, "tasks": {}}
     for task in dataset.tasks:
         pick = tasks[frames] == task

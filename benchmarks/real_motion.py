@@ -13,7 +13,8 @@ windows. The table shows pMAE at t = 30 and, per recording set, the mean over lo
 over standing content; ``--json`` keeps every number.
 
 ``--statistics`` also prints how the default synthetic dataset compares with the imported real
-walking (constant joints, pelvis acceleration and tilt, stance-foot speed).
+walking (constant joints, pelvis acceleration and tilt, stance-foot speed) and its runs with
+Bandai's runs and dashes (speed, free accelerations of the pelvis, forearm and lower-leg IMUs).
 ``--markdown FILE`` writes the tables into FILE between ``<!-- real_motion:start -->`` and
 ``<!-- real_motion:end -->``.
 """
@@ -192,10 +193,9 @@ def running_statistics(folder: Path, task: re.Pattern, min_speed: float) -> dict
     pelvis goes at least ``min_speed`` (m/s) horizontally: the speed and the RMS free
     accelerations of the IMUs."""
     speeds, pelvis, forearm, shank = [], [], [], []
-    manifest = schema.read_manifest(folder)
+    manifest, base = schema.read_manifest(folder), schema.base_columns()
     for r in (r for r in manifest["sequences"] if task.search(r["task"])):
         frame = pl.read_parquet(folder / r["file"])
-        base = schema.base_columns()
         speed = np.linalg.norm(schema.read_block(frame, base["v"])[:, :2], axis=1)
         keep = speed >= min_speed
         acc = {
