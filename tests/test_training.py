@@ -393,6 +393,39 @@ def test_mix_loop_buffers():
     assert bool((out["s_buffer"] == picked[:, None, None].float()).all())
 
 
+def test_frozen_windows_are_a_person_at_rest(train_set):
+    """About the configured share of windows shows the current frame's posture held, past
+    and future, with every rate and free acceleration zero and the buffer counted as ground
+    truth; the others are untouched; and a frozen window is still a consistent recording:
+    the physics losses vanish at its (held) ground truth."""
+    from pinkp.train import freeze_windows
+
+    batch = train_set[torch.arange(0, len(train_set), max(1, len(train_set) // 400))]
+    b = len(batch["s"])
+    out = freeze_windows(
+        batch | {"buffer_loop": torch.ones(b)}, 0.5, torch.Generator().manual_seed(3)
+    )
+    frozen = (out["sdot"] == 0).all(-1).all(-1)
+    assert abs(float(frozen.float().mean()) - 0.5) < 0.1
+    for key in ("acc", "sdot_buffer", "sdot", "base_twist", "link_v", "sdot_context"):
+        assert float(out[key][frozen].abs().max()) == 0.0
+    current = {k: batch[k][:, 0] for k in ("s", "base_pose", "link_p", "link_R", "s_context")}
+    current |= {"s_buffer": batch["s"][:, 0], "ori": batch["ori"][:, -1]}
+    for key, value in current.items():
+        held = value[frozen].unsqueeze(1).expand_as(out[key][frozen])
+        assert torch.equal(out[key][frozen], held), key
+    for key in batch:
+        assert torch.equal(out[key][~frozen], batch[key][~frozen]), key
+    assert torch.equal(out["buffer_loop"], (~frozen).float())
+    l_fk, l_dk = PhysicsLoss.for_dataset(train_set)(
+        {k: v[frozen] for k, v in out.items()},
+        out["s"][frozen].double(),
+        out["sdot"][frozen].double(),
+    )
+    assert float(l_fk) < 1e-10 and float(l_dk) < 1e-10
+    assert freeze_windows(batch, 0.0, torch.Generator()) is batch
+
+
 def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
     """With closed_loop_fraction, the epochs from closed_loop_from on run the training
     sequences in closed loop first, and the windows then carry that loop's buffers: ground

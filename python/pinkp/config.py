@@ -30,7 +30,12 @@ class DataConfig:
     :func:`pinkp.runtime.closed_loop.closed_loop_states`), and this fraction of the windows
     reads its buffer from that loop instead of the ground truth, the targets staying true: the
     network is trained on the states its own loop feeds it (DAgger-style), not only on
-    synthetic perturbations. 0 turns it off."""
+    synthetic perturbations. 0 turns it off.
+
+    ``still_fraction``: this fraction of the training windows shows the person frozen in the
+    posture of the window's current frame, past and future (:func:`pinkp.train.freeze_windows`):
+    a window without motion most likely goes on without it, whatever the posture. 0 turns it
+    off."""
 
     folder: str = ""
     folders: list[str] = field(default_factory=list)
@@ -44,6 +49,7 @@ class DataConfig:
     closed_loop_fraction: float = 0.5
     closed_loop_mode: str = "refined"
     closed_loop_from: int = 2
+    still_fraction: float = 0.1
 
 
 @dataclass

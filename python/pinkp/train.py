@@ -30,7 +30,7 @@ from pinkp.checkpoint import describe, read_checkpoint, save_checkpoint
 from pinkp.config import Config, DataConfig
 from pinkp.data import WindowDataset
 from pinkp.data.synth import ensure_default_dataset
-from pinkp.data.windows import NETWORK_INPUTS
+from pinkp.data.windows import NETWORK_INPUTS, PHYSICS_KEYS
 from pinkp.errors import InputError, PinkpError
 from pinkp.losses import LossWeights, PhysicsLoss, data_losses
 from pinkp.nets import build_network
@@ -100,6 +100,41 @@ def mix_loop_buffers(
         mixed[key] = torch.where(pick, batch[f"{key}_loop"], batch[key])
     mixed["buffer_loop"] = torch.maximum(_loop_flags(batch), pick.flatten().float())
     return mixed
+
+
+#: The future keys that are rates (zero for a person at rest); the others are poses.
+_RATE_KEYS = ("sdot", "base_twist", "link_v", "sdot_context")
+
+
+def freeze_windows(
+    batch: dict[str, torch.Tensor], fraction: float, generator: torch.Generator
+) -> dict[str, torch.Tensor]:
+    """``batch`` with a ``fraction`` of its windows replaced by the person at rest in the
+    posture of the window's current frame (the first future step): IMU orientations and joint
+    positions held, free accelerations and every rate zero, past and future alike, the buffer
+    ground truth. The synthetic person is hardly ever perfectly still, least of all in the
+    postures it passes through while moving (a knee bent by 25 deg, an arm held out sideways);
+    real people stop in any of them, and without such windows the network predicts motion from
+    the posture alone. A function of the generator, as :func:`perturb_buffers`."""
+    b = len(batch["s_buffer"])
+    pick = torch.rand(b, generator=generator) < fraction
+    if not bool(pick.any()):
+        return batch
+    frozen = dict(batch)
+
+    def hold(key: str, value: torch.Tensor) -> None:
+        frozen[key] = batch[key].clone()
+        frozen[key][pick] = value[pick].unsqueeze(1).expand_as(batch[key][pick])
+
+    hold("acc", torch.zeros_like(batch["acc"][:, -1]))
+    hold("ori", batch["ori"][:, -1])
+    hold("s_buffer", batch["s"][:, 0])
+    hold("sdot_buffer", torch.zeros_like(batch["sdot"][:, 0]))
+    for key in ("s", "sdot", *PHYSICS_KEYS):
+        current = batch[key][:, 0]
+        hold(key, torch.zeros_like(current) if key in _RATE_KEYS else current)
+    frozen["buffer_loop"] = torch.where(pick, 0.0, _loop_flags(batch))
+    return frozen
 
 
 class Trainer:
@@ -174,6 +209,8 @@ class Trainer:
             batch = self.train_set[index]
             if "s_buffer_loop" in batch:
                 batch = mix_loop_buffers(batch, d.closed_loop_fraction, generator)
+            if d.still_fraction:
+                batch = freeze_windows(batch, d.still_fraction, generator)
             if d.buffer_noise or d.buffer_noise_sdot:
                 batch = perturb_buffers(batch, d, generator)
             terms = self.step(to_device(batch, self.device))
