@@ -331,6 +331,28 @@ def test_pelvis_moves_like_a_walking_person(clean_dataset):
         assert 0.02 < np.ptp(height) < 0.12, record["task"]
 
 
+def test_pelvis_leads_with_the_swinging_leg_and_the_thorax_counter_rotates(clean_dataset):
+    """Forward walking: the pelvis turns its swinging leg's side forward (the left hip leads
+    at the left heel strike, Kadaba et al. 1990), so its yaw moves with the left hip's
+    flexion angle (``Hip_roty`` is negative in flexion, as a negative yaw turns the left hip
+    forward), and the thorax counter-rotates (Stokes et al. 1989): T9T8's twist moves
+    against it. Imported Bandai walking: correlations +0.6 and -0.87 (medians over 29 clips);
+    GAMES-105: T9T8 -0.74. Both with the stride's slow drift (1 s mean) taken out."""
+
+    def high_pass(x: np.ndarray) -> np.ndarray:
+        kernel = np.ones(FPS) / FPS
+        return (x - np.convolve(x, kernel, mode="same"))[FPS:-FPS]
+
+    for record, frame in _sequences(clean_dataset):
+        if record["task"] != "forward_walking_normal":
+            continue
+        yaw = high_pass(np.cumsum(frame["base/w/z"].to_numpy()) / FPS)
+        hip = high_pass(frame["s/jLeftHip_roty"].to_numpy())
+        twist = high_pass(frame["s/jT9T8_rotz"].to_numpy())
+        assert np.corrcoef(yaw, hip)[0, 1] > 0.3, record["subject"]
+        assert np.corrcoef(twist, hip)[0, 1] < -0.3, record["subject"]
+
+
 def test_arm_tasks_look_like_the_activity(clean_dataset):
     for record, frame in _sequences(clean_dataset):
         if record["task"] not in ARM_TASKS:

@@ -817,7 +817,7 @@ class MotionModel:
         style, sch = self.style, self.schedule
         sway_pitch, sway_roll = (s(t) * 1.5 for s in sch.sway)  # m -> ~rad: 0.5 deg per 6 mm
         posture = _posture_at(t, TRUNK_POSTURE, sch.trunk_posture)
-        rotation = -amp * _wave(phase, 7.0, 0.1) * DEG + posture["twist"]
+        rotation = amp * _wave(phase, 7.0, 0.1) * DEG + posture["twist"]  # against the pelvis
         bending = -amp * _wave(phase, 3.0, 0.35) * DEG + sway_roll + posture["bending"]
         flexion = (style.trunk_lean + amp * (2 + _wave(phase, 1.5, 0.3, 2)) + run * RUN_LEAN) * DEG
         flexion = flexion + sway_pitch + posture["flexion"]
@@ -854,7 +854,9 @@ class MotionModel:
         posture changes. Side stepping does not rotate the pelvis."""
         style, posture = self.style, self.schedule.posture
         side = self.profile.direction == "side"
-        rotation = amp * _wave(phase, 0.0 if side else style.pelvis_rotation, 0.1) * DEG
+        # Negative yaw turns the left hip forward: it leads at the left heel strike (phase 0;
+        # imported Bandai walking: pelvis yaw against left hip flexion correlates by +0.6).
+        rotation = -amp * _wave(phase, 0.0 if side else style.pelvis_rotation, 0.1) * DEG
         obliquity = amp * _wave(phase, style.obliquity, 0.15) * DEG + posture[1](t)
         tilt = amp * (WALKING_TILT + _wave(phase, style.tilt, 0.05, 2)) * DEG + posture[0](t)
         tilt = tilt + run * RUN_TILT * DEG
