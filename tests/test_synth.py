@@ -462,7 +462,7 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     standing = dataclasses.replace(
         Schedule.random(rng, 10.0, 1.0),
         ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        run_steps=(0.0,), arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0),),
+        run_steps=(0.0,), arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0),),
         bows=((3.0, 3.0, depth),),
     )  # fmt: skip
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, standing)

@@ -107,11 +107,17 @@ ARM_BOUTS = ((1.0, 1.0), (1.0, 0.15), (0.15, 1.0), (0.9, 0.7), (0.7, 0.9))
 #: A wave's two extreme postures (deg, the keys of :meth:`MotionModel._set_arm`): the hand
 #: held high in front, or the arm raised sideways to the horizontal with the forearm up, as
 #: in real waving (Bandai ``bye``: abducted about 90 deg, the humerus rotated about -40 deg,
-#: the elbow bent about 50 deg); each bout waves in a random blend of the two, at a random
-#: rate (Hz), with the arm of the larger reach or both (:data:`ARM_BOUTS`).
+#: the elbow bent about 50 deg); each bout waves in a random blend of the two, with the arm
+#: of the larger reach or both (:data:`ARM_BOUTS`), at a random rate (Hz, log-uniform) and
+#: size (the share of :data:`WAVE_ELBOW`, log-uniform; the wrist always waves by
+#: :data:`WAVE_WRIST`). Real waves differ in both: in the Bandai ``bye`` recordings of the
+#: training styles the forearm sweeps by ±20 deg at 1.1 Hz (``masculinity``), the arm rocks
+#: by ±10 deg at 0.85 Hz (``feminine``), or a raised forearm hardly moves while the hand
+#: waves (``normal``, ``happy``: under ±2 deg).
 WAVE_HIGH = {"elevation": 150.0, "azimuth": -80.0, "pronation": -20.0, "elbow": 55.0}
 WAVE_SIDEWAYS = {"elevation": 20.0, "azimuth": -40.0, "pronation": -30.0, "elbow": 50.0}
-WAVE_SIDEWAYS_ABDUCTION, WAVE_RATE = 88.0, (1.5, 2.5)
+WAVE_SIDEWAYS_ABDUCTION, WAVE_RATE, WAVE_SIZE = 88.0, (0.8, 3.0), (0.05, 1.0)
+WAVE_ELBOW, WAVE_WRIST = 30.0, 15.0
 #: Range (s) of an arm-task bout's duration and of the pause after it (log-uniform), and the
 #: longest easing in and out of a bout: people raise, wave or clap for a moment or hold it
 #: for many seconds, so a raised arm says nothing of when it comes down.
@@ -317,9 +323,10 @@ class Schedule:
     run_steps: tuple[float, ...]  # per ramp: +1 breaks into a run, -1 back to a walk, else 0
     heading: SlowNoise
     heading0: float
-    arm_bouts: tuple[tuple[float, float, float, float, float, float], ...]
+    arm_bouts: tuple[tuple[float, float, float, float, float, float, float], ...]
     """The arm task's bouts, ``(start, duration, left reach, right reach, wave posture, wave
-    rate)`` (s, s, -, -, 0 for :data:`WAVE_HIGH` to 1 for :data:`WAVE_SIDEWAYS`, Hz):
+    rate, wave size)`` (s, s, -, -, 0 for :data:`WAVE_HIGH` to 1 for :data:`WAVE_SIDEWAYS`,
+    Hz, -: :data:`WAVE_SIZE`):
     one-handed or both, held for :data:`ARM_BOUT_DURATION` with :data:`ARM_BOUT_GAP` between
     bouts."""
     bows: tuple[tuple[float, float, float], ...]
@@ -377,10 +384,17 @@ class Schedule:
                 bows.append((start, length, float(rng.uniform(*BOW_DEPTH)) * DEG))
             t += ramp + float(hold)
         bouts, t = [], -float(rng.uniform(0.0, ARM_BOUT_DURATION[1]))
+        # The wave sizes (version 12) come from a stream of their own: every other draw of a
+        # schedule stays what it was.
+        sizes = rng.spawn(1)[0]
         while t < duration:
             length = _log_uniform(rng, ARM_BOUT_DURATION)
             reach = ARM_BOUTS[int(rng.integers(len(ARM_BOUTS)))]
-            wave = (float(rng.uniform()), float(rng.uniform(*WAVE_RATE)))
+            wave = (
+                float(rng.uniform()),
+                _log_uniform(rng, WAVE_RATE),
+                _log_uniform(sizes, WAVE_SIZE),
+            )
             bouts.append((t, length, *reach, *wave))
             t += length + _log_uniform(rng, ARM_BOUT_GAP)
         return Schedule(
@@ -724,7 +738,7 @@ class MotionModel:
     def _bout(self, t: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Activity of the arm task: on during each bout of the schedule, easing in and out
         over :data:`ARM_BOUT_EASE` (C2), and the bout's parameters: each arm's reach
-        (:data:`ARM_BOUTS`), the wave's posture and rate. They change only between bouts,
+        (:data:`ARM_BOUTS`), the wave's posture, rate and size. They change only between bouts,
         where the activity and its derivatives vanish."""
         bouts = torch.as_tensor(self.schedule.arm_bouts, dtype=t.dtype)
         start = bouts[:, 0].contiguous()
@@ -736,6 +750,7 @@ class MotionModel:
             "Right": bout[..., 3],
             "wave posture": bout[..., 4],
             "wave rate": bout[..., 5],
+            "wave size": bout[..., 6],
         }
 
     def bow(self, t: torch.Tensor) -> torch.Tensor:
@@ -774,13 +789,13 @@ class MotionModel:
             }
             for key in ("elevation", "azimuth", "pronation"):  # pronation: palm forward
                 towards(key, target[key])
-            towards("elbow", target["elbow"] + 30 * DEG * wave)
+            towards("elbow", target["elbow"] + WAVE_ELBOW * DEG * bout["wave size"] * wave)
             abduction = pose["abduction"] + sideways * (
                 WAVE_SIDEWAYS_ABDUCTION * DEG - pose["abduction"]
             )
             towards("abduction", abduction)
             flexion, deviation, twist = pose["wrist"]
-            pose["wrist"] = (flexion + active * 15 * DEG * wave, deviation, twist)
+            pose["wrist"] = (flexion + active * WAVE_WRIST * DEG * wave, deviation, twist)
         elif arms == "clapping":
             # Arms forward at shoulder height (:data:`CLAP_POSTURE`); the azimuth closes to the
             # clap angle at which the hands meet (solved per subject), twice a second.
