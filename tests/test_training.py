@@ -464,6 +464,8 @@ def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
     bad = tmp_path / "bad.toml"
     for line, message in (
         ("closed_loop_fraction = 1.5", "closed_loop_fraction"),
+        ("still_fraction = -0.1", "still_fraction must be in"),
+        ("buffer_noise_fraction = 2.0", "buffer_noise_fraction must be in"),
         ('closed_loop_mode = "truth"', "closed_loop_mode"),
         ("closed_loop_from = 0", "closed_loop_from"),
     ):

@@ -130,10 +130,9 @@ class Config:
         d = out.data
         if d.folder and d.folders:
             raise InputError("[data] folder and folders are mutually exclusive: use one")
-        if not 0.0 <= d.closed_loop_fraction <= 1.0:
-            raise InputError(
-                f"[data] closed_loop_fraction must be in [0, 1], got {d.closed_loop_fraction}"
-            )
+        for key in ("buffer_noise_fraction", "closed_loop_fraction", "still_fraction"):
+            if not 0.0 <= getattr(d, key) <= 1.0:
+                raise InputError(f"[data] {key} must be in [0, 1], got {getattr(d, key)}")
         if d.closed_loop_mode not in ("predicted", "refined"):
             raise InputError(
                 "[data] closed_loop_mode must be 'predicted' or 'refined', got "
