@@ -193,11 +193,20 @@ def test_gait_shape_and_speed(clean_dataset):
         assert runs.max() >= FPS and walking.mean() > 0.2, record["task"]
 
 
-def test_heading_keeps_changing(clean_dataset):
-    for _, frame in _sequences(clean_dataset):
+def test_walks_go_straight_on_or_curve(clean_dataset):
+    """Real walks do both (the Bandai recordings turn at a median 1.5 deg/s, the GAMES-105
+    walk at 36): some sequences walk nearly straight, others keep curving."""
+    turning = {}
+    for record, frame in _sequences(clean_dataset):
+        if record["task"] == "side_stepping":  # keeps facing one way
+            continue
         R = schema.read_block(frame, schema.rotation_columns("base/R"), (3, 3))
         yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
-        assert np.ptp(yaw) > np.radians(45)
+        # The heading's change over a second, which averages the pelvis's stride rotation out.
+        rate = np.degrees(np.abs(yaw[FPS:] - yaw[:-FPS]))
+        speed = np.hypot(frame["base/v/x"].to_numpy(), frame["base/v/y"].to_numpy())[FPS:]
+        turning[record["task"]] = np.median(rate[speed > 0.5])
+    assert min(turning.values()) < 3.0 and max(turning.values()) > 10.0, turning
 
 
 def _point_motion(frame, foot, offset):
@@ -331,6 +340,12 @@ def test_pelvis_moves_like_a_walking_person(clean_dataset):
         assert 0.02 < np.ptp(height) < 0.12, record["task"]
 
 
+def _high_pass(x: np.ndarray) -> np.ndarray:
+    """``x`` without its slow drift (1 s mean), the first and last second dropped."""
+    kernel = np.ones(FPS) / FPS
+    return (x - np.convolve(x, kernel, mode="same"))[FPS:-FPS]
+
+
 def test_pelvis_leads_with_the_swinging_leg_and_the_thorax_counter_rotates(clean_dataset):
     """Forward walking: the pelvis turns its swinging leg's side forward (the left hip leads
     at the left heel strike, Kadaba et al. 1990), so its yaw moves with the left hip's
@@ -338,19 +353,29 @@ def test_pelvis_leads_with_the_swinging_leg_and_the_thorax_counter_rotates(clean
     forward), and the thorax counter-rotates (Stokes et al. 1989): T9T8's twist moves
     against it. Imported Bandai walking: correlations +0.6 and -0.87 (medians over 29 clips);
     GAMES-105: T9T8 -0.74. Both with the stride's slow drift (1 s mean) taken out."""
-
-    def high_pass(x: np.ndarray) -> np.ndarray:
-        kernel = np.ones(FPS) / FPS
-        return (x - np.convolve(x, kernel, mode="same"))[FPS:-FPS]
-
     for record, frame in _sequences(clean_dataset):
         if record["task"] != "forward_walking_normal":
             continue
-        yaw = high_pass(np.cumsum(frame["base/w/z"].to_numpy()) / FPS)
-        hip = high_pass(frame["s/jLeftHip_roty"].to_numpy())
-        twist = high_pass(frame["s/jT9T8_rotz"].to_numpy())
+        yaw = _high_pass(np.cumsum(frame["base/w/z"].to_numpy()) / FPS)
+        hip = _high_pass(frame["s/jLeftHip_roty"].to_numpy())
+        twist = _high_pass(frame["s/jT9T8_rotz"].to_numpy())
         assert np.corrcoef(yaw, hip)[0, 1] > 0.3, record["subject"]
         assert np.corrcoef(twist, hip)[0, 1] < -0.3, record["subject"]
+
+
+def test_the_swinging_arm_abducts_as_it_swings_forward(clean_dataset):
+    """Imported real walking (Bandai, GAMES-105) abducts each hanging arm as it flexes: the
+    shoulder's ``rotx`` (90 deg less the abduction on the right, its negative on the left)
+    moves against its ``rotz`` (flexion on the right, its negative on the left) on both
+    sides, the stride harmonics in antiphase (within 25 deg in all four arms); up to
+    generator version 12 they were a quarter of a stride apart."""
+    for record, frame in _sequences(clean_dataset):
+        if record["task"] != "forward_walking_normal":
+            continue
+        for side in ("Left", "Right"):
+            rotx = _high_pass(frame[f"s/j{side}Shoulder_rotx"].to_numpy())
+            rotz = _high_pass(frame[f"s/j{side}Shoulder_rotz"].to_numpy())
+            assert np.corrcoef(rotx, rotz)[0, 1] < -0.5, (record["subject"], side)
 
 
 def test_arm_tasks_look_like_the_activity(clean_dataset):
@@ -449,6 +474,34 @@ def _scheduled_person(monkeypatch, tmp_path, urdf_text: str, schedule) -> Kinema
     return KinematicModel.from_urdf(path)
 
 
+@pytest.mark.parametrize("posture", [0.0, 1.0])
+def test_the_shoulder_rocks_with_the_wave(urdf_66_text, tmp_path, monkeypatch, posture):
+    """Real waves move the whole arm (Bandai ``bye``, ``byebye``, all 15 styles): the
+    humerus abducts and flexes as the elbow flexes, so the right shoulder's ``rotx`` (90 deg
+    less the abduction) moves against the elbow's flexion and its ``rotz`` (the flexion) with
+    it. A person standing still waves with the right hand (1.5 Hz, from 2 to 6 s), high in
+    front or sideways; up to generator version 12 only the elbow and the wrist waved."""
+    rng = np.random.default_rng(5)
+    waving = dataclasses.replace(
+        Schedule.random(rng, 8.0, 1.0),
+        ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
+        run_steps=(0.0,), bows=(),
+        arm_bouts=((2.0, 4.0, 0.15, 1.0, posture, 1.5, 0.5, 0.5, 1.0),),
+    )  # fmt: skip
+    model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, waving)
+    motion = synth.synthesize_motion(
+        model, "forward_walking_waving_arms", GaitStyle(), 8 / 60, rng, clap=0.0
+    )
+    held = slice(3 * FPS, 5 * FPS)  # the bout's easing in and out left out
+    angles = {
+        joint: motion.s[held, model.joint_names.index(f"jRight{joint}")]
+        for joint in ("Elbow_rotz", "Shoulder_rotx", "Shoulder_rotz")
+    }
+    assert np.ptp(angles["Elbow_rotz"]) > 20 * DEG
+    assert np.corrcoef(angles["Elbow_rotz"], angles["Shoulder_rotx"])[0, 1] < -0.9
+    assert np.corrcoef(angles["Elbow_rotz"], angles["Shoulder_rotz"])[0, 1] > 0.9
+
+
 def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     urdf_66_text, tmp_path, monkeypatch
 ):
@@ -462,7 +515,7 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     standing = dataclasses.replace(
         Schedule.random(rng, 10.0, 1.0),
         ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        run_steps=(0.0,), arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0),),
+        run_steps=(0.0,), arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 1.0),),
         bows=((3.0, 3.0, depth),),
     )  # fmt: skip
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, standing)

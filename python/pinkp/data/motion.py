@@ -1,8 +1,8 @@
 """Synthetic whole-body motion for the paper's seven tasks (DESIGN.md §5).
 
 A sequence is a random *schedule* (standing periods, starts, stops and speed changes as C2
-smooth steps of a gait envelope ``e(t)``, and a heading that keeps turning along curves of
-varying radius), turned into joint angles by gait-cycle shapes of the textbooks (Winter,
+smooth steps of a gait envelope ``e(t)``, and a heading that goes straight on or turns along
+curves of varying radius), turned into joint angles by gait-cycle shapes of the textbooks (Winter,
 *Biomechanics and Motor Control of Human Movement*, 2009, ch. 4; Perry & Burnfield, *Gait
 Analysis*, 2010: hip flexion about +30/-10 deg, knee flexion about 15 deg in loading response
 and 60 deg in swing, ankle push-off about -20 deg). The gait phase advances at
@@ -113,11 +113,38 @@ ARM_BOUTS = ((1.0, 1.0), (1.0, 0.15), (0.15, 1.0), (0.9, 0.7), (0.7, 0.9))
 #: :data:`WAVE_WRIST`). Real waves differ in both: in the Bandai ``bye`` recordings of the
 #: training styles the forearm sweeps by ±20 deg at 1.1 Hz (``masculinity``), the arm rocks
 #: by ±10 deg at 0.85 Hz (``feminine``), or a raised forearm hardly moves while the hand
-#: waves (``normal``, ``happy``: under ±2 deg).
+#: waves (``normal``, ``happy``: under ±2 deg). The shoulder rocks with the wave too (all
+#: styles: humeral ab/adduction, rotation and flexion of 1–23 deg standard deviation at the
+#: wave's rate; abducting and flexing as the elbow flexes, the rotation either way): by
+#: :data:`WAVE_SHOULDER` times a size of its own (:data:`WAVE_SIZE`), the rotation by
+#: :data:`WAVE_TWIST` of that, its sign drawn per bout.
 WAVE_HIGH = {"elevation": 150.0, "azimuth": -80.0, "pronation": -20.0, "elbow": 55.0}
 WAVE_SIDEWAYS = {"elevation": 20.0, "azimuth": -40.0, "pronation": -30.0, "elbow": 50.0}
 WAVE_SIDEWAYS_ABDUCTION, WAVE_RATE, WAVE_SIZE = 88.0, (0.8, 3.0), (0.05, 1.0)
-WAVE_ELBOW, WAVE_WRIST = 30.0, 15.0
+WAVE_ELBOW, WAVE_WRIST, WAVE_SHOULDER, WAVE_TWIST = 30.0, 15.0, 25.0, 0.3
+#: Gait oscillations (deg or share) measured on the imported real walking (Bandai Namco
+#: dataset 1, GAMES-105; first stride harmonic against the hip's flexion, ``benchmarks/
+#: real_motion.py`` imports them). The hanging arm abducts as it swings
+#: forward, by about a quarter of its flexion (real: 2.5–7.8 deg against 10–15 deg of flexion,
+#: in phase in both sources); ``SWING_ABDUCTION`` is the share of the subject's abduction it
+#: adds and takes away (the abduction stays above 0, the URDF's limit). The forearm's rotation
+#: during the swing (real: ±0.8–2.3 deg) and the knee's axial rotation (real: ±0.8–1.4 deg
+#: in three of four legs, 6 in one GAMES-105 leg; Lafortune et al. 1992 measured about ±4
+#: with bone pins, where skin markers and a BVH's knee hardly see it) are smaller than the
+#: textbook values the generator used up to version 12.
+SWING_ABDUCTION, SWING_PRONATION, KNEE_ROTATION = 0.5, 1.5, 2.0
+#: Share of the pelvis's rotation that the ankle complex takes up under a planted foot, the
+#: hip the rest. Kadaba et al. 1990 give the hip about ±5 deg against the pelvis; bone pins
+#: put several degrees of axial rotation between tibia and calcaneus in stance (Lundgren et
+#: al., Gait Posture 28:93, 2008). The imported real walking splits it about half and half
+#: (stride harmonic, hip against ankle: Bandai 1.5–2.6 against 3.4–5.4 deg, GAMES-105 2.5–5.9
+#: against 1.3–2.6); up to version 12 the hip took all of it (4.7–5.2 deg) and the ankle none.
+ANKLE_ROTATION_SHARE = 0.5
+#: Range of a sequence's scale of its heading's turns (log-uniform): from walking straight on
+#: to curves of a few metres' radius. Real walks are either: the Bandai recordings turn at a
+#: median 1.5 deg/s (90th percentile 5), the GAMES-105 walk at 36 (65), the heading of
+#: version 12, always curving, at 16 (37).
+CURVINESS = (0.05, 1.0)
 #: Range (s) of an arm-task bout's duration and of the pause after it (log-uniform), and the
 #: longest easing in and out of a bout: people raise, wave or clap for a moment or hold it
 #: for many seconds, so a raised arm says nothing of when it comes down.
@@ -304,6 +331,10 @@ class SlowNoise:
             tuple(rng.uniform(0, TAU, SLOW_TERMS)),
         )
 
+    def scaled(self, factor: float) -> SlowNoise:
+        """The same signal times ``factor``."""
+        return SlowNoise(tuple(a * factor for a in self.amplitudes), self.frequencies, self.phases)
+
     def __call__(self, t: torch.Tensor) -> torch.Tensor:
         out = torch.zeros_like(t)
         for a, f, p in zip(self.amplitudes, self.frequencies, self.phases, strict=True):
@@ -323,10 +354,10 @@ class Schedule:
     run_steps: tuple[float, ...]  # per ramp: +1 breaks into a run, -1 back to a walk, else 0
     heading: SlowNoise
     heading0: float
-    arm_bouts: tuple[tuple[float, float, float, float, float, float, float], ...]
+    arm_bouts: tuple[tuple[float, ...], ...]
     """The arm task's bouts, ``(start, duration, left reach, right reach, wave posture, wave
-    rate, wave size)`` (s, s, -, -, 0 for :data:`WAVE_HIGH` to 1 for :data:`WAVE_SIDEWAYS`,
-    Hz, -: :data:`WAVE_SIZE`):
+    rate, wave size, shoulder size, twist sign)`` (s, s, -, -, 0 for :data:`WAVE_HIGH` to 1
+    for :data:`WAVE_SIDEWAYS`, Hz, -: :data:`WAVE_SIZE`, -: :data:`WAVE_SIZE`, ±1):
     one-handed or both, held for :data:`ARM_BOUT_DURATION` with :data:`ARM_BOUT_GAP` between
     bouts."""
     bows: tuple[tuple[float, float, float], ...]
@@ -384,8 +415,8 @@ class Schedule:
                 bows.append((start, length, float(rng.uniform(*BOW_DEPTH)) * DEG))
             t += ramp + float(hold)
         bouts, t = [], -float(rng.uniform(0.0, ARM_BOUT_DURATION[1]))
-        # The wave sizes (version 12) come from a stream of their own: every other draw of a
-        # schedule stays what it was.
+        # The wave sizes (version 12) and the shoulder's share (13) come from a stream of
+        # their own: every other draw of a schedule stays what it was.
         sizes = rng.spawn(1)[0]
         while t < duration:
             length = _log_uniform(rng, ARM_BOUT_DURATION)
@@ -394,9 +425,12 @@ class Schedule:
                 float(rng.uniform()),
                 _log_uniform(rng, WAVE_RATE),
                 _log_uniform(sizes, WAVE_SIZE),
+                _log_uniform(sizes, WAVE_SIZE),
+                float(sizes.choice([-1.0, 1.0])),
             )
             bouts.append((t, length, *reach, *wave))
             t += length + _log_uniform(rng, ARM_BOUT_GAP)
+        curviness = _log_uniform(sizes, CURVINESS)
         return Schedule(
             duration=duration,
             ramp_starts=tuple(starts),
@@ -404,7 +438,7 @@ class Schedule:
             ramp_steps=tuple(steps),
             side_sign=tuple(signs),
             run_steps=tuple(run_steps),
-            heading=SlowNoise.random(rng, (0.4, 1.4), (1 / 40, 1 / 12)),
+            heading=SlowNoise.random(rng, (0.4, 1.4), (1 / 40, 1 / 12)).scaled(curviness),
             heading0=float(rng.uniform(-math.pi, math.pi)),
             arm_bouts=tuple(bouts),
             bows=tuple(bows),
@@ -637,14 +671,14 @@ class MotionModel:
 
     def _feet(self, joints: dict, t, phase: torch.Tensor, amp: torch.Tensor, pelvis) -> None:
         """The small rotations below the hip, in every task: tibial rotation (internal in
-        stance, about ±4 deg) and knee varus/valgus (±2 deg in swing) (Lafortune et al. 1992);
+        stance, :data:`KNEE_ROTATION`) and knee varus/valgus (±2 deg in swing) (Lafortune et
+        al. 1992);
         subtalar eversion in loading and inversion at push-off (±4 deg) and the foot's toe-out
         with ±2 deg of abduction oscillation (Perry & Burnfield 2010); toe extension at
-        push-off (Perry & Burnfield 2010, metatarsophalangeal joint). The hip rotation and the
-        ankle's inversion take up the pelvis's rotation and list and the leg's frontal tilt, so
-        a foot on the ground keeps its heading and stays flat: the hip rotates about ±5 deg
-        against the pelvis, as measured (Kadaba et al. 1990), about the sequence's leg posture
-        (:data:`LEG_POSTURE`)."""
+        push-off (Perry & Burnfield 2010, metatarsophalangeal joint). The hip and ankle
+        rotations (:data:`ANKLE_ROTATION_SHARE`) and the ankle's inversion take up the pelvis's
+        rotation and list and the leg's frontal tilt, so a foot on the ground keeps its heading
+        and stays flat, about the sequence's leg posture (:data:`LEG_POSTURE`)."""
         toe_out = self.style.toe_out
         rotation, obliquity, _ = pelvis
         for (side, offset), posture in zip(
@@ -653,17 +687,20 @@ class MotionModel:
             p = phase + offset
             mirror = _mirror(side)
             held = _posture_at(t, LEG_POSTURE, posture)
-            knee_rotation = mirror * amp * _wave(p, 4.0, 0.3) * DEG
+            knee_rotation = mirror * amp * _wave(p, KNEE_ROTATION, 0.3) * DEG
             foot_abduction = mirror * amp * _wave(p, 2.0, 0.6) * DEG
             knee_varus = mirror * amp * 2 * bump(p, 0.72, 4) * DEG
             turn = mirror * (held["hip_rotation"] + held["knee_rotation"])
             joints[f"j{side}Knee_rotz"] = knee_rotation + mirror * held["knee_rotation"]
             joints[f"j{side}Knee_rotx"] = knee_varus
             joints[f"j{side}Hip_rotz"] = mirror * held["hip_rotation"] - (
-                rotation + knee_rotation + foot_abduction
+                (1 - ANKLE_ROTATION_SHARE) * rotation + knee_rotation + foot_abduction
             )
             joints[f"j{side}Ankle_rotz"] = (
-                mirror * toe_out * DEG + foot_abduction - FOOT_PROGRESSION_KEPT * turn
+                mirror * toe_out * DEG
+                + foot_abduction
+                - FOOT_PROGRESSION_KEPT * turn
+                - ANKLE_ROTATION_SHARE * rotation
             )
             tilt = obliquity + joints[f"j{side}Hip_rotx"] + knee_varus
             joints[f"j{side}Ankle_rotx"] = mirror * amp * _wave(p, 4.0, 0.6) * DEG - tilt
@@ -703,9 +740,10 @@ class MotionModel:
 
     def _swing(self, p: torch.Tensor, amp: torch.Tensor, run: torch.Tensor) -> dict:
         """Walking arm swing (Murray et al. 1967, 1970): shoulder flexion ±15 deg, elbow 15 ±8
-        deg, with a little abduction (about ±2 deg) and humeral rotation (±3 deg), the forearm
-        and wrist following passively (±4 deg), the shoulder girdle bobbing (±1.5 deg) twice a
-        stride. Side stepping swings the arms sideways instead (abduction about ±4 deg). The
+        deg, the arm abducting as it swings forward (:data:`SWING_ABDUCTION`) and rotating a
+        little (±3 deg), the forearm (:data:`SWING_PRONATION`) and wrist (±4 deg) following
+        passively, the shoulder girdle bobbing (±1.5 deg) twice a stride. Side stepping swings
+        the arms sideways instead (abduction about ±4 deg). The
         abduction oscillates about the subject's offset and never crosses zero (the URDF's
         limit). A run (``run``, :meth:`running`) swings the arm by :data:`RUN_ARM_SWING` with the
         elbow held at about :data:`RUN_ELBOW`."""
@@ -721,9 +759,9 @@ class MotionModel:
             "azimuth": a * _wave(p, 3.0, 0.1) * DEG,
             "abduction": style.arm_abduction
             * DEG
-            * (1 + a * _wave(p, 0.55 if side else 0.25, 0.25)),
+            * (1 + a * (_wave(p, 0.55, 0.25) if side else SWING_ABDUCTION * swing)),
             "elbow": ((1 - run) * (15 + a * 8 * swing) + run * running_elbow) * DEG,
-            "pronation": (style.pronation + a * _wave(p, 4.0, 0.1)) * DEG,
+            "pronation": (style.pronation + a * _wave(p, SWING_PRONATION, 0.1)) * DEG,
             "carrying": torch.full_like(p, style.carrying * DEG),
             "wrist": (
                 (5 + a * _wave(p, 4.0, 0.15)) * DEG,
@@ -751,6 +789,8 @@ class MotionModel:
             "wave posture": bout[..., 4],
             "wave rate": bout[..., 5],
             "wave size": bout[..., 6],
+            "shoulder size": bout[..., 7],
+            "twist sign": bout[..., 8],
         }
 
     def bow(self, t: torch.Tensor) -> torch.Tensor:
@@ -787,13 +827,16 @@ class MotionModel:
                 key: ((1 - sideways) * high + sideways * WAVE_SIDEWAYS[key]) * DEG
                 for key, high in WAVE_HIGH.items()
             }
+            rock = WAVE_SHOULDER * DEG * bout["shoulder size"] * wave
+            target["elevation"] = target["elevation"] + rock
+            target["azimuth"] = target["azimuth"] + WAVE_TWIST * bout["twist sign"] * rock
             for key in ("elevation", "azimuth", "pronation"):  # pronation: palm forward
                 towards(key, target[key])
             towards("elbow", target["elbow"] + WAVE_ELBOW * DEG * bout["wave size"] * wave)
             abduction = pose["abduction"] + sideways * (
                 WAVE_SIDEWAYS_ABDUCTION * DEG - pose["abduction"]
             )
-            towards("abduction", abduction)
+            towards("abduction", abduction + rock)
             flexion, deviation, twist = pose["wrist"]
             pose["wrist"] = (flexion + active * WAVE_WRIST * DEG * wave, deviation, twist)
         elif arms == "clapping":
