@@ -474,19 +474,19 @@ def _scheduled_person(monkeypatch, tmp_path, urdf_text: str, schedule) -> Kinema
     return KinematicModel.from_urdf(path)
 
 
-@pytest.mark.parametrize("posture", [0.0, 1.0])
-def test_the_shoulder_rocks_with_the_wave(urdf_66_text, tmp_path, monkeypatch, posture):
+@pytest.mark.parametrize(("posture", "low"), [(0.0, 0.0), (1.0, 0.0), (0.5, 1.0)])
+def test_the_shoulder_rocks_with_the_wave(urdf_66_text, tmp_path, monkeypatch, posture, low):
     """Real waves move the whole arm (Bandai ``bye``, ``byebye``, all 15 styles): the
     humerus abducts and flexes as the elbow flexes, so the right shoulder's ``rotx`` (90 deg
     less the abduction) moves against the elbow's flexion and its ``rotz`` (the flexion) with
     it. A person standing still waves with the right hand (1.5 Hz, from 2 to 6 s), high in
-    front or sideways; up to generator version 12 only the elbow and the wrist waved."""
+    front, sideways or low; up to generator version 12 only the elbow and the wrist waved."""
     rng = np.random.default_rng(5)
     waving = dataclasses.replace(
         Schedule.random(rng, 8.0, 1.0),
         ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
         run_steps=(0.0,), bows=(),
-        arm_bouts=((2.0, 4.0, 0.15, 1.0, posture, 1.5, 0.5, 0.5, 1.0),),
+        arm_bouts=((2.0, 4.0, 0.15, 1.0, posture, 1.5, 0.5, 0.5, 1.0, low, 0.0, 0.0),),
     )  # fmt: skip
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, waving)
     motion = synth.synthesize_motion(
@@ -515,7 +515,8 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     standing = dataclasses.replace(
         Schedule.random(rng, 10.0, 1.0),
         ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        run_steps=(0.0,), arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 1.0),),
+        run_steps=(0.0,),
+        arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0),),
         bows=((3.0, 3.0, depth),),
     )  # fmt: skip
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, standing)

@@ -117,9 +117,16 @@ ARM_BOUTS = ((1.0, 1.0), (1.0, 0.15), (0.15, 1.0), (0.9, 0.7), (0.7, 0.9))
 #: styles: humeral ab/adduction, rotation and flexion of 1–23 deg standard deviation at the
 #: wave's rate; abducting and flexing as the elbow flexes, the rotation either way): by
 #: :data:`WAVE_SHOULDER` times a size of its own (:data:`WAVE_SIZE`), the rotation by
-#: :data:`WAVE_TWIST` of that, its sign drawn per bout.
+#: :data:`WAVE_TWIST` of that, its sign drawn per bout. Since version 14 a wave can also be
+#: made low, the upper arm hanging and the forearm up (:data:`WAVE_LOW`: half the training
+#: styles' ``bye``, abducted 15–31 deg, the elbow at 109–133), in a share of each bout drawn
+#: from Beta(0.5, 0.5), and the sideways wave's abduction and every wave's elbow flexion
+#: differ per bout by up to :data:`WAVE_SPREAD` (the training styles' sideways waves: 52–128
+#: deg of abduction, the elbow at 4–64).
 WAVE_HIGH = {"elevation": 150.0, "azimuth": -80.0, "pronation": -20.0, "elbow": 55.0}
 WAVE_SIDEWAYS = {"elevation": 20.0, "azimuth": -40.0, "pronation": -30.0, "elbow": 50.0}
+WAVE_LOW = {"elevation": 0.0, "azimuth": -10.0, "pronation": -10.0, "elbow": 100.0}
+WAVE_SPREAD = {"abduction": 20.0, "elbow": 15.0}
 WAVE_SIDEWAYS_ABDUCTION, WAVE_RATE, WAVE_SIZE = 88.0, (0.8, 3.0), (0.05, 1.0)
 WAVE_ELBOW, WAVE_WRIST, WAVE_SHOULDER, WAVE_TWIST = 30.0, 15.0, 25.0, 0.3
 #: Gait oscillations (deg or share) measured on the imported real walking (Bandai Namco
@@ -356,8 +363,10 @@ class Schedule:
     heading0: float
     arm_bouts: tuple[tuple[float, ...], ...]
     """The arm task's bouts, ``(start, duration, left reach, right reach, wave posture, wave
-    rate, wave size, shoulder size, twist sign)`` (s, s, -, -, 0 for :data:`WAVE_HIGH` to 1
-    for :data:`WAVE_SIDEWAYS`, Hz, -: :data:`WAVE_SIZE`, -: :data:`WAVE_SIZE`, ±1):
+    rate, wave size, shoulder size, twist sign, low share, abduction spread, elbow spread)``
+    (s, s, -, -, 0 for :data:`WAVE_HIGH` to 1 for :data:`WAVE_SIDEWAYS`, Hz, -:
+    :data:`WAVE_SIZE`, -: :data:`WAVE_SIZE`, ±1, 0–1 of :data:`WAVE_LOW`, rad, rad:
+    :data:`WAVE_SPREAD`):
     one-handed or both, held for :data:`ARM_BOUT_DURATION` with :data:`ARM_BOUT_GAP` between
     bouts."""
     bows: tuple[tuple[float, float, float], ...]
@@ -415,8 +424,9 @@ class Schedule:
                 bows.append((start, length, float(rng.uniform(*BOW_DEPTH)) * DEG))
             t += ramp + float(hold)
         bouts, t = [], -float(rng.uniform(0.0, ARM_BOUT_DURATION[1]))
-        # The wave sizes (version 12) and the shoulder's share (13) come from a stream of
-        # their own: every other draw of a schedule stays what it was.
+        # The wave sizes (version 12), the shoulder's share (13) and the low waves and
+        # spreads (14) come from a stream of their own: every other draw of a schedule
+        # stays what it was.
         sizes = rng.spawn(1)[0]
         while t < duration:
             length = _log_uniform(rng, ARM_BOUT_DURATION)
@@ -427,6 +437,8 @@ class Schedule:
                 _log_uniform(sizes, WAVE_SIZE),
                 _log_uniform(sizes, WAVE_SIZE),
                 float(sizes.choice([-1.0, 1.0])),
+                float(sizes.beta(0.5, 0.5)),
+                *(float(sizes.uniform(-spread, spread)) * DEG for spread in WAVE_SPREAD.values()),
             )
             bouts.append((t, length, *reach, *wave))
             t += length + _log_uniform(rng, ARM_BOUT_GAP)
@@ -791,6 +803,9 @@ class MotionModel:
             "wave size": bout[..., 6],
             "shoulder size": bout[..., 7],
             "twist sign": bout[..., 8],
+            "low share": bout[..., 9],
+            "abduction spread": bout[..., 10],
+            "elbow spread": bout[..., 11],
         }
 
     def bow(self, t: torch.Tensor) -> torch.Tensor:
@@ -822,11 +837,14 @@ class MotionModel:
             # The leading arm waves, or both (``towards`` blends by this activity too).
             active = active * (bout[side] >= other).to(t.dtype)
             wave = torch.sin(TAU * bout["wave rate"] * t)
-            sideways = bout["wave posture"]
+            low = bout["low share"]
+            sideways = (1 - low) * bout["wave posture"]
             target = {
-                key: ((1 - sideways) * high + sideways * WAVE_SIDEWAYS[key]) * DEG
+                key: ((1 - low - sideways) * high + sideways * WAVE_SIDEWAYS[key]) * DEG
+                + low * WAVE_LOW[key] * DEG
                 for key, high in WAVE_HIGH.items()
             }
+            target["elbow"] = target["elbow"] + bout["elbow spread"]
             rock = WAVE_SHOULDER * DEG * bout["shoulder size"] * wave
             target["elevation"] = target["elevation"] + rock
             target["azimuth"] = target["azimuth"] + WAVE_TWIST * bout["twist sign"] * rock
@@ -834,7 +852,7 @@ class MotionModel:
                 towards(key, target[key])
             towards("elbow", target["elbow"] + WAVE_ELBOW * DEG * bout["wave size"] * wave)
             abduction = pose["abduction"] + sideways * (
-                WAVE_SIDEWAYS_ABDUCTION * DEG - pose["abduction"]
+                WAVE_SIDEWAYS_ABDUCTION * DEG + bout["abduction spread"] - pose["abduction"]
             )
             towards("abduction", abduction + rock)
             flexion, deviation, twist = pose["wrist"]
