@@ -33,7 +33,7 @@ import torch
 from pinkp.body import PAPER_JOINTS
 from pinkp.checkpoint import load_checkpoint
 from pinkp.data import schema
-from pinkp.data.importer import import_recordings
+from pinkp.data.importer import IMPORTER_VERSION, import_recordings
 from pinkp.data.legs import stance_speed
 from pinkp.data.synth import ensure_default_dataset
 from pinkp.evaluate import evaluate, evaluation_windows
@@ -64,10 +64,16 @@ STANDING = re.compile(r"^(idle|bow|bye|byebye|guide|respond|call|punch|slash|kic
 
 
 def ensure_imports() -> dict[str, Path]:
+    """``{name: folder}`` of the imports of :data:`IMPORTS`, imported anew where missing or
+    made by another importer version."""
     folders = {}
     for name, options in IMPORTS.items():
         folder = DATA / name
-        if not (folder / schema.MANIFEST).is_file():
+        manifest = folder / schema.MANIFEST
+        current = manifest.is_file() and (
+            schema.read_manifest(folder).get("importer_version") == IMPORTER_VERSION
+        )
+        if not current:
             options = dict(options)
             import_recordings("bvh", options.pop("files"), folder, progress=False, **options)
         folders[name] = folder

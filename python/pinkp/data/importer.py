@@ -41,7 +41,13 @@ from pinkp.data.columns import STORED_LINKS, sequence_columns
 from pinkp.data.folders import check_output, output_folder
 from pinkp.data.imu import ImuNoise, ImuSignals, free_acceleration, sensor_frame
 from pinkp.data.mvnx import Mvnx, read_mvnx
-from pinkp.data.retarget import Retargeted, SourceMotion, retarget, toe_raise
+from pinkp.data.retarget import (
+    Retargeted,
+    SourceMotion,
+    flat_foot_offsets,
+    retarget,
+    toe_raise,
+)
 from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, SkeletonMap, detect, family, resolve
 from pinkp.data.trajectory import DEFAULT_CUTOFF, lowpass, resample
 from pinkp.data.windows import compute_statistics
@@ -51,6 +57,10 @@ from pinkp.kinematics import KinematicModel
 from pinkp.rotations import chordal_median, vee
 
 GENERATOR = "pinkp.data.importer"
+#: Bumped whenever an import's joint states change for the same files (2: the feet's frames
+#: from where they stand still), so that a stale import is redone (``importer_version`` in the
+#: manifest; ``benchmarks/real_motion.py`` checks it).
+IMPORTER_VERSION = 2
 #: Noise of the simulated IMUs of BVH clips: the synthetic data's (pinkp.data.synth).
 DEFAULT_NOISE = ImuNoise()
 #: Task names that count as locomotion (lower-body metrics and loss links) unless
@@ -271,13 +281,14 @@ def _subject_model(
 def _sequence(
     rec: Recording,
     model: KinematicModel,
-    raise_toes: dict[str, float],
+    feet: tuple[dict[str, float], dict[str, np.ndarray]],
     fps: float,
     cutoff: float,
     rng,
     noise,
 ) -> tuple[dict[str, np.ndarray], Retargeted]:
-    result = retarget(model, rec.motion, raise_toes)
+    raise_toes, foot_offsets = feet
+    result = retarget(model, rec.motion, raise_toes, foot_offsets=foot_offsets)
     times = np.arange(len(result.s)) / rec.motion.fps
     if len(times) < 2:
         raise RecordingError(f"{rec.path}: {len(times)} frame(s): too short to import")
@@ -409,9 +420,11 @@ def import_recordings(
             text, model = _subject_model(name, h, mass, Path(urdf) if urdf else None)
             (staging / "urdf" / f"{name}.urdf").write_text(text)
             sha = hashlib.sha256(text.encode()).hexdigest()
-            # One skeleton per subject: its standing clips set the toe raise of its runs too.
-            raise_toes = toe_raise(model, [r.motion for r in recordings if r.subject == name])
-            models[name] = (model, sha, h, raise_toes)
+            # One skeleton per subject: its standing clips set the toe raise and the foot
+            # frames of its runs too.
+            motions = [r.motion for r in recordings if r.subject == name]
+            raise_toes = toe_raise(model, motions)
+            models[name] = (model, sha, h, (raise_toes, flat_foot_offsets(motions)))
             info.update(
                 name=name,
                 height=round(h, 3),
@@ -422,9 +435,9 @@ def import_recordings(
 
         def work(index: int):
             rec = recordings[index]
-            model, sha, h, raise_toes = models[rec.subject]
+            model, sha, h, feet = models[rec.subject]
             rng = np.random.default_rng([seed, index])
-            columns, result = _sequence(rec, model, raise_toes, fps, cutoff, rng, noise)
+            columns, result = _sequence(rec, model, feet, fps, cutoff, rng, noise)
             name = f"{index:04d}_{rec.path.stem}.parquet"
             metadata = {
                 "pinkp.schema_version": schema.SCHEMA_VERSION,
@@ -473,6 +486,7 @@ def import_recordings(
         manifest = {
             "pinkp.schema_version": schema.SCHEMA_VERSION,
             "generator": GENERATOR,
+            "importer_version": IMPORTER_VERSION,
             "source": kind,
             "fps": fps,
             "seed": seed,

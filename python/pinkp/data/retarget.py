@@ -23,7 +23,9 @@ copied. Instead, for the model links a skeleton map names (pinkp.data.skeletons)
    the offset is read off the rest pose, twist included, taking each segment as the T-pose's
    swung onto its rest bone (T-pose, A-pose, MVN's calibration pose). Otherwise (Bandai's
    bones along +X) it is the chordal median, over the clip, of ``R_recordedᵀ R_model`` from
-   step 2: no rest pose is assumed, but a twist that positions cannot see keeps step 2's mean.
+   step 2: no rest pose is assumed, but a twist that positions cannot see keeps step 2's mean;
+   the feet, whose roll positions cannot see, take theirs from where they stand still
+   (:func:`flat_foot_offsets`: a still foot stands flat).
    A second IK pass adds the recorded frames, so rotated, as orientation targets: they fix
    the twists (forearm pronation, hip and shoulder rotation).
 
@@ -116,11 +118,11 @@ def _dip(direction: np.ndarray) -> np.ndarray:
     return np.arctan2(-direction[..., 2], np.hypot(direction[..., 0], direction[..., 1]))
 
 
-def flat_foot_dips(motion: SourceMotion) -> dict[str, np.ndarray]:
-    """``{side: dips}``: the recorded ankle-to-toe line's angle below the horizontal
-    (radians) in each frame where that foot stands still (:data:`FLAT_FOOT_SPEED`); sides
-    whose toe the recording does not map are left out."""
-    dips = {}
+def _still_feet(motion: SourceMotion) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{side: (ankle - toe line (T', 3), frames (T',))}`` over the frames where that foot
+    stands still (its ankle and toe both slower than :data:`FLAT_FOOT_SPEED`); sides whose toe
+    the recording does not map are left out."""
+    feet = {}
     for side in SIDES:
         foot, toe = f"{side}Foot", f"{side}Toe"
         if toe not in motion.links or len(motion.positions) < 2:
@@ -130,8 +132,59 @@ def flat_foot_dips(motion: SourceMotion) -> dict[str, np.ndarray]:
         for point in (ankle, tip):
             speed = np.linalg.norm(np.gradient(point, axis=0), axis=-1) * motion.fps
             still &= speed < FLAT_FOOT_SPEED
-        dips[side] = _dip(tip[still] - ankle[still])
-    return dips
+        feet[side] = (tip[still] - ankle[still], np.flatnonzero(still))
+    return feet
+
+
+def flat_foot_dips(motion: SourceMotion) -> dict[str, np.ndarray]:
+    """``{side: dips}``: the recorded ankle-to-toe line's angle below the horizontal
+    (radians) in each frame where that foot stands still (:data:`FLAT_FOOT_SPEED`); sides
+    whose toe the recording does not map are left out."""
+    return {side: _dip(line) for side, (line, _) in _still_feet(motion).items()}
+
+
+def _standing_long_enough(samples: Sequence[tuple[np.ndarray, float]]) -> bool:
+    """Whether ``(frames, fps)`` samples of still feet add up to :data:`FLAT_FOOT_MIN_SECONDS`."""
+    return sum(len(x) / fps for x, fps in samples) >= FLAT_FOOT_MIN_SECONDS
+
+
+def flat_foot_offsets(motions: Sequence[SourceMotion]) -> dict[str, np.ndarray]:
+    """``{link: (3, 3)}``: the constant rotation from each recorded foot and toe segment's
+    frame to the model's link frame (``R_model = R_recorded @ offset``, step 3), for one or
+    several clips of one skeleton. A foot that stands still stands flat, toes too, heading
+    along its ankle-to-toe line, where the model's foot and toe frames are the world's turned
+    about the vertical; the offset is the chordal median of ``R_recordedᵀ Rz(heading)`` over
+    those frames. Positions cannot see the foot's roll about that line, so the clip's own
+    chordal median of step 2 (which is what other segments use) leaves it to the IK's null
+    space: Bandai walks came in with the stance foot rolled onto its edge by 28–34 deg, a
+    standing clip of the same actor by 0–5. A side with less than
+    :data:`FLAT_FOOT_MIN_SECONDS` of standing in all of them is left out (step 2 then gives
+    its offsets)."""
+    offsets = {}
+    for side in SIDES:
+        links = [f"{side}Foot", f"{side}Toe"]
+        samples: dict[str, list[np.ndarray]] = {link: [] for link in links}
+        time = []
+        for motion in motions:
+            still = _still_feet(motion).get(side)
+            if still is None:
+                continue
+            line, frames = still
+            heading = np.arctan2(line[:, 1], line[:, 0])
+            c, s, z, o = (
+                np.cos(heading),
+                np.sin(heading),
+                np.zeros_like(heading),
+                np.ones(len(frames)),
+            )
+            flat = np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(-1, 3, 3)
+            for link in links:
+                recorded = motion.orientations[frames, motion.links.index(link)]
+                samples[link].append(np.swapaxes(recorded, -1, -2) @ flat)
+            time.append((frames, motion.fps))
+        if _standing_long_enough(time):
+            offsets.update({link: chordal_median(np.concatenate(samples[link])) for link in links})
+    return offsets
 
 
 def toe_raise(model: KinematicModel, motions: Sequence[SourceMotion]) -> dict[str, float]:
@@ -143,7 +196,7 @@ def toe_raise(model: KinematicModel, motions: Sequence[SourceMotion]) -> dict[st
     raised = {}
     for side in SIDES:
         found = [(d[side], fps) for d, fps in dips if side in d]
-        if sum(len(x) / fps for x, fps in found) < FLAT_FOOT_MIN_SECONDS:
+        if not _standing_long_enough(found):
             continue
         samples = np.concatenate([x for x, _ in found])
         rest = model.forward_kinematics(
@@ -274,12 +327,16 @@ def retarget(
     motion: SourceMotion,
     raise_toes: Mapping[str, float] | None = None,
     max_iterations: int = 30,
+    foot_offsets: Mapping[str, np.ndarray] | None = None,
 ) -> Retargeted:
-    """Steps 1-3 of the module docstring for one recording. ``raise_toes`` defaults to
-    :func:`toe_raise` of this recording alone; an importer of several clips of one skeleton
-    passes the raise of all of them (a running clip has no foot standing still)."""
+    """Steps 1-3 of the module docstring for one recording. ``raise_toes`` and
+    ``foot_offsets`` default to :func:`toe_raise` and :func:`flat_foot_offsets` of this
+    recording alone; an importer of several clips of one skeleton passes those of all of them
+    (a running clip has no foot standing still)."""
     if raise_toes is None:
         raise_toes = toe_raise(model, [motion])
+    if foot_offsets is None:
+        foot_offsets = flat_foot_offsets([motion])
     links = list(motion.links)
     targets = scaled_targets(model, motion, raise_toes)
     weights = np.array([POSITION_WEIGHTS.get(link, 1.0) for link in links])
@@ -296,6 +353,8 @@ def retarget(
         R_model = model.forward_kinematics(links, first.base_pose, first.s)[..., :3, :3]
         model_rest = model.forward_kinematics(links, np.eye(4), np.zeros(model.dofs))
         from_rest = _rest_offsets(model_rest[..., :3, 3], motion)
+        if not from_rest:
+            from_rest = {links.index(link): offset for link, offset in foot_offsets.items()}
         offsets = np.stack(
             [
                 from_rest.get(i)
