@@ -3,6 +3,7 @@ the real IMU columns of MVNX, and the dataset folder the importer writes."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from pinkp.data.bvh import Bvh, read_bvh, write_bvh
 from pinkp.data.importer import bvh_motion, import_recordings, main
 from pinkp.data.legs import stance_speed
 from pinkp.data.mvnx import read_mvnx
+from pinkp.data.retarget import SourceMotion, flat_foot_offsets
 from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, detect
 from pinkp.data.windows import WindowDataset
 from pinkp.errors import OutputFolderError, RecordingError
@@ -382,6 +384,65 @@ def test_bandai_walking_is_gait(bandai_dataset):
     )
     stance = v.min(axis=0)  # the slower foot of each frame is the one on the ground
     assert np.median(stance) < 0.10, np.median(stance)
+
+
+def test_imported_feet_stand_flat_wherever_they_stand_still(bandai_dataset):
+    """A foot on the ground is level: in every clip, standing or walking or running, the
+    imported foot's roll over the frames where it moves slower than 5 cm/s is within 5 deg
+    of level (median). Importer version 1 took the foot's frame offset from a positions-only
+    IK, which cannot see its roll: this style's walks stood on the edge of the left foot by
+    23-30 deg and its run by 29."""
+    folder, _ = bandai_dataset
+    manifest = schema.read_manifest(folder)
+    for record in manifest["sequences"]:
+        frame = pl.read_parquet(folder / record["file"])
+        for side in ("Left", "Right"):
+            columns = schema.link_columns(f"{side}Foot")
+            R = schema.read_block(frame, columns["R"], (3, 3))
+            speed = np.linalg.norm(schema.read_block(frame, columns["v"]), axis=-1)
+            still = speed < 0.05
+            if still.sum() < 10:
+                continue
+            roll = np.degrees(np.arcsin(R[still, 2, 1]))  # the foot's y axis out of level
+            assert abs(np.median(roll)) < 5.0, (record["task"], side, np.median(roll))
+
+
+def test_flat_foot_offsets_recover_a_skeletons_foot_frames():
+    """A recording whose foot and toe segment frames differ from the model's by known
+    rotations (as every skeleton's do): where the foot stands still, turned to any heading,
+    the offsets come back exactly; frames where the foot moves, rolled at random, do not
+    count; half a second of standing is needed."""
+    rng = np.random.default_rng(4)
+    offsets = {
+        link: Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        for link in ("LeftFoot", "LeftToe")
+    }
+    T = 120
+    heading = np.r_[np.linspace(-0.3, 0.2, 60), np.zeros(60)]
+    model = Rotation.from_euler("z", heading[:, None]).as_matrix()
+    # Still for the first second (turning in place, the toe at 7.5 cm/s), then sliding and
+    # rolling.
+    model[60:] = Rotation.from_rotvec(rng.normal(scale=0.5, size=(60, 3))).as_matrix()
+    ankle = np.zeros((T, 3))
+    ankle[60:, 0] = np.linspace(0.0, 1.0, 60)
+    toe = ankle + model @ np.array([0.14, 0.0, -0.05])
+    motion = SourceMotion(
+        links=("Pelvis", "LeftFoot", "LeftToe"),
+        positions=np.stack([ankle + np.array([0.0, 0.0, 0.9]), ankle, toe], axis=1),
+        orientations=np.stack(
+            [np.tile(np.eye(3), (T, 1, 1))] + [model @ offsets[k].T for k in offsets], axis=1
+        ),
+        fps=60.0,
+    )
+    found = flat_foot_offsets([motion])
+    assert set(found) == set(offsets)
+    for link, offset in offsets.items():
+        np.testing.assert_allclose(found[link], offset, atol=1e-6)
+    short = dataclasses.replace(
+        motion, positions=motion.positions[32:], orientations=motion.orientations[32:]
+    )  # 27 still frames (the last before the slide moves): under half a second
+    assert flat_foot_offsets([short]) == {}
+    assert set(flat_foot_offsets([short, short])) == set(offsets)  # pooled: 54 frames
 
 
 def test_imported_dataset_feeds_windows(bandai_dataset):
