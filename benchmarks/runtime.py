@@ -18,7 +18,9 @@ after the same warm-up count): the same cone program assembled per step from the
 kinematics API with numpy/scipy and solved by clarabel-python, and as a nonlinear program
 built per step for CasADi + IPOPT (the paper's refiner) — ``pinkp.runtime.peers``. ``agree``
 is the largest difference between pinkp's refined state and either peer's over those problems;
-``refine_iterations`` counts Clarabel's interior-point iterations per timed refinement.
+``refine_iterations`` counts Clarabel's interior-point iterations per timed refinement; a step whose
+prediction already holds every cone within the joint limits takes none (no program is solved),
+so the peers, which solve every step, are compared with the steps that solve one.
 Single thread: ``RAYON_NUM_THREADS=1`` is set before pinkp loads and ``torch.set_num_threads(1)``.
 """
 
@@ -166,6 +168,13 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
         "net_us": percentiles(net_s[DEFAULT_PRECISION]),
         "net_us_by_precision": {p: percentiles(t) for p, t in net_s.items()},
         "refine_us": percentiles(refine_s),
+        # A step whose prediction holds every cone within its limits solves no program
+        # (crates/pinkp_kin/src/refine.rs: no Clarabel iteration); the peers solve every
+        # step, so they compare with the steps that do.
+        "refine_solved_us": percentiles(
+            [t for t, n in zip(refine_s, iterations, strict=True) if n > 0]
+        ),
+        "refine_solved_steps": sum(n > 0 for n in iterations),
         "refine_iterations": {
             "mean": float(np.mean(iterations)),
             "p50": float(np.median(iterations)),
@@ -186,9 +195,9 @@ def _precision_label(precision: str, r: dict) -> str:
 
 
 def markdown(r: dict) -> str:
-    ours = r["refine_us"]
+    every, ours = r["refine_us"], r["refine_solved_us"]
     rows = [
-        "| one thread | p50 (µs) | p99 (µs) | p50 ratio to pinkp refine |",
+        "| one thread | p50 (µs) | p99 (µs) | p50 ratio to pinkp's solved refinements |",
         "|---|---|---|---|",
         f"| `Stream.step` (network + refinement + buffer) | {r['step_us']['p50']:.0f} | "
         f"{r['step_us']['p99']:.0f} | |",
@@ -197,7 +206,10 @@ def markdown(r: dict) -> str:
             f"{t['p99']:.0f} | |"
             for p, t in r["net_us_by_precision"].items()
         ),
-        f"| refinement, pinkp (Rust + Clarabel) | {ours['p50']:.0f} | {ours['p99']:.0f} | 1 |",
+        f"| refinement, pinkp (Rust + Clarabel), every step | {every['p50']:.0f} | "
+        f"{every['p99']:.0f} | |",
+        f"| refinement, pinkp, the {r['refine_solved_steps']} steps that solve a program | "
+        f"{ours['p50']:.0f} | {ours['p99']:.0f} | 1 |",
     ]
     jitter = r["machine_jitter_us"]
     for key, label in (
@@ -225,8 +237,10 @@ def markdown(r: dict) -> str:
     rows.append(
         f"{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "
         f"agree to {r['agree']:.1e}; pinkp's Clarabel takes {r['refine_iterations']['mean']:.1f} "
-        f"interior-point iterations per step (at most {r['refine_iterations']['max']}). Written "
-        "by `benchmarks/runtime.py --markdown README.md`."
+        f"interior-point iterations per step (at most {r['refine_iterations']['max']}); the other "
+        f"{r['steps'] - r['refine_solved_steps']} steps' predictions already hold every cone "
+        "within the joint limits, and the refinement keeps them without a solve. Written by "
+        "`benchmarks/runtime.py --markdown README.md`."
     )
     return "\n".join(rows)
 
