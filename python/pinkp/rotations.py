@@ -46,15 +46,17 @@ def chordal_median(rotations: np.ndarray, iterations: int = 20) -> np.ndarray:
     return median
 
 
+def rot_z(yaw: np.ndarray) -> np.ndarray:
+    """Rotations ``(..., 3, 3)`` about z by the angles ``yaw (...)`` (radians)."""
+    yaw = np.asarray(yaw, dtype=float)
+    c, s, z, o = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
+    return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*yaw.shape, 3, 3)
+
+
 def nearest_rotation_about_z(m: np.ndarray) -> np.ndarray:
     """The nearest rotations about z (Frobenius) to ``(..., 3, 3)`` matrices:
     ``argmax_ψ tr(R_z(ψ)ᵀ m)``."""
-    psi = np.arctan2(m[..., 1, 0] - m[..., 0, 1], m[..., 0, 0] + m[..., 1, 1])
-    c, s = np.cos(psi), np.sin(psi)
-    out = np.zeros((*psi.shape, 3, 3))
-    out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
-    out[..., 2, 2] = 1.0
-    return out
+    return rot_z(np.arctan2(m[..., 1, 0] - m[..., 0, 1], m[..., 0, 0] + m[..., 1, 1]))
 
 
 def rotation_angle(r: np.ndarray) -> np.ndarray:

@@ -34,6 +34,7 @@ from pinkp.data.imu import GRAVITY
 from pinkp.data.smooth import smoothstep
 from pinkp.data.trajectory import lowpass
 from pinkp.kinematics import KinematicModel
+from pinkp.rotations import rot_z
 
 FEET = ("LeftFoot", "RightFoot")
 SHANKS = ("LeftLowerLeg", "RightLowerLeg")
@@ -133,11 +134,6 @@ def _heading(R: np.ndarray) -> np.ndarray:
     """Heading (rad, unwrapped) of feet with rotations ``R (T, 3, 3)``: the yaw of their
     lateral axis, which pitching the foot (steeply at toe-off) leaves alone."""
     return np.unwrap(np.arctan2(-R[:, 0, 1], R[:, 1, 1]))
-
-
-def _rot_z(yaw: np.ndarray) -> np.ndarray:
-    c, s, z, o = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
-    return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*yaw.shape, 3, 3)
 
 
 def _rot_y(a: np.ndarray) -> np.ndarray:
@@ -252,8 +248,8 @@ def footprints(model: KinematicModel, s, pinned, weights, contact, running) -> F
         # the foot-pinned base lets it slide as the weight comes and goes.
         nominal = np.c_[placed[:, f, :2, 3], _heading(R)]
         footprint = footprint_path(nominal, plant[:, f] > 0.5, weights[:, f])
-        flat = _rot_z(footprint[:, 2])
-        rotation = flat @ _planted_tilt(_rot_z(-_heading(R)) @ R, plant[:, f])
+        flat = rot_z(footprint[:, 2])
+        rotation = flat @ _planted_tilt(rot_z(-_heading(R)) @ R, plant[:, f])
         sole_point = rolling_foot(rotation, sole)
         # The pivot is where the sole point is when the foot is flat on the floor (z = 0).
         pivot[:, f, :2] = footprint[:, :2] + np.einsum("tij,tj->ti", flat, sole_point)[:, :2]
@@ -282,7 +278,7 @@ def foot_targets(model: KinematicModel, s, pose, feet: Footprints) -> np.ndarray
         # A foot turned away from its nominal heading turns the whole leg with it: the hip
         # takes up the turn, not the knee (whose axial rotation the segment targets would
         # otherwise leave to it, up to its limits).
-        turn = _rot_z(_heading(feet.pose[:, f, :3, :3]) - _heading(targets[:, f, :3, :3]))
+        turn = rot_z(_heading(feet.pose[:, f, :3, :3]) - _heading(targets[:, f, :3, :3]))
         for segment in (2 + f, 4 + f):
             targets[:, segment, :3, :3] = turn @ targets[:, segment, :3, :3]
     targets[:, :2, :3, :3] = feet.pose[..., :3, :3]

@@ -43,7 +43,7 @@ from pinkp.data.skeletons import MODEL_PARENT, SIDES
 from pinkp.errors import RecordingError
 from pinkp.humanmodel import BodyDimensions
 from pinkp.kinematics import KinematicModel
-from pinkp.rotations import chordal_median, exp_so3, rotation_angle
+from pinkp.rotations import chordal_median, exp_so3, rot_z, rotation_angle
 
 #: Hip-to-knee plus knee-to-ankle length per metre of standing height, in pinkp.humanmodel's
 #: proportions (Winter 2009): the recording's height estimate divides its leg length by it.
@@ -119,7 +119,7 @@ def _dip(direction: np.ndarray) -> np.ndarray:
 
 
 def _still_feet(motion: SourceMotion) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """``{side: (ankle - toe line (T', 3), frames (T',))}`` over the frames where that foot
+    """``{side: (ankle-to-toe line (T', 3), frames (T',))}`` over the frames where that foot
     stands still (its ankle and toe both slower than :data:`FLAT_FOOT_SPEED`); sides whose toe
     the recording does not map are left out."""
     feet = {}
@@ -170,14 +170,7 @@ def flat_foot_offsets(motions: Sequence[SourceMotion]) -> dict[str, np.ndarray]:
             if still is None:
                 continue
             line, frames = still
-            heading = np.arctan2(line[:, 1], line[:, 0])
-            c, s, z, o = (
-                np.cos(heading),
-                np.sin(heading),
-                np.zeros_like(heading),
-                np.ones(len(frames)),
-            )
-            flat = np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(-1, 3, 3)
+            flat = rot_z(np.arctan2(line[:, 1], line[:, 0]))
             for link in links:
                 recorded = motion.orientations[frames, motion.links.index(link)]
                 samples[link].append(np.swapaxes(recorded, -1, -2) @ flat)
