@@ -193,20 +193,23 @@ def test_gait_shape_and_speed(clean_dataset):
         assert runs.max() >= FPS and walking.mean() > 0.2, record["task"]
 
 
-def test_walks_go_straight_on_or_curve(clean_dataset):
+def test_walks_go_straight_on_or_curve():
     """Real walks do both (the Bandai recordings turn at a median 1.5 deg/s, the GAMES-105
-    walk at 36): some sequences walk nearly straight, others keep curving."""
-    turning = {}
-    for record, frame in _sequences(clean_dataset):
-        if record["task"] == "side_stepping":  # keeps facing one way
-            continue
-        R = schema.read_block(frame, schema.rotation_columns("base/R"), (3, 3))
-        yaw = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
-        # The heading's change over a second, which averages the pelvis's stride rotation out.
-        rate = np.degrees(np.abs(yaw[FPS:] - yaw[:-FPS]))
-        speed = np.hypot(frame["base/v/x"].to_numpy(), frame["base/v/y"].to_numpy())[FPS:]
-        turning[record["task"]] = np.median(rate[speed > 0.5])
-    assert min(turning.values()) < 3.0 and max(turning.values()) > 10.0, turning
+    walk at 36): over many schedules, more than 15 % of the walks are nearly straight (an RMS
+    turning rate under 3 deg/s; 23 % here) and more than 10 % keep curving (over 10 deg/s;
+    35 %). The heading is a sum of sinusoids of the walked distance (∫e, the gait envelope's
+    integral), so its RMS rate at a steady 1.2 m/s is 1.2 sqrt(Σ (2π f a)² / 2). Up to
+    generator version 12 every walk curved (13–40 deg/s here)."""
+    rng = np.random.default_rng(0)
+    rates = []
+    for _ in range(300):
+        heading = Schedule.random(rng, 60.0, 1.2).heading
+        terms = zip(heading.amplitudes, heading.frequencies, strict=True)
+        rates.append(1.2 * np.degrees(np.sqrt(sum((2 * np.pi * f * a) ** 2 / 2 for a, f in terms))))
+    rates = np.array(rates)
+    assert (rates < 3.0).mean() > 0.15 and (rates > 10.0).mean() > 0.1, np.percentile(
+        rates, [5, 50, 95]
+    )
 
 
 def _point_motion(frame, foot, offset):
