@@ -438,7 +438,10 @@ class Schedule:
                 _log_uniform(sizes, WAVE_SIZE),
                 float(sizes.choice([-1.0, 1.0])),
                 float(sizes.beta(0.5, 0.5)),
-                *(float(sizes.uniform(-spread, spread)) * DEG for spread in WAVE_SPREAD.values()),
+                *(
+                    float(sizes.uniform(-WAVE_SPREAD[key], WAVE_SPREAD[key])) * DEG
+                    for key in ("abduction", "elbow")
+                ),
             )
             bouts.append((t, length, *reach, *wave))
             t += length + _log_uniform(rng, ARM_BOUT_GAP)
@@ -684,10 +687,9 @@ class MotionModel:
     def _feet(self, joints: dict, t, phase: torch.Tensor, amp: torch.Tensor, pelvis) -> None:
         """The small rotations below the hip, in every task: tibial rotation (internal in
         stance, :data:`KNEE_ROTATION`) and knee varus/valgus (±2 deg in swing) (Lafortune et
-        al. 1992);
-        subtalar eversion in loading and inversion at push-off (±4 deg) and the foot's toe-out
-        with ±2 deg of abduction oscillation (Perry & Burnfield 2010); toe extension at
-        push-off (Perry & Burnfield 2010, metatarsophalangeal joint). The hip and ankle
+        al. 1992); subtalar eversion in loading and inversion at push-off (±4 deg) and the
+        foot's toe-out with ±2 deg of abduction oscillation (Perry & Burnfield 2010); toe
+        extension at push-off (Perry & Burnfield 2010, metatarsophalangeal joint). The hip and ankle
         rotations (:data:`ANKLE_ROTATION_SHARE`) and the ankle's inversion take up the pelvis's
         rotation and list and the leg's frontal tilt, so a foot on the ground keeps its heading
         and stays flat, about the sequence's leg posture (:data:`LEG_POSTURE`)."""
@@ -755,10 +757,10 @@ class MotionModel:
         deg, the arm abducting as it swings forward (:data:`SWING_ABDUCTION`) and rotating a
         little (±3 deg), the forearm (:data:`SWING_PRONATION`) and wrist (±4 deg) following
         passively, the shoulder girdle bobbing (±1.5 deg) twice a stride. Side stepping swings
-        the arms sideways instead (abduction about ±4 deg). The
-        abduction oscillates about the subject's offset and never crosses zero (the URDF's
-        limit). A run (``run``, :meth:`running`) swings the arm by :data:`RUN_ARM_SWING` with the
-        elbow held at about :data:`RUN_ELBOW`."""
+        the arms sideways instead (abduction about ±4 deg). The abduction oscillates about the
+        subject's offset and never crosses zero (the URDF's limit). A run (``run``,
+        :meth:`running`) swings the arm by :data:`RUN_ARM_SWING` with the elbow held at about
+        :data:`RUN_ELBOW`."""
         style = self.style
         a = amp * style.arm_swing
         side = self.profile.direction == "side"

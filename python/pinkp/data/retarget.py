@@ -160,16 +160,16 @@ def flat_foot_offsets(motions: Sequence[SourceMotion]) -> dict[str, np.ndarray]:
     standing clip of the same actor by 0–5. A side with less than
     :data:`FLAT_FOOT_MIN_SECONDS` of standing in all of them is left out (step 2 then gives
     its offsets)."""
+    feet = [(motion, _still_feet(motion)) for motion in motions]
     offsets = {}
     for side in SIDES:
         links = [f"{side}Foot", f"{side}Toe"]
         samples: dict[str, list[np.ndarray]] = {link: [] for link in links}
         time = []
-        for motion in motions:
-            still = _still_feet(motion).get(side)
-            if still is None:
+        for motion, still in feet:
+            if side not in still:
                 continue
-            line, frames = still
+            line, frames = still[side]
             flat = rot_z(np.arctan2(line[:, 1], line[:, 0]))
             for link in links:
                 recorded = motion.orientations[frames, motion.links.index(link)]
@@ -328,8 +328,6 @@ def retarget(
     (a running clip has no foot standing still)."""
     if raise_toes is None:
         raise_toes = toe_raise(model, [motion])
-    if foot_offsets is None:
-        foot_offsets = flat_foot_offsets([motion])
     links = list(motion.links)
     targets = scaled_targets(model, motion, raise_toes)
     weights = np.array([POSITION_WEIGHTS.get(link, 1.0) for link in links])
@@ -347,6 +345,8 @@ def retarget(
         model_rest = model.forward_kinematics(links, np.eye(4), np.zeros(model.dofs))
         from_rest = _rest_offsets(model_rest[..., :3, 3], motion)
         if not from_rest:
+            if foot_offsets is None:
+                foot_offsets = flat_foot_offsets([motion])
             from_rest = {links.index(link): offset for link, offset in foot_offsets.items()}
         offsets = np.stack(
             [
