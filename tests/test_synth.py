@@ -19,9 +19,11 @@ from pinkp.data.motion import (
     BOW_PELVIS,
     DEG,
     SPINE,
+    STANCE_POSTURE,
     GaitStyle,
     MotionModel,
     Schedule,
+    SlowNoise,
 )
 from pinkp.data.synth import FPS, STORED_LINKS, generate
 from pinkp.errors import InputError
@@ -546,6 +548,79 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     assert back == pytest.approx(BOW_HIP_SHIFT * np.sin(depth), abs=0.04)
     feet = model.forward_kinematics(["LeftFoot", "RightFoot"], pose, motion.s)[..., :3, 3]
     assert np.abs(feet - feet[0]).max() < 0.01
+
+
+def _standing(urdf_66_text, tmp_path, monkeypatch, **stance):
+    """Joint angles and base poses of a person standing still for 8 s in ``stance`` (deg,
+    :data:`STANCE_POSTURE`'s keys, the rest 0; no drift), and the model."""
+    rng = np.random.default_rng(3)
+    still = SlowNoise((0.0,), (0.1,), (0.0,))
+    schedule = dataclasses.replace(
+        Schedule.random(rng, 8.0, 1.0),
+        ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
+        run_steps=(0.0,), bows=(),
+        arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0),),
+        stance=tuple((stance.get(key, 0.0) * DEG, still) for key in STANCE_POSTURE),
+    )  # fmt: skip
+    model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, schedule)
+    motion = synth.synthesize_motion(
+        model, "forward_walking_normal", GaitStyle(), 8 / 60, rng, clap=0.0
+    )
+    return model, motion
+
+
+def test_people_stand_wide_or_narrow_over_either_leg_on_bent_or_straight_knees(
+    urdf_66_text, tmp_path, monkeypatch
+):
+    """Real people stand in many ways (retargeted Bandai standing: hips abducted by −6–15
+    deg, shifted over one leg by up to 18, knees bent 3–32 deg); up to generator version 14
+    the synthetic person stood with the hips within ±0.5 deg. Against standing neutrally, by
+    the forward kinematics: a 6 deg ``width`` puts the feet 2 L sin 6° further apart (L: the
+    hip-to-ankle length); an 8 deg ``shift`` moves the pelvis L sin 8° over the right foot;
+    15 deg of ``knee`` bends both knees by about that; a 4 deg ``list`` raises the left hip
+    and bends the right knee more than the left. The feet stay put and flat throughout."""
+    hold = slice(2 * FPS, 7 * FPS)
+    links = ["LeftUpperLeg", "RightUpperLeg", "LeftFoot", "RightFoot"]
+
+    def stand(**stance):
+        model, motion = _standing(urdf_66_text, tmp_path, monkeypatch, **stance)
+        frames = model.forward_kinematics(links, motion.base.pose, motion.s)[hold]
+        knees = [model.joint_names.index(f"j{side}Knee_roty") for side in ("Left", "Right")]
+        return frames, motion.s[hold][:, knees]
+
+    neutral, knees = stand()
+    hips, feet = neutral[:, :2, :3, 3], neutral[:, 2:, :3, 3]
+    length = float(np.linalg.norm(hips - feet, axis=-1).mean())
+    left = neutral[:, 0, :3, 3] - neutral[:, 1, :3, 3]  # from the right hip to the left one
+    left = left / np.linalg.norm(left, axis=-1, keepdims=True)
+
+    def feet_apart(frames):
+        return float(np.linalg.norm(frames[:, 2, :2, 3] - frames[:, 3, :2, 3], axis=-1).mean())
+
+    def pelvis_left_of_feet(frames):
+        centre = frames[:, :2, :3, 3].mean(1) - frames[:, 2:, :3, 3].mean(1)
+        return float(np.einsum("ti,ti->t", centre, left).mean())
+
+    for frames, _ in (stand(), stand(width=6.0), stand(shift=8.0), stand(list=4.0)):
+        for foot in (2, 3):
+            assert np.ptp(frames[:, foot, :3, 3], axis=0).max() < 0.005  # planted
+            assert abs(frames[:, foot, 2, 2].mean() - 1) < 1e-2  # flat (cos 8 deg)
+
+    wide, _ = stand(width=6.0)
+    assert feet_apart(wide) - feet_apart(neutral) == pytest.approx(
+        2 * length * np.sin(6 * DEG), rel=0.3
+    )
+    shifted, _ = stand(shift=8.0)
+    moved = pelvis_left_of_feet(shifted) - pelvis_left_of_feet(neutral)
+    assert moved == pytest.approx(-length * np.sin(8 * DEG), rel=0.3)
+    _, bent = stand(knee=15.0)
+    assert np.degrees(bent - knees).mean(0) == pytest.approx([15.0, 15.0], abs=4.0)
+    listed, listed_knees = stand(list=4.0)
+    rise = (listed[:, 0, 2, 3] - listed[:, 1, 2, 3]).mean() - (hips[:, 0, 2] - hips[:, 1, 2]).mean()
+    hip_width = float(np.linalg.norm(hips[:, 0] - hips[:, 1], axis=-1).mean())
+    assert rise == pytest.approx(hip_width * np.sin(4 * DEG), rel=0.3)
+    left_minus_right = np.degrees(listed_knees[:, 0] - listed_knees[:, 1]).mean()
+    assert left_minus_right < -2.0
 
 
 def test_a_run_has_flight_phases_and_a_bouncing_pelvis(urdf_66_text, tmp_path, monkeypatch):

@@ -240,6 +240,26 @@ LEG_POSTURE = {
 }
 #: Share of a leg's posture turn (:data:`LEG_POSTURE`) that the ankle undoes.
 FOOT_PROGRESSION_KEPT = 0.75
+#: How people stand (deg), offset and drift ranges as for :data:`ARM_POSTURE`, blended in as
+#: the gait stops (:meth:`MotionModel.standing`): ``width``, both hips abducted (the feet
+#: apart; negative: together), ``shift``, the pelvis over one foot (the left hip abducted and
+#: the right adducted: the weight on the right leg; people standing for a while shift their
+#: weight from foot to foot: Duarte & Zatsiorsky, Motor Control 3:12, 1999), ``knee``, knees
+#: bent beyond the style's :attr:`GaitStyle.knee_flexion` (negative: straighter, down to the
+#: legs' :data:`pinkp.data.legs.KNEE_MIN`), and ``list``, the pelvis's (positive: the left
+#: side up), which the legs' IK turns into one knee bent more than the other. Retargeted real
+#: standing (Bandai Namco dataset 1, the training styles' ``bye``, ``byebye``, ``guide``,
+#: ``call`` and ``respond``, 5th–95th percentiles of the clips' means) stands at widths of
+#: −6–15 deg, shifts of −4–18 deg, knees bent by 3–32 deg and 0.4–10 deg apart, and a list of
+#: −6–2 deg; GAMES-105's ``idle`` on straight knees (0.3 deg). Version 14's person stood with
+#: the hips within ±0.5 deg of neutral and the knees at 3–10 deg, and the network predicted
+#: the real standing legs drifting towards that posture.
+STANCE_POSTURE = {
+    "width": ((-6.0, 12.0), (0.5, 2.0)),
+    "shift": ((-10.0, 10.0), (1.0, 4.0)),
+    "knee": ((-6.0, 24.0), (1.0, 3.0)),
+    "list": ((-5.0, 5.0), (0.5, 1.5)),
+}
 
 
 @dataclass(frozen=True)
@@ -388,6 +408,8 @@ class Schedule:
     """For each of :data:`TRUNK_POSTURE`: this sequence's offset and slow drift (rad)."""
     leg_posture: tuple[tuple[tuple[float, SlowNoise], ...], ...]
     """Per leg (left, right), for each of :data:`LEG_POSTURE`: offset and drift (rad)."""
+    stance: tuple[tuple[float, SlowNoise], ...]
+    """For each of :data:`STANCE_POSTURE`: this sequence's offset and slow drift (rad)."""
 
     @staticmethod
     def random(
@@ -424,9 +446,9 @@ class Schedule:
                 bows.append((start, length, float(rng.uniform(*BOW_DEPTH)) * DEG))
             t += ramp + float(hold)
         bouts, t = [], -float(rng.uniform(0.0, ARM_BOUT_DURATION[1]))
-        # The wave sizes (version 12), the shoulder's share (13) and the low waves and
-        # spreads (14) come from a stream of their own: every other draw of a schedule
-        # stays what it was.
+        # The wave sizes (version 12), the shoulder's share (13), the low waves and spreads
+        # (14) and the stance (15) come from a stream of their own: every other draw of a
+        # schedule stays what it was.
         sizes = rng.spawn(1)[0]
         while t < duration:
             length = _log_uniform(rng, ARM_BOUT_DURATION)
@@ -446,6 +468,7 @@ class Schedule:
             bouts.append((t, length, *reach, *wave))
             t += length + _log_uniform(rng, ARM_BOUT_GAP)
         curviness = _log_uniform(sizes, CURVINESS)
+        stance = _posture_offsets(sizes, STANCE_POSTURE)
         return Schedule(
             duration=duration,
             ramp_starts=tuple(starts),
@@ -480,6 +503,7 @@ class Schedule:
             arm_posture=tuple(_posture_offsets(rng, ARM_POSTURE) for _ in ("Left", "Right")),
             trunk_posture=_posture_offsets(rng, TRUNK_POSTURE),
             leg_posture=tuple(_posture_offsets(rng, LEG_POSTURE) for _ in ("Left", "Right")),
+            stance=stance,
         )
 
 
@@ -589,10 +613,20 @@ class MotionModel:
         amp = e * (1 + sch.amplitude_drift(t))
         return phase, amp, e_integral
 
+    def standing(self, amp: torch.Tensor) -> torch.Tensor:
+        """How much the person stands, 1 (still) to 0 (walking at :data:`STANDING_LEVEL` of
+        the task's speed or faster), from the gait amplitude ``amp`` (:meth:`gait`)."""
+        return 1 - smoothstep(amp / (STANDING_LEVEL * self.profile.speed))
+
     def trajectories(self, t: torch.Tensor):
         phase, amp, e_integral = self.gait(t)
         run = self.running(t)
-        pelvis = self.pelvis_angles(t, phase, amp, run)
+        standing = self.standing(amp)
+        stance = {
+            key: standing * angle
+            for key, angle in _posture_at(t, STANCE_POSTURE, self.schedule.stance).items()
+        }
+        pelvis = self.pelvis_angles(t, phase, amp, run, stance)
         bow = self.bow(t)
         joints: dict[str, torch.Tensor] = {}
         if self.profile.direction == "side":
@@ -600,8 +634,9 @@ class MotionModel:
         else:
             self._walk(joints, phase, amp)
             self._run(joints, phase, amp, run)
+        self._stance(joints, stance)
         self._feet(joints, t, phase, amp, pelvis)
-        self._posture(joints, bow)
+        self._posture(joints, bow, stance)
         self._arms(joints, t, phase, amp, run)
         self._trunk(joints, t, phase, amp, pelvis, bow, run)
         s = torch.zeros(*t.shape, self.n, dtype=t.dtype)
@@ -611,7 +646,7 @@ class MotionModel:
                 columns[self.index[name]] = value + torch.zeros_like(t)
         s = torch.stack(columns, -1)
         # A person standing still stands on both feet: the weights even out as the gait stops.
-        walking = smoothstep(amp / (STANDING_LEVEL * self.profile.speed))[..., None]
+        walking = 1 - standing[..., None]
         side = self.profile.direction == "side"
         stepping = _stance_weights(phase, STANCE_SIDE if side else STANCE_WALKING)
         running = run[..., None]
@@ -722,11 +757,20 @@ class MotionModel:
             joints[f"j{side}BallFoot_rotx"] = mirror * amp * 2 * bump(p, 0.55, 6) * DEG
             joints[f"j{side}BallFoot_rotz"] = mirror * amp * 1.5 * bump(p, 0.6, 6) * DEG
 
-    def _posture(self, joints: dict, bow: torch.Tensor) -> None:
-        """Adds the standing knee flexion, with half of it at the hip and half at the ankle,
-        and the hip flexion of a bow's pelvis tilt (the legs stay upright; their IK,
+    def _stance(self, joints: dict, stance: dict) -> None:
+        """Adds the standing width and weight shift of :data:`STANCE_POSTURE` (``stance``:
+        its angles, blended by how much the person stands) to the hips' ab/adduction; the
+        ankles (:meth:`_feet`) keep the feet flat."""
+        for side in ("Left", "Right"):
+            key = f"j{side}Hip_rotx"
+            joints[key] = joints[key] + _mirror(side) * stance["width"] + stance["shift"]
+
+    def _posture(self, joints: dict, bow: torch.Tensor, stance: dict) -> None:
+        """Adds the standing knee flexion (the style's and the stance's,
+        :data:`STANCE_POSTURE`), with half of it at the hip and half at the ankle, and the
+        hip flexion of a bow's pelvis tilt (the legs stay upright; their IK,
         :mod:`pinkp.data.legs`, then follows the hips back)."""
-        knee = self.style.knee_flexion * DEG
+        knee = self.style.knee_flexion * DEG + stance["knee"]
         for side in ("Left", "Right"):
             joints[f"j{side}Knee_roty"] = joints[f"j{side}Knee_roty"] + knee
             joints[f"j{side}Hip_roty"] = joints[f"j{side}Hip_roty"] - knee / 2 - BOW_PELVIS * bow
@@ -924,18 +968,22 @@ class MotionModel:
         del t
         return self.schedule.heading0 + self.schedule.heading(e_integral)
 
-    def pelvis_angles(self, t, phase, amp, run) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def pelvis_angles(
+        self, t, phase, amp, run, stance
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(rotation, obliquity, tilt)`` of the pelvis (rad): the rotation forward with the
         swinging leg, the list (the swing side drops after loading, once a stride) and the
         tilt (twice a stride) of Kadaba et al. 1990, with the anterior tilt that grows with
-        walking speed (Murray 1964) and more in a run (``run``, :data:`RUN_TILT`), and slow
-        posture changes. Side stepping does not rotate the pelvis."""
+        walking speed (Murray 1964) and more in a run (``run``, :data:`RUN_TILT`), slow
+        posture changes, and standing, the list of the ``stance`` (:data:`STANCE_POSTURE`).
+        Side stepping does not rotate the pelvis."""
         style, posture = self.style, self.schedule.posture
         side = self.profile.direction == "side"
         # Negative yaw turns the left hip forward: it leads at the left heel strike (phase 0;
         # imported Bandai walking: pelvis yaw against left hip flexion correlates by +0.6).
         rotation = -amp * _wave(phase, 0.0 if side else style.pelvis_rotation, 0.1) * DEG
         obliquity = amp * _wave(phase, style.obliquity, 0.15) * DEG + posture[1](t)
+        obliquity = obliquity + stance["list"]
         tilt = amp * (WALKING_TILT + _wave(phase, style.tilt, 0.05, 2)) * DEG + posture[0](t)
         tilt = tilt + run * RUN_TILT * DEG
         return rotation, obliquity, tilt
