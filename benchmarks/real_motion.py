@@ -13,8 +13,9 @@ windows. The table shows pMAE at t = 30 and, per recording set, the mean over lo
 over standing content; ``--json`` keeps every number.
 
 ``--statistics`` also prints how the default synthetic dataset compares with the imported real
-walking (constant joints, pelvis acceleration and tilt, stance-foot speed) and its runs with
-Bandai's runs and dashes (speed, free accelerations of the pelvis, forearm and lower-leg IMUs).
+walking (constant joints, pelvis acceleration and tilt, stance-foot speed), its runs with
+Bandai's runs and dashes (speed, free accelerations of the pelvis, forearm and lower-leg IMUs)
+and its standing with real standing (stance width, weight shift, knees, pelvic list).
 ``--markdown FILE`` writes the tables into FILE between ``<!-- real_motion:start -->`` and
 ``<!-- real_motion:end -->``.
 """
@@ -224,11 +225,61 @@ def running_statistics(folder: Path, task: re.Pattern, min_speed: float) -> dict
     }
 
 
-def _table(title: str, columns: dict[str, dict[str, float]]) -> str:
+#: Synthetic frames where the pelvis goes slower than this (m/s) horizontally, for at least
+#: :data:`STANDING_MIN_SECONDS` in a sequence, are its standing.
+STANDING_SPEED, STANDING_MIN_SECONDS = 0.05, 1.0
+#: Real content labels of standing upright (``bow`` and the fighting moves lean or lunge).
+UPRIGHT = re.compile(r"^(idle|bye|byebye|guide|respond|call)$")
+
+
+def _stance(frame: pl.DataFrame, keep: np.ndarray) -> dict[str, float]:
+    """A standing sequence's mean stance over the frames ``keep`` (deg): the hips' mean
+    abduction (width), half their difference (shift: positive over the right foot), the
+    knees' mean flexion and half their difference, and the pelvis's list."""
+
+    def angle(joint: str) -> np.ndarray:
+        return np.degrees(frame[f"s/{joint}"].to_numpy()[keep]).mean()
+
+    left, right = angle("jLeftHip_rotx"), -angle("jRightHip_rotx")  # abduction positive
+    knees = angle("jLeftKnee_roty"), angle("jRightKnee_roty")
+    R = schema.read_block(frame, schema.base_columns()["R"], (3, 3))[keep]
+    return {
+        "width": (left + right) / 2,
+        "shift": (left - right) / 2,
+        "knee": sum(knees) / 2,
+        "knee asymmetry": abs(knees[0] - knees[1]) / 2,
+        "list": float(np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1))).mean()),
+    }
+
+
+def standing_statistics(folder: Path, task: re.Pattern, synthetic: bool = False) -> dict:
+    """The 5th, 50th and 95th percentiles over ``folder``'s sequences whose task matches
+    ``task`` of their stance (:func:`_stance`): over all frames of a real standing clip, over
+    the standing frames of a ``synthetic`` one (:data:`STANDING_SPEED`)."""
+    rows = []
+    manifest = schema.read_manifest(folder)
+    for r in (r for r in manifest["sequences"] if task.search(r["task"])):
+        frame = pl.read_parquet(folder / r["file"])
+        keep = np.ones(len(frame), bool)
+        if synthetic:
+            v = schema.read_block(frame, schema.base_columns()["v"])
+            keep = np.linalg.norm(v[:, :2], axis=1) < STANDING_SPEED
+        if keep.sum() >= STANDING_MIN_SECONDS * manifest["fps"]:
+            rows.append(_stance(frame, keep))
+    return {
+        f"{key} (deg), 5th / 50th / 95th percentile": " / ".join(
+            f"{v:.1f}" for v in np.percentile([r[key] for r in rows], [5, 50, 95])
+        )
+        for key in rows[0]
+    }
+
+
+def _table(title: str, columns: dict[str, dict[str, float | str]]) -> str:
     names = list(columns)
     lines = [f"| {title} | " + " | ".join(names) + " |", "|" + "---|" * (1 + len(names))]
     for key in next(iter(columns.values())):
-        lines.append(f"| {key} | " + " | ".join(f"{columns[n][key]:.2f}" for n in names) + " |")
+        cells = (v if isinstance(v, str) else f"{v:.2f}" for v in (columns[n][key] for n in names))
+        lines.append(f"| {key} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -250,10 +301,19 @@ def statistics_table(folders: dict[str, Path]) -> str:
         "Bandai run (real)": running_statistics(folders["bandai1"], re.compile(r"^run$"), 0.0),
         "Bandai dash (real)": running_statistics(folders["bandai1"], re.compile(r"^dash$"), 0.0),
     }
-    return (
-        _table("statistic (median over sequences)", walking)
-        + "\n\n"
-        + _table("running (over all running frames)", running)
+    standing = {
+        "synthetic default (standing frames)": standing_statistics(
+            synthetic, re.compile("."), synthetic=True
+        ),
+        "Bandai standing (real)": standing_statistics(folders["bandai1"], UPRIGHT),
+        "GAMES-105 idle (real)": standing_statistics(folders["games105"], UPRIGHT),
+    }
+    return "\n\n".join(
+        (
+            _table("statistic (median over sequences)", walking),
+            _table("running (over all running frames)", running),
+            _table("standing (over sequences)", standing),
+        )
     )
 
 
