@@ -14,8 +14,9 @@ over standing content; ``--json`` keeps every number.
 
 ``--statistics`` also prints how the default synthetic dataset compares with the imported real
 walking (constant joints, pelvis acceleration and tilt, stance-foot speed), its runs with
-Bandai's runs and dashes (speed, free accelerations of the pelvis, forearm and lower-leg IMUs)
-and its standing with real standing (stance width, weight shift, knees, pelvic list).
+Bandai's runs and dashes (speed, free accelerations of the pelvis, forearm and lower-leg IMUs),
+its standing with real standing (stance width, weight shift, knees, pelvic list), and the
+stride harmonics of the out-of-plane joints in walking.
 ``--markdown FILE`` writes the tables into FILE between ``<!-- real_motion:start -->`` and
 ``<!-- real_motion:end -->``.
 """
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import torch
+from scipy.signal import butter, filtfilt, hilbert
 
 from pinkp.body import PAPER_JOINTS
 from pinkp.checkpoint import load_checkpoint
@@ -274,6 +276,55 @@ def standing_statistics(folder: Path, task: re.Pattern, synthetic: bool = False)
     }
 
 
+#: Joints whose stride harmonics :func:`stride_harmonics` reports: the out-of-plane rotations
+#: that generator version 13 fitted to the real walking (``pinkp.data.motion``).
+HARMONIC_JOINTS = (
+    *(
+        f"j{side}{joint}"
+        for joint in ("Hip_rotz", "Knee_rotz", "Ankle_rotz", "Shoulder_rotx", "Elbow_roty")
+        for side in ("Left", "Right")
+    ),
+    "jT9T8_rotz",
+)
+#: Walking band (Hz) of the stride harmonics' fit: the stride (about 1 Hz) and its double.
+STRIDE_BAND = (0.4, 4.0)
+
+
+def sequence_harmonics(frame: pl.DataFrame, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """The first and second stride harmonics (complex, rad) of each :data:`HARMONIC_JOINTS`
+    angle of one walking sequence: band-passed (:data:`STRIDE_BAND`, zero-phase), the stride
+    phase that of the left hip's flexion (its analytic signal), the harmonics a least-squares
+    fit on cos/sin of the phase and twice it (``A e^{iθ}``: amplitude ``A``, peaking ``θ``
+    after the hip's flexion)."""
+    b, a = butter(2, [f / (fps / 2) for f in STRIDE_BAND], "band")
+    x = filtfilt(b, a, schema.read_block(frame, schema.joint_columns(HARMONIC_JOINTS, "s")), axis=0)
+    phase = np.angle(hilbert(filtfilt(b, a, -frame["s/jLeftHip_roty"].to_numpy())))
+    inner = slice(int(fps), -int(fps))  # the filters' ends left out
+    X = np.stack([f(k * phase) for k in (1, 2) for f in (np.cos, np.sin)], 1)[inner]
+    coef, *_ = np.linalg.lstsq(X, x[inner], rcond=None)
+    return coef[0] + 1j * coef[1], coef[2] + 1j * coef[3]
+
+
+def stride_harmonics(folder: Path, task: re.Pattern) -> dict[str, str]:
+    """Per :data:`HARMONIC_JOINTS` joint, its stride harmonics (:func:`sequence_harmonics`)
+    averaged as complex numbers over ``folder``'s sequences whose task matches ``task``:
+    ``"A1 @ θ1, A2 @ θ2"``, amplitudes and phases in degrees."""
+    manifest = schema.read_manifest(folder)
+    fits = [
+        sequence_harmonics(pl.read_parquet(folder / r["file"]), manifest["fps"])
+        for r in manifest["sequences"]
+        if task.search(r["task"])
+    ]
+    c1, c2 = (np.mean([fit[k] for fit in fits], 0) for k in (0, 1))
+
+    def harmonic(c: complex) -> str:
+        return f"{np.degrees(abs(c)):.1f} @ {np.degrees(np.angle(c)):+.0f}"
+
+    return {
+        joint: f"{harmonic(c1[i])}, {harmonic(c2[i])}" for i, joint in enumerate(HARMONIC_JOINTS)
+    }
+
+
 def _table(title: str, columns: dict[str, dict[str, float | str]]) -> str:
     names = list(columns)
     lines = [f"| {title} | " + " | ".join(names) + " |", "|" + "---|" * (1 + len(names))]
@@ -308,11 +359,19 @@ def statistics_table(folders: dict[str, Path]) -> str:
         "Bandai standing (real)": standing_statistics(folders["bandai1"], UPRIGHT),
         "GAMES-105 idle (real)": standing_statistics(folders["games105"], UPRIGHT),
     }
+    walks = {
+        "synthetic default (forward walking)": stride_harmonics(
+            synthetic, re.compile(r"^forward_walking_normal$")
+        ),
+        "Bandai walk (real)": stride_harmonics(folders["bandai1"], re.compile(r"^walk$")),
+        "GAMES-105 walk (real)": stride_harmonics(folders["games105"], re.compile(r"^walk$")),
+    }
     return "\n\n".join(
         (
             _table("statistic (median over sequences)", walking),
             _table("running (over all running frames)", running),
             _table("standing (over sequences)", standing),
+            _table("stride harmonics (deg @ deg against hip flexion)", walks),
         )
     )
 
