@@ -22,7 +22,7 @@ from pinkp.config import Config
 from pinkp.data import WindowDataset
 from pinkp.errors import InputError
 from pinkp.evaluate import BUFFERS, evaluate
-from pinkp.kinematics import link_poses, link_twists, physics_loss
+from pinkp.kinematics import KinematicModel, link_poses, link_twists, physics_loss
 from pinkp.losses import RELATIVE_FLOOR, LossWeights, PhysicsLoss, data_losses, link_mask
 from pinkp.nets import PINKP
 from pinkp.train import Trainer
@@ -426,6 +426,58 @@ def test_frozen_windows_are_a_person_at_rest(train_set):
     assert freeze_windows(batch, 0.0, torch.Generator()) is batch
 
 
+def test_frozen_windows_stand_still_in_postures_near_their_own(train_set, clean_dataset):
+    """With ``StillPostures``, a frozen window's person holds a posture near the recorded
+    one: each predicted joint moved by about the spread times its training std (within the
+    joint limits), the buffer and every future step in it; the IMU orientations those of
+    the new posture, by the forward kinematics of the subject's full 66-DoF URDF (the clean
+    dataset's IMUs have no noise, so they equal their sensor frames); the physics losses
+    still vanish at the window's ground truth (the link poses moved with it)."""
+    from pinkp.data import schema
+    from pinkp.data.imu import sensor_frame
+    from pinkp.train import StillPostures, freeze_windows
+
+    batch = train_set[torch.arange(0, len(train_set), max(1, len(train_set) // 400))]
+    spread = 0.5
+    out = freeze_windows(
+        batch, 0.5, torch.Generator().manual_seed(3), StillPostures(train_set, spread)
+    )
+    frozen = (out["sdot"] == 0).all(-1).all(-1)
+    assert frozen.any()
+    moved = (out["s"][frozen, 0] - batch["s"][frozen, 0]).double()
+    std = torch.as_tensor(train_set.normalization.s[1])
+    ratio = float((moved / std).std())
+    assert 0.35 < ratio < 0.55, ratio  # a little under 0.5: the joint limits clip some draws
+    for key in ("s", "s_buffer"):
+        held = out[key][frozen][:, :1].expand_as(out[key][frozen])
+        assert torch.equal(out[key][frozen], held), key
+    assert torch.equal(out["s_buffer"][frozen, 0], out["s"][frozen, 0])
+    manifest = schema.read_manifest(clean_dataset)
+    urdf = clean_dataset / manifest["subjects"][0]["urdf"]
+    full = KinematicModel.from_urdf(urdf)
+    assert set(out["subject"].tolist()) == {0}
+    rows = frozen.nonzero().squeeze(1)
+    q = np.zeros((len(rows), full.dofs))
+    names = list(full.joint_names)
+    for i, joint in enumerate(train_set.joints):
+        q[:, names.index(joint)] = out["s"][rows, 0, i].double().numpy()
+    for i, joint in enumerate(train_set.context_joints):
+        if joint in names:
+            q[:, names.index(joint)] = out["s_context"][rows, 0, i].numpy()
+    frames = [sensor_frame(full, link) for link in train_set.imu_links]
+    R = full.forward_kinematics(frames, out["base_pose"][rows, 0].numpy(), q)[..., :3, :3]
+    ori = out["ori"][rows].double().unflatten(-1, (3, 3)).numpy()  # (R, W, I, 3, 3)
+    assert np.abs(ori - R[:, None]).max() < 1e-5
+    l_fk, l_dk = PhysicsLoss.for_dataset(train_set)(
+        {k: v[frozen] for k, v in out.items()},
+        out["s"][frozen].double(),
+        out["sdot"][frozen].double(),
+    )
+    assert float(l_fk) < 1e-10 and float(l_dk) < 1e-10
+    for key in batch:
+        assert torch.equal(out[key][~frozen], batch[key][~frozen]), key
+
+
 def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
     """With closed_loop_fraction, the epochs from closed_loop_from on run the training
     sequences in closed loop first, and the windows then carry that loop's buffers: ground
@@ -465,6 +517,7 @@ def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
     for line, message in (
         ("closed_loop_fraction = 1.5", "closed_loop_fraction"),
         ("still_fraction = -0.1", "still_fraction must be in"),
+        ("still_posture_spread = -0.1", "still_posture_spread must be >= 0"),
         ("buffer_noise_fraction = 2.0", "buffer_noise_fraction must be in"),
         ('closed_loop_mode = "truth"', "closed_loop_mode"),
         ("closed_loop_from = 0", "closed_loop_from"),

@@ -35,7 +35,10 @@ class DataConfig:
     ``still_fraction``: this fraction of the training windows shows the person frozen in the
     posture of the window's current frame, past and future (:func:`pinkp.train.freeze_windows`):
     a window without motion most likely goes on without it, whatever the posture. 0 turns it
-    off."""
+    off. ``still_posture_spread``: each frozen window's posture is moved by a normal draw of
+    this many training standard deviations per predicted joint (:class:`pinkp.train.
+    StillPostures`), so the person is still in postures the data never stands in too; 0 holds
+    the recorded posture."""
 
     folder: str = ""
     folders: list[str] = field(default_factory=list)
@@ -50,6 +53,7 @@ class DataConfig:
     closed_loop_mode: str = "refined"
     closed_loop_from: int = 2
     still_fraction: float = 0.1
+    still_posture_spread: float = 0.5
 
 
 @dataclass
@@ -133,6 +137,10 @@ class Config:
         for key in ("buffer_noise_fraction", "closed_loop_fraction", "still_fraction"):
             if not 0.0 <= getattr(d, key) <= 1.0:
                 raise InputError(f"[data] {key} must be in [0, 1], got {getattr(d, key)}")
+        if d.still_posture_spread < 0:
+            raise InputError(
+                f"[data] still_posture_spread must be >= 0, got {d.still_posture_spread}"
+            )
         if d.closed_loop_mode not in ("predicted", "refined"):
             raise InputError(
                 "[data] closed_loop_mode must be 'predicted' or 'refined', got "

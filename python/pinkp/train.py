@@ -22,6 +22,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -29,6 +30,7 @@ from pinkp.body import LOSS_LINKS, PAPER_JOINTS
 from pinkp.checkpoint import describe, read_checkpoint, save_checkpoint
 from pinkp.config import Config, DataConfig
 from pinkp.data import WindowDataset
+from pinkp.data.imu import sensor_frame
 from pinkp.data.synth import ensure_default_dataset
 from pinkp.data.windows import NETWORK_INPUTS, PHYSICS_KEYS
 from pinkp.errors import InputError, PinkpError
@@ -106,16 +108,76 @@ def mix_loop_buffers(
 _RATE_KEYS = ("sdot", "base_twist", "link_v", "sdot_context")
 
 
+class StillPostures:
+    """Moves the frozen person of :func:`freeze_windows` into a posture near the window's:
+    each predicted joint offset by a normal draw of ``spread`` times its training standard
+    deviation, within the subject's joint limits. Each subject's model (the physics losses'
+    own, :meth:`WindowDataset.loss_models`) gives the new posture's link poses, and the IMU
+    orientations are the recorded ones turned by the change of their sensor frames, so their
+    noise stays. The synthetic person stands still only in the postures it stands in, and a
+    network trained on those predicts a real person, still in another, moving back towards
+    them (GAMES-105's ``idle``, its hips rotated 18 deg: 0.35 deg of predicted change at t = 30
+    with every input held still, where the person holds)."""
+
+    def __init__(self, dataset: WindowDataset, spread: float):
+        self.models = dataset.loss_models()
+        self.links, self.context = list(dataset.links), list(dataset.context_joints)
+        n = len(dataset.joints)
+        self.n = n
+        self.imu_frames = {
+            key: [sensor_frame(model, link) for link in dataset.imu_links]
+            for key, model in self.models.items()
+        }
+        self.std = spread * torch.as_tensor(dataset.normalization.s[1], dtype=torch.float64)
+
+    def __call__(
+        self, frozen: dict[str, torch.Tensor], pick: torch.Tensor, generator: torch.Generator
+    ) -> None:
+        """Moves the windows ``pick`` of ``frozen`` (held by :func:`freeze_windows`) in place."""
+        rows = pick.nonzero().squeeze(1)
+        old = frozen["s"][rows, 0].double()
+        offset = torch.randn(old.shape, generator=generator, dtype=torch.float64) * self.std
+        subjects = frozen["subject"][rows]
+        for subject in subjects.unique().tolist():
+            mine = subjects == subject
+            model = self.models[subject]
+            limits = torch.as_tensor(model.joint_limits[: self.n])
+            new = torch.clamp(old[mine] + offset[mine], limits[:, 0], limits[:, 1])
+            columns = [self.context.index(j) for j in model.joint_names[self.n :]]
+            context = frozen["s_context"][rows[mine], 0][:, columns].numpy()
+            base = frozen["base_pose"][rows[mine], 0].numpy()
+            frames = [*self.links, *self.imu_frames[subject]]
+            before, after = (
+                model.forward_kinematics(frames, base, np.concatenate([q.numpy(), context], -1))
+                for q in (old[mine], new)
+            )
+            links, imus = slice(0, len(self.links)), slice(len(self.links), None)
+            turn = after[:, imus, :3, :3] @ np.swapaxes(before[:, imus, :3, :3], -1, -2)
+            index = rows[mine]
+            ori = frozen["ori"][index].double().unflatten(-1, (3, 3))  # (R, W, I, 3, 3)
+            ori = torch.as_tensor(turn)[:, None] @ ori
+            frozen["ori"][index] = ori.flatten(-2).to(frozen["ori"].dtype)
+            for key in ("s", "s_buffer"):
+                frozen[key][index] = new[:, None].to(frozen[key].dtype)
+            pose = torch.as_tensor(after[:, links])
+            frozen["link_p"][index] = pose[:, None, :, :3, 3].to(frozen["link_p"].dtype)
+            frozen["link_R"][index] = pose[:, None, :, :3, :3].to(frozen["link_R"].dtype)
+
+
 def freeze_windows(
-    batch: dict[str, torch.Tensor], fraction: float, generator: torch.Generator
+    batch: dict[str, torch.Tensor],
+    fraction: float,
+    generator: torch.Generator,
+    postures: StillPostures | None = None,
 ) -> dict[str, torch.Tensor]:
     """``batch`` with a ``fraction`` of its windows replaced by the person at rest in the
-    posture of the window's current frame (the first future step): IMU orientations and joint
-    positions held, free accelerations and every rate zero, past and future alike, the buffer
-    ground truth. The synthetic person is hardly ever perfectly still, least of all in the
-    postures it passes through while moving (a knee bent by 25 deg, an arm held out sideways);
-    real people stop in any of them, and without such windows the network predicts motion from
-    the posture alone. A function of the generator, as :func:`perturb_buffers`."""
+    posture of the window's current frame (the first future step), or, with ``postures``,
+    in one near it (:class:`StillPostures`): IMU orientations and joint positions held, free
+    accelerations and every rate zero, past and future alike, the buffer ground truth. The
+    synthetic person is hardly ever perfectly still, least of all in the postures it passes
+    through while moving (a knee bent by 25 deg, an arm held out sideways); real people stop
+    in any of them, and without such windows the network predicts motion from the posture
+    alone. A function of the generator, as :func:`perturb_buffers`."""
     b = len(batch["s_buffer"])
     pick = torch.rand(b, generator=generator) < fraction
     if not bool(pick.any()):
@@ -134,6 +196,8 @@ def freeze_windows(
         current = batch[key][:, 0]
         hold(key, torch.zeros_like(current) if key in _RATE_KEYS else current)
     frozen["buffer_loop"] = torch.where(pick, 0.0, _loop_flags(batch))
+    if postures is not None:
+        postures(frozen, pick, generator)
     return frozen
 
 
@@ -155,6 +219,11 @@ class Trainer:
         self.net.to(self.device)
         self.weights = LossWeights(**vars(config.loss))
         self.physics = PhysicsLoss.for_dataset(self.train_set)
+        self.still_postures = (
+            StillPostures(self.train_set, d.still_posture_spread)
+            if d.still_fraction and d.still_posture_spread
+            else None
+        )
         o = config.optim
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=o.lr)
         self.scheduler = torch.optim.lr_scheduler.StepLR(
@@ -210,7 +279,7 @@ class Trainer:
             if "s_buffer_loop" in batch:
                 batch = mix_loop_buffers(batch, d.closed_loop_fraction, generator)
             if d.still_fraction:
-                batch = freeze_windows(batch, d.still_fraction, generator)
+                batch = freeze_windows(batch, d.still_fraction, generator, self.still_postures)
             if d.buffer_noise or d.buffer_noise_sdot:
                 batch = perturb_buffers(batch, d, generator)
             terms = self.step(to_device(batch, self.device))
