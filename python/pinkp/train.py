@@ -117,13 +117,12 @@ class StillPostures:
     noise stays. The synthetic person stands still only in the postures it stands in, and a
     network trained on those predicts a real person, still in another, moving back towards
     them (GAMES-105's ``idle``, its hips rotated 18 deg: 0.35 deg of predicted change at t = 30
-    with every input held still, where the person holds)."""
+    with every input held still, where the person holds; 0.25 with a spread of 0.5)."""
 
     def __init__(self, dataset: WindowDataset, spread: float):
         self.models = dataset.loss_models()
         self.links, self.context = list(dataset.links), list(dataset.context_joints)
-        n = len(dataset.joints)
-        self.n = n
+        self.n = len(dataset.joints)
         self.imu_frames = {
             key: [sensor_frame(model, link) for link in dataset.imu_links]
             for key, model in self.models.items()
@@ -140,12 +139,13 @@ class StillPostures:
         subjects = frozen["subject"][rows]
         for subject in subjects.unique().tolist():
             mine = subjects == subject
+            index = rows[mine]
             model = self.models[subject]
             limits = torch.as_tensor(model.joint_limits[: self.n])
             new = torch.clamp(old[mine] + offset[mine], limits[:, 0], limits[:, 1])
             columns = [self.context.index(j) for j in model.joint_names[self.n :]]
-            context = frozen["s_context"][rows[mine], 0][:, columns].numpy()
-            base = frozen["base_pose"][rows[mine], 0].numpy()
+            context = frozen["s_context"][index, 0][:, columns].numpy()
+            base = frozen["base_pose"][index, 0].numpy()
             frames = [*self.links, *self.imu_frames[subject]]
             before, after = (
                 model.forward_kinematics(frames, base, np.concatenate([q.numpy(), context], -1))
@@ -153,7 +153,6 @@ class StillPostures:
             )
             links, imus = slice(0, len(self.links)), slice(len(self.links), None)
             turn = after[:, imus, :3, :3] @ np.swapaxes(before[:, imus, :3, :3], -1, -2)
-            index = rows[mine]
             ori = frozen["ori"][index].double().unflatten(-1, (3, 3))  # (R, W, I, 3, 3)
             ori = torch.as_tensor(turn)[:, None] @ ori
             frozen["ori"][index] = ori.flatten(-2).to(frozen["ori"].dtype)
