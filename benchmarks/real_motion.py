@@ -165,13 +165,21 @@ def _pelvis_acceleration(frame: pl.DataFrame, R: np.ndarray) -> np.ndarray:
     return np.stack([c * acc[:, 0] + s * acc[:, 1], -s * acc[:, 0] + c * acc[:, 1], acc[:, 2]], -1)
 
 
+def _pelvis_tilt_and_list(R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pelvis's tilt (the pitch of its x axis) and list (the roll of its y axis, positive:
+    the left side up), in degrees, from base orientations ``R (T, 3, 3)``."""
+    return (
+        np.degrees(np.arcsin(np.clip(-R[:, 2, 0], -1, 1))),
+        np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1))),
+    )
+
+
 def _sequence_statistics(folder: Path, record: dict, model: KinematicModel) -> dict[str, float]:
     frame = pl.read_parquet(folder / record["file"])
     s = schema.read_block(frame, schema.joint_columns(PAPER_JOINTS, "s"))
     constant = int((np.degrees(s.std(axis=0)) < 0.5).sum())
     R = schema.read_block(frame, schema.base_columns()["R"], (3, 3))
-    tilt = np.degrees(np.arcsin(np.clip(-R[:, 2, 0], -1, 1)))  # pitch of the pelvis x axis
-    obliquity = np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1)))  # roll of its y axis
+    tilt, obliquity = _pelvis_tilt_and_list(R)
     speed = stance_speed(model, frame)
     acc = _pelvis_acceleration(frame, R)
     return {
@@ -239,8 +247,8 @@ def _stance(frame: pl.DataFrame, keep: np.ndarray) -> dict[str, float]:
     abduction (width), half their difference (shift: positive over the right foot), the
     knees' mean flexion and half their difference, and the pelvis's list."""
 
-    def angle(joint: str) -> np.ndarray:
-        return np.degrees(frame[f"s/{joint}"].to_numpy()[keep]).mean()
+    def angle(joint: str) -> float:
+        return float(np.degrees(frame[f"s/{joint}"].to_numpy()[keep]).mean())
 
     left, right = angle("jLeftHip_rotx"), -angle("jRightHip_rotx")  # abduction positive
     knees = angle("jLeftKnee_roty"), angle("jRightKnee_roty")
@@ -250,7 +258,7 @@ def _stance(frame: pl.DataFrame, keep: np.ndarray) -> dict[str, float]:
         "shift": (left - right) / 2,
         "knee": sum(knees) / 2,
         "knee asymmetry": abs(knees[0] - knees[1]) / 2,
-        "list": float(np.degrees(np.arcsin(np.clip(R[:, 2, 1], -1, 1))).mean()),
+        "list": float(_pelvis_tilt_and_list(R)[1].mean()),
     }
 
 

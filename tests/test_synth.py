@@ -471,6 +471,22 @@ def test_default_dataset_is_regenerated_when_stale(tmp_path, monkeypatch):
     assert len(calls) == 2  # stale: regenerated
 
 
+#: An arm bout that never comes (a schedule's arms hanging throughout).
+NO_ARM_BOUT = (1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0)
+
+
+def _standing_schedule(rng, duration: float, **fields) -> Schedule:
+    """A random schedule of ``duration`` s in which the person stands throughout (the one
+    walking ramp comes after the end), without bows or arm bouts, but for ``fields``."""
+    return dataclasses.replace(
+        Schedule.random(rng, duration, 1.0),
+        **{
+            "ramp_starts": (1000.0,), "ramp_durations": (1.0,), "ramp_steps": (1.0,),
+            "side_sign": (1.0,), "run_steps": (0.0,), "bows": (), "arm_bouts": (NO_ARM_BOUT,),
+        } | fields,
+    )  # fmt: skip
+
+
 def _scheduled_person(monkeypatch, tmp_path, urdf_text: str, schedule) -> KinematicModel:
     """The model of ``urdf_text``, with every sequence synthesised on ``schedule``."""
     monkeypatch.setattr(synth.Schedule, "random", staticmethod(lambda *_, **__: schedule))
@@ -487,12 +503,9 @@ def test_the_shoulder_rocks_with_the_wave(urdf_66_text, tmp_path, monkeypatch, p
     it. A person standing still waves with the right hand (1.5 Hz, from 2 to 6 s), high in
     front, sideways or low; up to generator version 12 only the elbow and the wrist waved."""
     rng = np.random.default_rng(5)
-    waving = dataclasses.replace(
-        Schedule.random(rng, 8.0, 1.0),
-        ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        run_steps=(0.0,), bows=(),
-        arm_bouts=((2.0, 4.0, 0.15, 1.0, posture, 1.5, 0.5, 0.5, 1.0, low, 0.0, 0.0),),
-    )  # fmt: skip
+    waving = _standing_schedule(
+        rng, 8.0, arm_bouts=((2.0, 4.0, 0.15, 1.0, posture, 1.5, 0.5, 0.5, 1.0, low, 0.0, 0.0),)
+    )
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, waving)
     motion = synth.synthesize_motion(
         model, "forward_walking_waving_arms", GaitStyle(), 8 / 60, rng, clap=0.0
@@ -517,13 +530,7 @@ def test_a_standing_bow_flexes_the_hips_and_moves_them_back_over_planted_feet(
     stay where they are (within 1 cm)."""
     depth = 40 * DEG
     rng = np.random.default_rng(3)
-    standing = dataclasses.replace(
-        Schedule.random(rng, 10.0, 1.0),
-        ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        run_steps=(0.0,),
-        arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0),),
-        bows=((3.0, 3.0, depth),),
-    )  # fmt: skip
+    standing = _standing_schedule(rng, 10.0, bows=((3.0, 3.0, depth),))
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, standing)
     motion = synth.synthesize_motion(
         model, "forward_walking_normal", GaitStyle(), 10 / 60, rng, clap=0.0
@@ -555,13 +562,9 @@ def _standing(urdf_66_text, tmp_path, monkeypatch, **stance):
     :data:`STANCE_POSTURE`'s keys, the rest 0; no drift), and the model."""
     rng = np.random.default_rng(3)
     still = SlowNoise((0.0,), (0.1,), (0.0,))
-    schedule = dataclasses.replace(
-        Schedule.random(rng, 8.0, 1.0),
-        ramp_starts=(1000.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        run_steps=(0.0,), bows=(),
-        arm_bouts=((1000.0, 2.0, 1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0),),
-        stance=tuple((stance.get(key, 0.0) * DEG, still) for key in STANCE_POSTURE),
-    )  # fmt: skip
+    schedule = _standing_schedule(
+        rng, 8.0, stance=tuple((stance.get(key, 0.0) * DEG, still) for key in STANCE_POSTURE)
+    )
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, schedule)
     motion = synth.synthesize_motion(
         model, "forward_walking_normal", GaitStyle(), 8 / 60, rng, clap=0.0
