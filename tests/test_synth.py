@@ -9,6 +9,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import polars as pl
 import pytest
+import torch
 
 from pinkp.body import ARM_TASKS, LOCOMOTION_TASKS, PAPER_JOINTS, TASKS
 from pinkp.data import schema, synth
@@ -16,6 +17,7 @@ from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
 from pinkp.data.motion import (
     BOW_HIP_SHIFT,
+    CURVINESS,
     BOW_PELVIS,
     DEG,
     SPINE,
@@ -665,6 +667,37 @@ def test_a_run_has_flight_phases_and_a_bouncing_pelvis(urdf_66_text, tmp_path, m
     ball = np.linalg.solve(T[0], T[1])[:3, 3]
     left_down = _point_motion(frame, "LeftFoot", ball)[0] < 0.005
     assert 30 < np.median(knee[left_down]) < 55, np.median(knee[left_down])
+
+
+def test_side_steppers_keep_facing_the_same_way(urdf_66_text, tmp_path, monkeypatch):
+    """People step sideways to keep facing something and reorient between bouts: on one
+    schedule whose walk curves as much as any (every heading term at the top of
+    :data:`CURVINESS`), the forward walker turns by more than 30 deg over 3–18 s and the side
+    stepper by under a fifth of that (here 258 and 25 deg); under the side stepper's planted
+    feet the legs' IK adds less than 2.5 deg std of hip axial rotation to the nominal gait
+    (1.9 here; version 15, turning as the walker did: 10.6)."""
+    rng = np.random.default_rng(7)
+    curving = dataclasses.replace(
+        Schedule.random(rng, 20.0, 1.0),
+        ramp_starts=(1.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
+        run_steps=(0.0,), bows=(), arm_bouts=(NO_ARM_BOUT,),
+        heading=SlowNoise.random(rng, (1.4, 1.4), (1 / 40, 1 / 12)).scaled(CURVINESS[1]),
+    )  # fmt: skip
+    model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, curving)
+    turned, added = {}, {}
+    for task in ("forward_walking_normal", "side_stepping"):
+        motion = synth.synthesize_motion(model, task, GaitStyle(), 20 / 60, rng, clap=0.0)
+        steady = (motion.t > 3.0) & (motion.t < 18.0)
+        R = motion.base.pose[steady, :3, :3]
+        turned[task] = np.degrees(np.ptp(np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))))
+        nominal = MotionModel(model.joint_names, task, GaitStyle(), curving).trajectories(
+            torch.as_tensor(motion.t[steady])
+        )[0]
+        hip = model.joint_names.index("jLeftHip_rotz")
+        added[task] = np.degrees(np.std(motion.s[steady, hip] - nominal[:, hip].numpy()))
+    assert turned["forward_walking_normal"] > 30, turned
+    assert turned["side_stepping"] < turned["forward_walking_normal"] / 5, turned
+    assert added["side_stepping"] < 2.5, added
 
 
 def test_bad_synthesis_arguments_are_input_errors(tmp_path):

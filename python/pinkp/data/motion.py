@@ -152,6 +152,12 @@ ANKLE_ROTATION_SHARE = 0.5
 #: median 1.5 deg/s (90th percentile 5), the GAMES-105 walk at 36 (65), the heading of
 #: version 12, always curving, at 16 (37).
 CURVINESS = (0.05, 1.0)
+#: Share of :data:`CURVINESS` that side stepping turns with. People step sideways to keep
+#: facing something (a counter, a shelf, a partner) and reorient between bouts, not while
+#: stepping; turning the pelvis over planted feet that step sideways made the legs' IK add
+#: 4.3 deg std of hip axial rotation to version 15's side stepping beyond its nominal 2.0
+#: (0.9 with no turning), the joint where the network was least ahead of holding.
+SIDE_STEP_TURNING = 0.1
 #: Range (s) of an arm-task bout's duration and of the pause after it (log-uniform), and the
 #: longest easing in and out of a bout: people raise, wave or clap for a moment or hold it
 #: for many seconds, so a raised arm says nothing of when it comes down.
@@ -964,9 +970,13 @@ class MotionModel:
     def heading(self, t: torch.Tensor, e_integral: torch.Tensor) -> torch.Tensor:
         """Keeps turning while walking, driven by ``∫e``: the random sinusoids make curves of
         varying radius. A standing person keeps the heading (turning on the spot would need
-        steps, and the feet are planted)."""
+        steps, and the feet are planted); a side-stepping one turns little
+        (:data:`SIDE_STEP_TURNING`)."""
         del t
-        return self.schedule.heading0 + self.schedule.heading(e_integral)
+        turning = self.schedule.heading
+        if self.profile.direction == "side":
+            turning = turning.scaled(SIDE_STEP_TURNING)
+        return self.schedule.heading0 + turning(e_integral)
 
     def pelvis_angles(
         self, t, phase, amp, run, stance
