@@ -16,7 +16,7 @@ over standing content; ``--json`` keeps every number.
 walking (constant joints, pelvis acceleration and tilt, stance-foot speed), its runs with
 Bandai's runs and dashes (speed, free accelerations of the pelvis, forearm and lower-leg IMUs),
 its standing with real standing (stance width, weight shift, knees, pelvic list), and the
-stride harmonics of the out-of-plane joints in walking.
+stride harmonics of the out-of-plane joints, the pelvis's yaw and the foot's in walking.
 ``--markdown FILE`` writes the tables into FILE between ``<!-- real_motion:start -->`` and
 ``<!-- real_motion:end -->``.
 """
@@ -156,11 +156,16 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x**2)))
 
 
+def _yaw(R: np.ndarray) -> np.ndarray:
+    """Heading (rad, unwrapped) of the x axis of rotations ``R (T, 3, 3)``."""
+    return np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+
+
 def _pelvis_acceleration(frame: pl.DataFrame, R: np.ndarray) -> np.ndarray:
     """The pelvis IMU's free acceleration ``(T, 3)`` in the heading frame (forward, lateral,
     up): rotated by the pelvis's yaw (``R``: base orientations)."""
     acc = schema.read_block(frame, schema.imu_columns("Pelvis")["acc"])
-    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    yaw = _yaw(R)
     c, s = np.cos(yaw), np.sin(yaw)
     return np.stack([c * acc[:, 0] + s * acc[:, 1], -s * acc[:, 0] + c * acc[:, 1], acc[:, 2]], -1)
 
@@ -294,18 +299,34 @@ HARMONIC_JOINTS = (
     ),
     "jT9T8_rotz",
 )
+#: The left leg's axial rotations, which add up to its foot's yaw against the pelvis.
+LEFT_LEG_ROTATIONS = ("jLeftHip_rotz", "jLeftKnee_rotz", "jLeftAnkle_rotz")
+#: Rows of the stride-harmonics table after the joints: the pelvis's yaw, the left foot's
+#: against it and the left leg's summed axial rotation, which shows whether two recordings
+#: that split the rotation differently between hip, knee and ankle turn pelvis and foot alike.
+HARMONIC_YAWS = ("pelvis yaw", "left foot yaw against the pelvis", "left hip + knee + ankle rotz")
 #: Walking band (Hz) of the stride harmonics' fit: the stride (about 1 Hz) and its double.
 STRIDE_BAND = (0.4, 4.0)
 
 
+def harmonic_signals(frame: pl.DataFrame) -> np.ndarray:
+    """``(T, rows)`` (rad): the :data:`HARMONIC_JOINTS` angles, then the
+    :data:`HARMONIC_YAWS`."""
+    joints = schema.read_block(frame, schema.joint_columns(HARMONIC_JOINTS, "s"))
+    pelvis = _yaw(schema.read_block(frame, schema.base_columns()["R"], (3, 3)))
+    foot = _yaw(schema.read_block(frame, schema.link_columns("LeftFoot")["R"], (3, 3)))
+    leg = schema.read_block(frame, schema.joint_columns(LEFT_LEG_ROTATIONS, "s")).sum(1)
+    return np.c_[joints, pelvis, foot - pelvis, leg]
+
+
 def sequence_harmonics(frame: pl.DataFrame, fps: float) -> tuple[np.ndarray, np.ndarray]:
-    """The first and second stride harmonics (complex, rad) of each :data:`HARMONIC_JOINTS`
-    angle of one walking sequence: band-passed (:data:`STRIDE_BAND`, zero-phase), the stride
-    phase that of the left hip's flexion (its analytic signal), the harmonics a least-squares
-    fit on cos/sin of the phase and twice it (``A e^{iθ}``: amplitude ``A``, peaking ``θ``
-    after the hip's flexion)."""
+    """The first and second stride harmonics (complex, rad) of each of
+    :func:`harmonic_signals` of one walking sequence: band-passed (:data:`STRIDE_BAND`,
+    zero-phase), the stride phase that of the left hip's flexion (its analytic signal), the
+    harmonics a least-squares fit on cos/sin of the phase and twice it (``A e^{iθ}``:
+    amplitude ``A``, peaking ``θ`` after the hip's flexion)."""
     b, a = butter(2, [f / (fps / 2) for f in STRIDE_BAND], "band")
-    x = filtfilt(b, a, schema.read_block(frame, schema.joint_columns(HARMONIC_JOINTS, "s")), axis=0)
+    x = filtfilt(b, a, harmonic_signals(frame), axis=0)
     phase = np.angle(hilbert(filtfilt(b, a, -frame["s/jLeftHip_roty"].to_numpy())))
     inner = slice(int(fps), -int(fps))  # the filters' ends left out
     X = np.stack([f(k * phase) for k in (1, 2) for f in (np.cos, np.sin)], 1)[inner]
@@ -314,8 +335,9 @@ def sequence_harmonics(frame: pl.DataFrame, fps: float) -> tuple[np.ndarray, np.
 
 
 def stride_harmonics(folder: Path, task: re.Pattern) -> dict[str, str]:
-    """Per :data:`HARMONIC_JOINTS` joint, its stride harmonics (:func:`sequence_harmonics`)
-    averaged as complex numbers over ``folder``'s sequences whose task matches ``task``:
+    """Per :data:`HARMONIC_JOINTS` joint and :data:`HARMONIC_YAWS` row, its stride harmonics
+    (:func:`sequence_harmonics`) averaged as complex numbers over ``folder``'s sequences whose
+    task matches ``task``:
     ``"A1 @ θ1, A2 @ θ2"``, amplitudes and phases in degrees."""
     manifest = schema.read_manifest(folder)
     fits = [
@@ -328,9 +350,8 @@ def stride_harmonics(folder: Path, task: re.Pattern) -> dict[str, str]:
     def harmonic(c: complex) -> str:
         return f"{np.degrees(abs(c)):.1f} @ {np.degrees(np.angle(c)):+.0f}"
 
-    return {
-        joint: f"{harmonic(c1[i])}, {harmonic(c2[i])}" for i, joint in enumerate(HARMONIC_JOINTS)
-    }
+    rows = (*HARMONIC_JOINTS, *HARMONIC_YAWS)
+    return {row: f"{harmonic(c1[i])}, {harmonic(c2[i])}" for i, row in enumerate(rows)}
 
 
 def _table(title: str, columns: dict[str, dict[str, float | str]]) -> str:

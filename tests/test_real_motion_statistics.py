@@ -13,20 +13,36 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import real_motion
 
 
+def _rotations_z(name: str, yaw: np.ndarray) -> dict[str, np.ndarray]:
+    """The columns ``name/R/ij`` of rotations about z by ``yaw (T,)``."""
+    c, s, z, o = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
+    R = np.stack([c, -s, z, s, c, z, z, z, o], -1)
+    return {f"{name}/R/{i}{j}": R[:, 3 * i + j] for i in range(3) for j in range(3)}
+
+
 def test_stride_harmonics_recover_known_amplitudes_and_phases():
     """Hip flexion at 0.9 strides/s; every joint a first harmonic of 3 deg peaking 40 deg of
     stride after it and a second of 1 deg peaking at -60 deg of its own cycle, plus a slow
-    drift the band-pass removes: the fit recovers both to a few per cent and degrees."""
+    drift the band-pass removes; the pelvis turning by 5 deg peaking at -150 deg on a curve,
+    the left foot 2 deg at +20 against it: the fit recovers them all to a few per cent and
+    degrees, and the left leg's three axial rotations add up to 9 deg at 40."""
     fps, f = 60.0, 0.9
     t = np.arange(int(30 * fps)) / fps
     phase = 2 * np.pi * f * t
     joint = np.radians(
         3 * np.cos(phase - np.radians(40)) + np.cos(2 * phase + np.radians(60)) + 5 * t / 30
     )
+    pelvis = np.radians(5 * np.cos(phase + np.radians(150)) + 90 * t / 30)
+    foot = pelvis + np.radians(2 * np.cos(phase - np.radians(20)))
     columns = {f"s/{j}": joint for j in real_motion.HARMONIC_JOINTS}
     columns["s/jLeftHip_roty"] = -np.radians(25) * np.cos(phase)
+    columns |= _rotations_z("base", pelvis) | _rotations_z("link/LeftFoot", foot)
     first, second = real_motion.sequence_harmonics(pl.DataFrame(columns), fps)
-    assert np.degrees(np.abs(first)) == pytest.approx(3.0, rel=0.05)
-    assert np.degrees(np.angle(first)) == pytest.approx(40.0, abs=3.0)
-    assert np.degrees(np.abs(second)) == pytest.approx(1.0, rel=0.05)
-    assert np.degrees(np.angle(second)) == pytest.approx(-60.0, abs=3.0)
+    joints = len(real_motion.HARMONIC_JOINTS)
+    amplitude, peak = np.degrees(np.abs(first)), np.degrees(np.angle(first))
+    assert amplitude[:joints] == pytest.approx(3.0, rel=0.05)
+    assert peak[:joints] == pytest.approx(40.0, abs=3.0)
+    assert np.degrees(np.abs(second[:joints])) == pytest.approx(1.0, rel=0.05)
+    assert np.degrees(np.angle(second[:joints])) == pytest.approx(-60.0, abs=3.0)
+    assert amplitude[joints:] == pytest.approx([5.0, 2.0, 9.0], rel=0.05)
+    assert np.all(np.abs((peak[joints:] - [-150.0, 20.0, 40.0] + 180) % 360 - 180) < 3.0)
