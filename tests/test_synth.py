@@ -17,8 +17,8 @@ from pinkp.data.imu import ImuNoise
 from pinkp.data.locomotion import contact_offset
 from pinkp.data.motion import (
     BOW_HIP_SHIFT,
-    CURVINESS,
     BOW_PELVIS,
+    CURVINESS,
     DEG,
     SPINE,
     STANCE_POSTURE,
