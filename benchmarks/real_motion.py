@@ -337,8 +337,7 @@ def sequence_harmonics(frame: pl.DataFrame, fps: float) -> tuple[np.ndarray, np.
 def stride_harmonics(folder: Path, task: re.Pattern) -> dict[str, str]:
     """Per :data:`HARMONIC_JOINTS` joint and :data:`HARMONIC_YAWS` row, its stride harmonics
     (:func:`sequence_harmonics`) averaged as complex numbers over ``folder``'s sequences whose
-    task matches ``task``:
-    ``"A1 @ θ1, A2 @ θ2"``, amplitudes and phases in degrees."""
+    task matches ``task``: ``"A1 @ θ1, A2 @ θ2"``, amplitudes and phases in degrees."""
     manifest = schema.read_manifest(folder)
     fits = [
         sequence_harmonics(pl.read_parquet(folder / r["file"]), manifest["fps"])
