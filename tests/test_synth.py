@@ -677,10 +677,8 @@ def test_side_steppers_keep_facing_the_same_way(urdf_66_text, tmp_path, monkeypa
     feet the legs' IK adds less than 2.5 deg std of hip axial rotation to the nominal gait
     (1.9 here; version 15, turning as the walker did: 10.6)."""
     rng = np.random.default_rng(7)
-    curving = dataclasses.replace(
-        Schedule.random(rng, 20.0, 1.0),
-        ramp_starts=(1.0,), ramp_durations=(1.0,), ramp_steps=(1.0,), side_sign=(1.0,),
-        run_steps=(0.0,), bows=(), arm_bouts=(NO_ARM_BOUT,),
+    curving = _standing_schedule(  # but walking from 1 s on
+        rng, 20.0, ramp_starts=(1.0,),
         heading=SlowNoise.random(rng, (1.4, 1.4), (1 / 40, 1 / 12)).scaled(CURVINESS[1]),
     )  # fmt: skip
     model = _scheduled_person(monkeypatch, tmp_path, urdf_66_text, curving)
