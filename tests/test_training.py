@@ -106,12 +106,16 @@ def test_absolute_data_loss_fits_the_median_of_the_futures():
         assert float(guess.detach()) == pytest.approx(expected, abs=0.03)
 
 
-def test_an_unknown_data_norm_is_refused():
+def test_an_unknown_data_norm_or_physics_weighting_is_refused():
     with pytest.raises(InputError, match="loss data"):
         LossWeights(data="cubic")
+    with pytest.raises(InputError, match="physics_weighting"):
+        LossWeights(physics_weighting="by task")
 
 
 def test_fused_physics_loss_equals_the_composite_and_its_gradient(train_set):
+    """Uniform and per-window weighted (``window``, as ``physics_weighting = "relative"``
+    passes it), against the loss written from its definition with link_poses / link_twists."""
     models = train_set.loss_models()
     loss = PhysicsLoss.for_dataset(train_set)
     batch = train_set[torch.arange(0, len(train_set), max(1, len(train_set) // 24))]
@@ -119,18 +123,13 @@ def test_fused_physics_loss_equals_the_composite_and_its_gradient(train_set):
     sdot = (
         batch["sdot"].double() + 0.2 * torch.randn_like(batch["sdot"].double())
     ).requires_grad_()
-    l_fk, l_dk = loss(batch, s, sdot)
-    g_fk = torch.autograd.grad(l_fk, (s,), retain_graph=True)[0]
-    g_dk = torch.autograd.grad(l_dk, (s, sdot))
-
-    # The same loss, written from the definitions with link_poses / link_twists.
     mask = link_mask(train_set.tasks, batch["task"], LOSS_LINKS).double()
     weight = mask / mask.sum(-1, keepdim=True)
     B, K = s.shape[:2]
-    ref_fk = ref_dk = 0.0
     # The loss models hold the predicted joints, then the recorded context joints.
     s_full = torch.cat([s, batch["s_context"]], -1)
     sdot_full = torch.cat([sdot, batch["sdot_context"]], -1)
+    per_fk, per_dk = [], []
     for i in range(B):
         model = models[int(batch["subject"][i])]
         p, R = link_poses(model, LOSS_LINKS, batch["base_pose"][i], s_full[i])
@@ -145,13 +144,26 @@ def test_fused_physics_loss_equals_the_composite_and_its_gradient(train_set):
         e = (p - batch["link_p"][i]).square().sum(-1) + (R - batch["link_R"][i]).square().sum(
             (-1, -2)
         )
-        ref_fk = ref_fk + (e * weight[i]).sum() / (K * B)
-        ref_dk = ref_dk + ((v - batch["link_v"][i]).square().sum(-1) * weight[i]).sum() / (K * B)
-    assert float(l_fk.detach()) == pytest.approx(float(ref_fk.detach()), rel=1e-10)
-    assert float(l_dk.detach()) == pytest.approx(float(ref_dk.detach()), rel=1e-10)
-    torch.testing.assert_close(g_fk, torch.autograd.grad(ref_fk, (s,), retain_graph=True)[0])
-    for a, b in zip(g_dk, torch.autograd.grad(ref_dk, (s, sdot)), strict=True):
-        torch.testing.assert_close(a, b)
+        per_fk.append((e * weight[i]).sum() / (K * B))
+        per_dk.append(((v - batch["link_v"][i]).square().sum(-1) * weight[i]).sum() / (K * B))
+    per_fk, per_dk = torch.stack(per_fk), torch.stack(per_dk)
+    window = torch.rand(B, dtype=torch.float64) + 0.5
+    for w, factor in ((None, torch.ones(B, dtype=torch.float64)), (window, window)):
+        l_fk, l_dk = loss(batch, s, sdot, window=w)
+        ref_fk, ref_dk = (factor * per_fk).sum(), (factor * per_dk).sum()
+        assert float(l_fk.detach()) == pytest.approx(float(ref_fk.detach()), rel=1e-10)
+        assert float(l_dk.detach()) == pytest.approx(float(ref_dk.detach()), rel=1e-10)
+        torch.testing.assert_close(
+            torch.autograd.grad(l_fk, (s,), retain_graph=True)[0],
+            torch.autograd.grad(ref_fk, (s,), retain_graph=True)[0],
+        )
+        pairs = zip(
+            torch.autograd.grad(l_dk, (s, sdot), retain_graph=True),
+            torch.autograd.grad(ref_dk, (s, sdot), retain_graph=True),
+            strict=True,
+        )
+        for a, b in pairs:
+            torch.testing.assert_close(a, b)
 
 
 def test_physics_loss_gradcheck(train_set):
@@ -171,7 +183,7 @@ def test_physics_loss_gradcheck(train_set):
     assert torch.autograd.gradcheck(fn, (s, sdot))
 
 
-def _tiny_config(folder, out_toml, epochs=3):
+def _tiny_config(folder, out_toml, epochs=3, ema=0.0):
     out_toml.write_text(
         f"""
 [data]
@@ -183,6 +195,7 @@ epochs = {epochs}
 batch_size = 32
 max_steps_per_epoch = 6
 step_size = 1
+ema = {ema}
 [run]
 seed = 3
 device = "cpu"
@@ -211,8 +224,9 @@ def _history(out):
     return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_training_run_outputs_and_exact_resume_after_sigkill(clean_dataset, tmp_path):
-    config = _tiny_config(clean_dataset, tmp_path / "tiny.toml", epochs=4)
+@pytest.mark.parametrize("ema", [0.0, 0.9])
+def test_training_run_outputs_and_exact_resume_after_sigkill(clean_dataset, tmp_path, ema):
+    config = _tiny_config(clean_dataset, tmp_path / "tiny.toml", epochs=4, ema=ema)
     reference = _train(config, tmp_path / "a")
     assert reference.wait(timeout=300) == 0, reference.stderr.read()
     a = tmp_path / "a"
@@ -338,6 +352,41 @@ def test_trainer_step_reduces_the_loss(clean_dataset, tmp_path):
     for _ in range(30):
         last = trainer.step(batch)["total"]
     assert last < 0.5 * first
+
+
+def test_weight_average_follows_its_recursion_and_is_what_is_validated(clean_dataset, tmp_path):
+    """``[optim] ema = d``: after each step the averaged weights are ``d * average + (1 - d)
+    * trained``; validation, the closed loop and the checkpoint's weights use the average."""
+    config = Config.load(_tiny_config(clean_dataset, tmp_path / "t.toml", ema=0.75))
+    trainer = Trainer(config, tmp_path / "out", progress=False)
+    assert trainer.average is not trainer.net
+    batch = trainer.train_set[torch.arange(32)]
+    expected = [p.detach().clone() for p in trainer.average.parameters()]
+    for _ in range(3):
+        trainer.step(batch)
+        expected = [
+            0.75 * e + 0.25 * p.detach()
+            for e, p in zip(expected, trainer.net.parameters(), strict=True)
+        ]
+    for e, a in zip(expected, trainer.average.parameters(), strict=True):
+        torch.testing.assert_close(a.detach(), e)
+    assert any(
+        not torch.equal(a, p)
+        for a, p in zip(trainer.average.parameters(), trainer.net.parameters(), strict=True)
+    )
+    state = trainer.checkpoint()
+    for name, value in trainer.average.state_dict().items():
+        assert torch.equal(state["weights"][name], value)
+    for name, value in trainer.net.state_dict().items():
+        assert torch.equal(state["trained_weights"][name], value)
+    plain = Trainer(Config.load(_tiny_config(clean_dataset, tmp_path / "p.toml")), tmp_path / "p")
+    plain.net.load_state_dict(state["weights"])
+    assert plain.validate()["pMAE30_deg"] == pytest.approx(trainer.validate()["pMAE30_deg"])
+    for bad in (-0.1, 1.0):
+        with pytest.raises(InputError, match="ema"):
+            Trainer(
+                Config.load(_tiny_config(clean_dataset, tmp_path / "b.toml", ema=bad)), tmp_path
+            )
 
 
 def test_perturbed_buffers():

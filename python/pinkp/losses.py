@@ -38,6 +38,10 @@ DATA_NORMS = {"squared": torch.square, "absolute": torch.abs, "relative": torch.
 #: the weights normalised to mean 1 over the batch: a still window's error then counts as
 #: much, relative to holding the last state, as a walking window's.
 RELATIVE_FLOOR = 0.02
+#: How the physics terms weigh a window: ``uniform`` alike (the paper's), ``relative`` by the
+#: data loss's ``relative`` weights (:func:`relative_weights`), so that the squared link errors
+#: of a slow window, a few millimetres, are not drowned by a fast walk's centimetres.
+PHYSICS_WEIGHTINGS = ("uniform", "relative")
 
 
 @dataclass(frozen=True)
@@ -50,10 +54,23 @@ class LossWeights:
     fk: float = 1.0
     dk: float = 1.0
     data: str = "squared"
+    physics_weighting: str = "uniform"
 
     def __post_init__(self):
         if self.data not in DATA_NORMS:
             raise InputError(f"loss data = {self.data!r}: expected one of {tuple(DATA_NORMS)}")
+        if self.physics_weighting not in PHYSICS_WEIGHTINGS:
+            raise InputError(
+                f"loss physics_weighting = {self.physics_weighting!r}: expected one of "
+                f"{PHYSICS_WEIGHTINGS}"
+            )
+
+
+def relative_weights(s: torch.Tensor, s_last: torch.Tensor) -> torch.Tensor:
+    """``(B,)``: each window's weight under ``relative`` (:data:`RELATIVE_FLOOR`), from its
+    true future ``s (B, K, n)`` and last buffered state ``s_last (B, n)``; mean 1."""
+    window = 1 / ((s - s_last[:, None]).abs().mean((-1, -2)) + RELATIVE_FLOOR)
+    return window / window.mean()
 
 
 def data_losses(
@@ -67,8 +84,7 @@ def data_losses(
     if norm == "relative":
         if s_last is None:
             raise InputError("the relative data loss needs the last buffered state")
-        window = 1 / ((s - s_last[:, None]).abs().mean((-1, -2)) + RELATIVE_FLOOR)
-        window = window / window.mean()
+        window = relative_weights(s, s_last)
     l_pos = (window * weigh(s_pred - s).sum((-1, -2))).mean() / (2 * horizon)
     l_vel = (window * weigh(sdot_pred - sdot).sum((-1, -2))).mean() / (2 * horizon)
     return l_pos, l_vel
@@ -165,8 +181,16 @@ class PhysicsLoss:
         )
 
     def __call__(
-        self, batch: Mapping[str, torch.Tensor], s_pred, sdot_pred, fk: bool = True, dk: bool = True
+        self,
+        batch: Mapping[str, torch.Tensor],
+        s_pred,
+        sdot_pred,
+        fk: bool = True,
+        dk: bool = True,
+        window: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(L_FK, L_DK)``; ``window (B,)``, if given, weighs each sample's terms (mean 1 keeps
+        the scale; :func:`relative_weights`)."""
         subject = batch["subject"].cpu()
         if not torch.isin(subject, self._subjects).all():
             raise InputError("the batch holds a subject that PhysicsLoss has no model for")
@@ -176,6 +200,8 @@ class PhysicsLoss:
         weight = (mask.double() / mask.sum(-1, keepdim=True))[:, None, :].expand(
             -1, horizon, -1
         ) / (horizon * batch_size)
+        if window is not None:
+            weight = weight * window.to(weight)[:, None, None]
         l_fk = l_dk = s_pred.new_zeros((), dtype=torch.float64)
         for group in self._groups:
             rows = None if len(self._groups) == 1 else torch.isin(subject, group.subjects)

@@ -15,6 +15,7 @@ format is :mod:`pinkp.checkpoint`.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import os
@@ -34,7 +35,7 @@ from pinkp.data.imu import sensor_frame
 from pinkp.data.synth import ensure_default_dataset
 from pinkp.data.windows import NETWORK_INPUTS, PHYSICS_KEYS
 from pinkp.errors import InputError, PinkpError
-from pinkp.losses import LossWeights, PhysicsLoss, data_losses
+from pinkp.losses import LossWeights, PhysicsLoss, data_losses, relative_weights
 from pinkp.nets import build_network
 from pinkp.runtime.closed_loop import closed_loop_states
 
@@ -224,6 +225,11 @@ class Trainer:
             else None
         )
         o = config.optim
+        if not 0 <= o.ema < 1:
+            raise InputError(f"[optim] ema = {o.ema}: expected 0 (off) <= ema < 1")
+        # The network that is validated, saved and run in the closed loop: the trained one,
+        # or with ``ema`` an exponential moving average of its weights over the steps.
+        self.average = copy.deepcopy(self.net) if o.ema else self.net
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=o.lr)
         self.scheduler = torch.optim.lr_scheduler.StepLR(
             self.optimizer, step_size=o.step_size, gamma=o.gamma
@@ -235,15 +241,17 @@ class Trainer:
     def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         inputs = (batch[k] for k in NETWORK_INPUTS)
         s, sdot = self.net(*inputs, loop=batch.get("buffer_loop"))
-        l_pos, l_vel = data_losses(
-            s, sdot, batch["s"], batch["sdot"], self.weights.data, batch["s_buffer"][:, -1]
-        )
+        s_last = batch["s_buffer"][:, -1]
+        l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"], self.weights.data, s_last)
         terms = {"pos": l_pos, "vel": l_vel}
         w = self.weights
         if w.fk or w.dk:
             physics_batch = {k: batch[k].cpu() for k in PhysicsLoss.keys}
+            window = None
+            if w.physics_weighting == "relative":
+                window = relative_weights(batch["s"], s_last).cpu()
             l_fk, l_dk = self.physics(
-                physics_batch, s.cpu(), sdot.cpu(), fk=bool(w.fk), dk=bool(w.dk)
+                physics_batch, s.cpu(), sdot.cpu(), fk=bool(w.fk), dk=bool(w.dk), window=window
             )
             terms["fk"], terms["dk"] = l_fk.to(s), l_dk.to(s)
         terms["total"] = sum(getattr(w, k) * v for k, v in terms.items())
@@ -254,6 +262,12 @@ class Trainer:
         terms = self.losses(batch)
         terms["total"].backward()
         self.optimizer.step()
+        if self.average is not self.net:
+            with torch.no_grad():
+                averaged = list(self.average.parameters())
+                torch._foreach_lerp_(
+                    averaged, list(self.net.parameters()), 1 - self.config.optim.ema
+                )
         return {k: float(v.detach()) for k, v in terms.items()}
 
     def train_epoch(self) -> dict[str, float]:
@@ -296,8 +310,8 @@ class Trainer:
         if self.epoch + 1 < d.closed_loop_from:
             return
         t0 = time.perf_counter()
-        self.net.eval()
-        s, sdot = closed_loop_states(self.net, self.train_set, d.closed_loop_mode)
+        self.average.eval()
+        s, sdot = closed_loop_states(self.average, self.train_set, d.closed_loop_mode)
         self.train_set.set_loop_buffers(s, sdot)
         truth = self.train_set.frames("s")
         print(
@@ -309,12 +323,12 @@ class Trainer:
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
-        self.net.eval()
+        self.average.eval()
         sums, count, abs30 = {"pos": 0.0, "vel": 0.0}, 0, 0.0
         step = min(29, self.config.data.horizon - 1)
         for index in torch.arange(len(self.val_set)).split(512):
             batch = to_device(self.val_set[index], self.device)
-            s, sdot = self.net(*(batch[k] for k in NETWORK_INPUTS))
+            s, sdot = self.average(*(batch[k] for k in NETWORK_INPUTS))
             l_pos, l_vel = data_losses(
                 s, sdot, batch["s"], batch["sdot"], self.weights.data, batch["s_buffer"][:, -1]
             )
@@ -332,7 +346,8 @@ class Trainer:
         return {
             **describe(self.config, self.train_set, self.folders),
             "epoch": self.epoch,
-            "weights": self.net.state_dict(),
+            "weights": self.average.state_dict(),
+            **({"trained_weights": self.net.state_dict()} if self.average is not self.net else {}),
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "best": self.best,
@@ -349,7 +364,8 @@ class Trainer:
         state = read_checkpoint(path, self.device)
         if state["config"] != self.config.as_dict():
             raise InputError(f"--resume: {path} was trained with another configuration")
-        self.net.load_state_dict(state["weights"])
+        self.average.load_state_dict(state["weights"])
+        self.net.load_state_dict(state.get("trained_weights", state["weights"]))
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.epoch, self.best, self.history = state["epoch"], state["best"], list(state["history"])
