@@ -106,10 +106,10 @@ def test_trainer_reduces_the_loss_and_the_checkpoint_round_trips(clean_dataset, 
     trainer.run()
     net, state = load_checkpoint(tmp_path / kind / "best.pt")
     assert type(net) is type(trainer.net) and state["config"]["model"]["kind"] == kind
-    trainer.net.eval()
+    trainer.average.eval()  # the saved network: the weights' moving average ([optim] ema)
     w = trainer.val_set[torch.arange(4)]
     with torch.no_grad():
-        torch.testing.assert_close(net(*_inputs(w))[0], trainer.net(*_inputs(w))[0])
+        torch.testing.assert_close(net(*_inputs(w))[0], trainer.average(*_inputs(w))[0])
     if kind == "tcn":  # the evaluation CLI names the methods by the kind
         out = tmp_path / "eval.json"
         cmd = [sys.executable, "-m", "pinkp.evaluate", "--checkpoint", tmp_path / kind / "best.pt",

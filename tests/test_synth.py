@@ -226,11 +226,16 @@ def _point_motion(frame, foot, offset):
     return p[:, 2] + r[:, 2], np.linalg.norm(v + np.cross(w, r), axis=1)
 
 
+def _ball(model) -> np.ndarray:
+    """The ball of the foot (the toe joint) in the Foot frame."""
+    T = model.forward_kinematics(["LeftFoot", "LeftToe"], np.eye(4), np.zeros(model.dofs))
+    return np.linalg.solve(T[0], T[1])[:3, 3]
+
+
 def _sole_motion(frame, model):
     """Lowest height ``(T,)`` of heel, mid-foot and ball of both feet, and the speed ``(T,)``
     of the slowest of the two ankles and two balls."""
-    T = model.forward_kinematics(["LeftFoot", "LeftToe"], np.eye(4), np.zeros(model.dofs))
-    ball = np.linalg.solve(T[0], T[1])[:3, 3]
+    ball = _ball(model)
     heel = np.array([0.0, 0.0, ball[2]])
     feet = ("LeftFoot", "RightFoot")
     heights = [
@@ -257,6 +262,33 @@ def test_stance_foot_does_not_slide(clean_dataset):
         assert heights.min() > -0.02, record["task"]
     assert np.median(np.concatenate(slowest)) < 0.02, per_task
     assert max(per_task.values()) < 0.04, per_task
+
+
+def test_a_moving_foot_is_off_the_floor(clean_dataset):
+    """Per locomotion task, the share of the feet's horizontal travel (of the contact point)
+    in walking frames that happens with the sole within 1 cm of the floor: under a quarter
+    in forward walking (a real foot rolls over heel and toe, the rest is swing), and under
+    0.9 in side stepping (here about 0.8; version 16, its lift a narrow bump in mid-swing:
+    0.9–1, the foot slid sideways along the floor; still the task that slides most)."""
+    low = {}
+    for record, frame in _sequences(clean_dataset):
+        if record["task"] not in LOCOMOTION_TASKS:
+            continue
+        model = _model(clean_dataset, record["subject"])
+        ball, contact = _ball(model), contact_offset(model)
+        heel = np.array([0.0, 0.0, ball[2]])
+        walking = _walking(frame)[0][1:]
+        for foot in ("LeftFoot", "RightFoot"):
+            height = np.min([_point_motion(frame, foot, o)[0] for o in (heel, contact, ball)], 0)
+            names = schema.link_columns(foot)
+            R = schema.read_block(frame, names["R"], (3, 3))
+            point = schema.read_block(frame, names["p"]) + R @ contact
+            travel = np.linalg.norm(np.diff(point[:, :2], axis=0), axis=1) * walking
+            low.setdefault(record["task"], []).append(
+                travel[height[1:] < 0.01].sum() / travel.sum()
+            )
+    assert max(low["forward_walking_normal"]) < 0.25, low
+    assert max(low["side_stepping"]) < 0.9, low
 
 
 def test_every_predicted_joint_moves_in_every_sequence(clean_dataset):
@@ -663,9 +695,7 @@ def test_a_run_has_flight_phases_and_a_bouncing_pelvis(urdf_66_text, tmp_path, m
     swings = np.flatnonzero((knee[1:-1] > knee[:-2]) & (knee[1:-1] >= knee[2:]) & (knee[1:-1] > 70))
     assert 1.3 < FPS / np.median(np.diff(swings)) < 1.8
     assert 90 < np.median(knee[swings + 1]) < 130
-    T = model.forward_kinematics(["LeftFoot", "LeftToe"], np.eye(4), np.zeros(model.dofs))
-    ball = np.linalg.solve(T[0], T[1])[:3, 3]
-    left_down = _point_motion(frame, "LeftFoot", ball)[0] < 0.005
+    left_down = _point_motion(frame, "LeftFoot", _ball(model))[0] < 0.005
     assert 30 < np.median(knee[left_down]) < 55, np.median(knee[left_down])
 
 

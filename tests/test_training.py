@@ -355,19 +355,24 @@ def test_trainer_step_reduces_the_loss(clean_dataset, tmp_path):
 
 
 def test_weight_average_follows_its_recursion_and_is_what_is_validated(clean_dataset, tmp_path):
-    """``[optim] ema = d``: after each step the averaged weights are ``d * average + (1 - d)
-    * trained``; validation, the closed loop and the checkpoint's weights use the average."""
+    """``[optim] ema = d``: after step k (from 0) the averaged weights are ``c * average + (1
+    - c) * trained`` with ``c = min(d, k / (k + 1))``; validation, the closed loop and the
+    checkpoint's weights use the average."""
     config = Config.load(_tiny_config(clean_dataset, tmp_path / "t.toml", ema=0.75))
     trainer = Trainer(config, tmp_path / "out", progress=False)
     assert trainer.average is not trainer.net
     batch = trainer.train_set[torch.arange(32)]
     expected = [p.detach().clone() for p in trainer.average.parameters()]
-    for _ in range(3):
+    for step in range(6):
         trainer.step(batch)
+        decay = min(0.75, step / (step + 1))  # the running mean until it spans 4 steps
         expected = [
-            0.75 * e + 0.25 * p.detach()
+            decay * e + (1 - decay) * p.detach()
             for e, p in zip(expected, trainer.net.parameters(), strict=True)
         ]
+        if step == 0:  # the first step's weights replace the random initial ones
+            for e, p in zip(expected, trainer.net.parameters(), strict=True):
+                assert torch.equal(e, p.detach())
     for e, a in zip(expected, trainer.average.parameters(), strict=True):
         torch.testing.assert_close(a.detach(), e)
     assert any(

@@ -83,7 +83,7 @@ class LossConfig:
     fk: float = 1.0
     dk: float = 0.1
     data: str = "relative"  # relative | absolute | squared (the paper's): pinkp.losses.DATA_NORMS
-    physics_weighting: str = "uniform"  # or relative: pinkp.losses.PHYSICS_WEIGHTINGS
+    physics_weighting: str = "relative"  # or uniform (the paper's): pinkp.losses.PHYSICS_WEIGHTINGS
 
 
 @dataclass
@@ -94,7 +94,7 @@ class OptimConfig:
     step_size: int = 3
     gamma: float = 0.5
     max_steps_per_epoch: int = 0  # 0: the whole training split each epoch
-    ema: float = 0.0  # per-step decay of the weights' moving average (0: off; pinkp.train)
+    ema: float = 0.998  # per-step decay of the weights' moving average (0: off; pinkp.train)
 
 
 @dataclass

@@ -234,7 +234,7 @@ class Trainer:
         self.scheduler = torch.optim.lr_scheduler.StepLR(
             self.optimizer, step_size=o.step_size, gamma=o.gamma
         )
-        self.epoch, self.best, self.history = 0, math.inf, []
+        self.epoch, self.best, self.history, self.steps = 0, math.inf, [], 0
 
     # -- steps ------------------------------------------------------------------------------
 
@@ -263,11 +263,13 @@ class Trainer:
         terms["total"].backward()
         self.optimizer.step()
         if self.average is not self.net:
+            # The mean of all steps' weights until it spans as many steps as the decay does,
+            # so a short run's average does not keep its random initial weights.
+            decay = min(self.config.optim.ema, self.steps / (self.steps + 1))
             with torch.no_grad():
                 averaged = list(self.average.parameters())
-                torch._foreach_lerp_(
-                    averaged, list(self.net.parameters()), 1 - self.config.optim.ema
-                )
+                torch._foreach_lerp_(averaged, list(self.net.parameters()), 1 - decay)
+        self.steps += 1
         return {k: float(v.detach()) for k, v in terms.items()}
 
     def train_epoch(self) -> dict[str, float]:
@@ -346,6 +348,7 @@ class Trainer:
         return {
             **describe(self.config, self.train_set, self.folders),
             "epoch": self.epoch,
+            "steps": self.steps,
             "weights": self.average.state_dict(),
             **({"trained_weights": self.net.state_dict()} if self.average is not self.net else {}),
             "optimizer": self.optimizer.state_dict(),
@@ -369,6 +372,7 @@ class Trainer:
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
         self.epoch, self.best, self.history = state["epoch"], state["best"], list(state["history"])
+        self.steps = state.get("steps", 0)
 
     # -- the run ----------------------------------------------------------------------------
 

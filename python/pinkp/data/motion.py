@@ -158,6 +158,13 @@ CURVINESS = (0.05, 1.0)
 #: 4.3 deg std of hip axial rotation to version 15's side stepping beyond its nominal 2.0
 #: (0.9 with no turning), the joint where the network was least ahead of holding.
 SIDE_STEP_TURNING = 0.1
+#: Sharpness of the side step's lift (hip and knee flexion, ankle dorsiflexion; a bump at
+#: 0.8 of the cycle, mid-swing): the walking swing knee's (:data:`KNEES`), half its peak over
+#: about a quarter of the cycle. Version 16's 6 lifted the foot over the middle 15 % of the
+#: cycle only, and the foot made 92 % of its sideways travel within 1 cm of the floor (the
+#: default dataset; forward walking 14 %); with 2.6, 81 %: side stepping is still the task
+#: whose feet slide most.
+SIDE_LIFT_SHARPNESS = 2.6
 #: Range (s) of an arm-task bout's duration and of the pause after it (log-uniform), and the
 #: longest easing in and out of a bout: people raise, wave or clap for a moment or hold it
 #: for many seconds, so a raised arm says nothing of when it comes down.
@@ -720,7 +727,7 @@ class MotionModel:
             leading = 0.5 + 0.5 * direction * mirror  # 1 for the leg stepping out
             width = 9 + 3 * leading
             joints[f"j{side}Hip_rotx"] = direction * amp * (width * lateral - 6) * DEG
-            lift = bump(p, 0.8, 6)
+            lift = bump(p, 0.8, SIDE_LIFT_SHARPNESS)
             joints[f"j{side}Hip_roty"] = -amp * (8 + 18 * lift) * DEG
             joints[f"j{side}Knee_roty"] = amp * (8 + 35 * lift) * DEG
             joints[f"j{side}Ankle_roty"] = -amp * (4 + 8 * lift) * DEG

@@ -63,7 +63,7 @@ FPS = 60
 DEFAULT_NOISE = ImuNoise()
 GENERATOR = "pinkp.data.synth"
 #: Bumped whenever the synthesis changes, so a cached default dataset is regenerated.
-GENERATOR_VERSION = 16
+GENERATOR_VERSION = 17
 #: Low-pass cutoff (Hz) applied to the joint trajectories after the leg IK, and to the pelvis
 #: path with them: it keeps what the IK adds above the gait's harmonics (where a leg runs near
 #: full extension or into a limit) out of the 60 Hz signals' differences (Winter 2009, §3.4,
