@@ -8,6 +8,10 @@ and (when validation improves) ``best.pt`` written atomically, a line of ``metri
 ``loss_curve.png``. ``--resume`` continues from ``last.pt`` exactly as an uninterrupted run
 would (shuffling is a function of seed and epoch).
 
+With ``[optim] ema`` the network that is validated, saved (``best.pt``, ``last.pt``'s
+``weights``) and run in the training's closed loop is an exponential moving average of the
+trained weights (``last.pt`` keeps the trained ones too, for ``--resume``).
+
 ``[model] kind`` picks the network (PINKP or a baseline, :mod:`pinkp.nets`); the checkpoint
 format is :mod:`pinkp.checkpoint`.
 """
@@ -267,8 +271,10 @@ class Trainer:
             # so a short run's average does not keep its random initial weights.
             decay = min(self.config.optim.ema, self.steps / (self.steps + 1))
             with torch.no_grad():
-                averaged = list(self.average.parameters())
-                torch._foreach_lerp_(averaged, list(self.net.parameters()), 1 - decay)
+                for averaged, trained in zip(
+                    self.average.parameters(), self.net.parameters(), strict=True
+                ):
+                    averaged.lerp_(trained, 1 - decay)
         self.steps += 1
         return {k: float(v.detach()) for k, v in terms.items()}
 
