@@ -232,17 +232,22 @@ def _ball(model) -> np.ndarray:
     return np.linalg.solve(T[0], T[1])[:3, 3]
 
 
+def _sole_height(frame, model, foot):
+    """Lowest height ``(T,)`` of heel, mid-foot and ball of ``foot``."""
+    ball = _ball(model)
+    heel = np.array([0.0, 0.0, ball[2]])
+    return np.min(
+        [_point_motion(frame, foot, o)[0] for o in (heel, contact_offset(model), ball)], 0
+    )
+
+
 def _sole_motion(frame, model):
     """Lowest height ``(T,)`` of heel, mid-foot and ball of both feet, and the speed ``(T,)``
     of the slowest of the two ankles and two balls."""
-    ball = _ball(model)
-    heel = np.array([0.0, 0.0, ball[2]])
     feet = ("LeftFoot", "RightFoot")
-    heights = [
-        _point_motion(frame, f, o)[0] for f in feet for o in (heel, contact_offset(model), ball)
-    ]
+    ball = _ball(model)
     speeds = [_point_motion(frame, f, o)[1] for f in feet for o in (np.zeros(3), ball)]
-    return np.min(heights, axis=0), np.min(speeds, axis=0)
+    return np.min([_sole_height(frame, model, f) for f in feet], 0), np.min(speeds, 0)
 
 
 def test_stance_foot_does_not_slide(clean_dataset):
@@ -275,11 +280,10 @@ def test_a_moving_foot_is_off_the_floor(clean_dataset):
         if record["task"] not in LOCOMOTION_TASKS:
             continue
         model = _model(clean_dataset, record["subject"])
-        ball, contact = _ball(model), contact_offset(model)
-        heel = np.array([0.0, 0.0, ball[2]])
+        contact = contact_offset(model)
         walking = _walking(frame)[0][1:]
         for foot in ("LeftFoot", "RightFoot"):
-            height = np.min([_point_motion(frame, foot, o)[0] for o in (heel, contact, ball)], 0)
+            height = _sole_height(frame, model, foot)
             names = schema.link_columns(foot)
             R = schema.read_block(frame, names["R"], (3, 3))
             point = schema.read_block(frame, names["p"]) + R @ contact
