@@ -63,6 +63,31 @@ def test_packed_network_matches_torch(net, precision, atol):
         assert ood == pytest.approx(float(net.ood_score(*inputs)[0]), abs=1e-6)
 
 
+def test_packed_motion_gate_matches_torch_and_a_shut_gate_holds(stats):
+    """A network with the motion gate: the packed copy gives torch's outputs; with every gate
+    shut (a bias of -50: a sigmoid of 2e-22) both predict every joint to stay at the buffer's
+    last state for all K steps, while the velocities are untouched."""
+    torch.manual_seed(3)
+    gated = PINKP(PAPER_JOINTS, stats, hidden=32, trunk=64, motion_gate=True).eval()
+    rng = np.random.default_rng(4)
+    x = [rng.normal(size=s) for s in ((10, 5, 3), (10, 5, 9), (9, 31), (9, 31))]
+    inputs = [torch.tensor(a, dtype=torch.float32)[None] for a in x]
+    outputs = []
+    for bias in (None, -50.0):
+        if bias is not None:
+            torch.nn.init.constant_(gated.gate_head.bias, bias)
+        s, sdot, _ = pack(gated, "float32").forward(*(a.ravel() for a in x))
+        with torch.no_grad():
+            ts, tv = gated(*inputs)
+        np.testing.assert_allclose(s.reshape(60, 31), ts[0].numpy(), atol=1e-5)
+        np.testing.assert_allclose(sdot.reshape(60, 31), tv[0].numpy(), atol=1e-5)
+        outputs.append((s.reshape(60, 31), sdot))
+    (open_s, open_sdot), (shut_s, shut_sdot) = outputs
+    np.testing.assert_allclose(shut_s, np.broadcast_to(x[2][-1], (60, 31)), atol=1e-6)
+    assert np.abs(open_s - shut_s).max() > 1e-2
+    np.testing.assert_array_equal(open_sdot, shut_sdot)
+
+
 def test_packed_network_reads_its_buffer_as_the_closed_loop(stats):
     """A network told its buffer's source: the packed copy (flag folded into a bias) gives
     torch's outputs for a closed-loop buffer, which differ from those for a measured one; a

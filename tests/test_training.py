@@ -582,22 +582,25 @@ def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
 
 
 def test_checkpoints_from_before_closed_loop_training_say_they_were_trained_without(tmp_path):
-    """... and without the closed-loop flag input, whose weights they do not have."""
+    """... and without the closed-loop flag input or the motion gate, whose weights they do
+    not have."""
     from pinkp.checkpoint import FORMAT, read_checkpoint
 
     old = Config().as_dict()
     for key in ("closed_loop_fraction", "closed_loop_mode", "closed_loop_from"):
         del old["data"][key]
-    del old["model"]["buffer_source"]
+    del old["model"]["buffer_source"], old["model"]["motion_gate"]
     torch.save({"format": FORMAT, "config": old}, tmp_path / "old.pt")
     config = Config.from_dict(read_checkpoint(tmp_path / "old.pt")["config"])
     assert config.data.closed_loop_fraction == 0.0 and Config().data.closed_loop_fraction == 0.5
     assert not config.model.buffer_source and Config().model.buffer_source
+    assert not config.model.motion_gate and Config().model.motion_gate
 
 
 def test_only_the_pinkp_network_with_a_buffer_is_told_its_source(clean_dataset):
-    """``buffer_source`` (on by default) adds the flag input to PINKP with the buffer; the
-    baselines and the no-buffer ablation have no such input."""
+    """``buffer_source`` and ``motion_gate`` (on by default) add the flag input and the gate
+    head to PINKP with the buffer; the baselines and the no-buffer ablation have neither
+    (a gate on offsets from the training mean would mean nothing)."""
     from pinkp.nets import build_network
 
     ds = WindowDataset(clean_dataset, "train", stride=50)
@@ -608,5 +611,9 @@ def test_only_the_pinkp_network_with_a_buffer_is_told_its_source(clean_dataset):
         built[kind, use_buffer] = build_network(config, PAPER_JOINTS, ds.normalization, 5)
     assert built["pinkp", True].buffer_source
     assert not built["pinkp", False].buffer_source and not built["lstm", True].buffer_source
+    assert built["pinkp", True].gate_head.out_features == len(PAPER_JOINTS)
+    assert built["pinkp", False].gate_head is None and not hasattr(built["lstm", True], "gate_head")
+    with pytest.raises(InputError, match="motion_gate"):
+        PINKP(PAPER_JOINTS, ds.normalization, use_buffer=False, motion_gate=True)
     flat = 9 * len(PAPER_JOINTS)
     assert built["pinkp", True].s_in[0].in_features == flat + 1

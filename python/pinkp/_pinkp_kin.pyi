@@ -167,6 +167,7 @@ class Network:
         trunk: list[_Layer],
         parts: list[tuple[_Layer, _Layer, list[int]]],
         precision: str = "float32",
+        gate: _Layer | None = None,
     ) -> None: ...
     def forward(
         self, acc: _F64, ori: _F64, s_buffer: _F64, sdot_buffer: _F64

@@ -64,7 +64,8 @@ class ModelConfig:
     is the ablation without the joint-state buffer. ``buffer_source`` (``pinkp`` with the
     buffer only, as ``hidden`` and ``trunk`` are): the network is told whether its buffer is
     ground truth or its own closed loop (:mod:`pinkp.nets.base`); the windows trained on a
-    perturbed or closed-loop buffer count as the loop."""
+    perturbed or closed-loop buffer count as the loop. ``motion_gate`` (``pinkp`` with the buffer
+    only): a per-joint gate scales the predicted offsets (:mod:`pinkp.nets.pinkp`)."""
 
     kind: str = "pinkp"
     hidden: int = 256
@@ -74,6 +75,7 @@ class ModelConfig:
     heads: int = 4
     use_buffer: bool = True
     buffer_source: bool = True
+    motion_gate: bool = True
 
 
 @dataclass

@@ -24,7 +24,8 @@
 //! The graph is the one of `PINKP.forward`: standard scores of the four inputs (acc, ori and,
 //! with the buffer, s and ṡ; time flattened) clipped to `±clip`, one dense + ELU block each,
 //! concatenated, the two-layer trunk, the upper- and lower-body blocks with their linear heads,
-//! scattered into `(K, 2, n)`; `s = origin + out_s · s_std` (origin the last buffered state,
+//! scattered into `(K, 2, n)`; with the motion gate (a linear head on the trunk, one sigmoid
+//! per joint) each joint's `out_s` is scaled by its gate; `s = origin + out_s · s_std` (origin the last buffered state,
 //! or the training mean without the buffer) and `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it
 //! counts the standard scores beyond `ood_k` (`PINKP.ood_score`).
 
@@ -395,6 +396,8 @@ pub struct Network {
     pub inputs: Vec<Dense>,
     pub trunk: Vec<Dense>,
     pub parts: Vec<Part>,
+    /// The per-joint motion gate's head (trunk -> n, before its sigmoid), if the network has one.
+    pub gate: Option<Dense>,
 }
 
 /// Per-evaluation buffers, allocated once per stream.
@@ -405,6 +408,7 @@ pub struct Workspace {
     hidden: [Vec<f32>; 2],
     part: Vec<f32>,
     head: Vec<f32>,
+    gate: Vec<f32>,
 }
 
 fn shape_error(at: &str, reason: String) -> KinError {
@@ -489,6 +493,14 @@ impl Network {
         if covered.contains(&false) {
             return Err(shape_error("parts", "every joint needs a part".into()));
         }
+        if let Some(gate) = &self.gate {
+            if gate.inputs != width || gate.outputs != n {
+                return Err(shape_error(
+                    "gate",
+                    format!("the gate must map {width} to {n}"),
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -513,6 +525,7 @@ impl Network {
             hidden: [vec![0.0; widest], vec![0.0; widest]],
             part: vec![0.0; part],
             head: vec![0.0; head],
+            gate: vec![1.0; self.joints],
         }
     }
 
@@ -594,6 +607,12 @@ impl Network {
             width = layer.outputs;
             std::mem::swap(&mut x, &mut y);
         }
+        if let Some(gate) = &self.gate {
+            gate.apply(&x[..width], &mut ws.gate);
+            for g in ws.gate.iter_mut() {
+                *g = 1.0 / (1.0 + (-*g).exp());
+            }
+        }
         let n = self.joints;
         let s_std = &self.standardize[2].std;
         let (sdot_mean, sdot_std) = (&self.standardize[3].mean, &self.standardize[3].std);
@@ -611,7 +630,7 @@ impl Network {
                         f64::from(self.standardize[2].mean[j])
                     };
                     let row = 2 * count * k;
-                    s[k * n + j] = origin + f64::from(out[row + c] * s_std[j]);
+                    s[k * n + j] = origin + f64::from(out[row + c] * ws.gate[j] * s_std[j]);
                     sdot[k * n + j] = f64::from(sdot_mean[j] + out[row + count + c] * sdot_std[j]);
                 }
             }

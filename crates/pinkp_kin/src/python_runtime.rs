@@ -213,7 +213,7 @@ struct PyNetwork {
 impl PyNetwork {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts, precision="float32"))]
+    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts, precision="float32", gate=None))]
     fn new(
         window: usize,
         imus: usize,
@@ -227,6 +227,7 @@ impl PyNetwork {
         trunk: Vec<Layer<'_>>,
         parts: Vec<(Layer<'_>, Layer<'_>, Vec<usize>)>,
         precision: &str,
+        gate: Option<Layer<'_>>,
     ) -> PyResult<Self> {
         let precision = match precision {
             "float32" => Precision::F32,
@@ -289,6 +290,9 @@ impl PyNetwork {
                 })
             })
             .collect::<PyResult<Vec<_>>>()?;
+        let gate = gate
+            .map(|layer| dense("gate", &layer, width, false, precision))
+            .transpose()?;
         let inner = Network {
             window,
             imus,
@@ -301,6 +305,7 @@ impl PyNetwork {
             inputs,
             trunk,
             parts,
+            gate,
         };
         inner.validate().py_err()?;
         Ok(PyNetwork { inner })

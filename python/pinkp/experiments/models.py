@@ -68,8 +68,8 @@ def model_config(
     kind, fk, dk = MODELS[method]
     config.model.kind = kind
     # The comparison is of the paper's four-input networks, trained alike: none is told where
-    # its buffer comes from (the baselines cannot be).
-    config.model.buffer_source = False
+    # its buffer comes from or gates its offsets (the baselines cannot).
+    config.model.buffer_source = config.model.motion_gate = False
     base = Config.load(name).loss
     config.loss.fk, config.loss.dk = (base.fk if fk else 0.0), (base.dk if dk else 0.0)
     return config

@@ -31,7 +31,8 @@ def build_network(
     if m.kind == "pinkp":
         return PINKP(
             joints, normalization, hidden=m.hidden, trunk=m.trunk,
-            buffer_source=m.buffer_source and m.use_buffer, **common,
+            buffer_source=m.buffer_source and m.use_buffer,
+            motion_gate=m.motion_gate and m.use_buffer, **common,
         )  # fmt: skip
     sequence = {"lstm": LSTMNet, "tcn": TCNNet, "tip": TIPNet}.get(m.kind)
     if sequence is not None:

@@ -18,7 +18,11 @@ from torch import nn
 
 from pinkp.body import body_part
 from pinkp.data.windows import Normalization
+from pinkp.errors import InputError
 from pinkp.nets.base import WindowNet
+
+#: The gate head's initial bias (sigmoid 0.95).
+GATE_OPEN = 3.0
 
 
 def _block(inputs: int, outputs: int) -> nn.Sequential:
@@ -37,8 +41,11 @@ class PINKP(WindowNet):
         trunk: int = 512,
         use_buffer: bool = True,
         buffer_source: bool = False,
+        motion_gate: bool = False,
     ):
         super().__init__(joints, normalization, window, horizon, use_buffer, buffer_source)
+        if motion_gate and not use_buffer:
+            raise InputError("motion_gate gates offsets from the joint-state buffer (use_buffer)")
         n = len(self.joints)
         parts = [body_part(j) for j in self.joints]
         self.register_buffer(
@@ -59,6 +66,9 @@ class PINKP(WindowNet):
         self.lower = _block(trunk, trunk)
         self.upper_head = nn.Linear(trunk, horizon * 2 * len(self.upper_index))
         self.lower_head = nn.Linear(trunk, horizon * 2 * len(self.lower_index))
+        self.gate_head = nn.Linear(trunk, n) if motion_gate else None
+        if motion_gate:  # open at the start: the ungated network's behaviour
+            nn.init.constant_(self.gate_head.bias, GATE_OPEN)
 
     def predict(self, inputs: list[torch.Tensor]) -> torch.Tensor:
         batch = inputs[0].shape[0]
@@ -70,4 +80,7 @@ class PINKP(WindowNet):
         out = inputs[0].new_zeros(batch, self.horizon, 2, len(self.joints))
         out[..., self.upper_index] = self.upper_head(self.upper(z)).view(batch, self.horizon, 2, -1)
         out[..., self.lower_index] = self.lower_head(self.lower(z)).view(batch, self.horizon, 2, -1)
+        if self.gate_head is not None:
+            gate = torch.sigmoid(self.gate_head(z))[:, None]  # (B, 1, n)
+            out = torch.stack([out[:, :, 0] * gate, out[:, :, 1]], 2)
         return out
