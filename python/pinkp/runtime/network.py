@@ -36,7 +36,7 @@ def _closed_loop_layer(block: torch.nn.Module) -> tuple[np.ndarray, np.ndarray]:
 
 #: Weight storage of the packed network: ``"float32"`` (torch's outputs to about 5e-6),
 #: ``"float16"`` (half the memory traffic per step, about half the time; on the quick
-#: checkpoint the outputs move by up to 8e-4 rad and 2e-3 rad/s, a few hundredths of a degree)
+#: checkpoint the outputs move by up to 6e-4 rad and 3e-3 rad/s, a few hundredths of a degree)
 #: or ``"int8"`` (a quarter of it: one byte per weight and a scale per output;
 #: ``benchmarks/runtime.py`` prints each one's error against torch on the test windows).
 PRECISIONS = ("float32", "float16", "int8")
