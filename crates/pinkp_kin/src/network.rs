@@ -25,8 +25,9 @@
 //! with the buffer, s and ṡ; time flattened) clipped to `±clip`, one dense + ELU block each,
 //! concatenated, the two-layer trunk, the upper- and lower-body blocks with their linear heads,
 //! scattered into `(K, 2, n)`; with the motion gate (a linear head on the trunk, one sigmoid
-//! per joint) each joint's `out_s` is scaled by its gate; `s = origin + out_s · s_std` (origin the last buffered state,
-//! or the training mean without the buffer) and `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it
+//! per joint) each joint's `out_s` is scaled by its gate; `s = origin + out_s · s_std`
+//! (origin the last buffered state, or the training mean without the buffer) and
+//! `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it
 //! counts the standard scores beyond `ood_k` (`PINKP.ood_score`).
 
 use crate::error::{KinError, Result};
