@@ -27,8 +27,8 @@
 //! scattered into `(K, 2, n)`; with the motion gate (a linear head on the trunk, one sigmoid
 //! per joint) each joint's `out_s` is scaled by its gate; `s = origin + out_s · s_std`
 //! (origin the last buffered state, or the training mean without the buffer) and
-//! `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it
-//! counts the standard scores beyond `ood_k` (`PINKP.ood_score`).
+//! `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it counts the standard scores beyond `ood_k`
+//! (`PINKP.ood_score`).
 
 use crate::error::{KinError, Result};
 
