@@ -1,8 +1,8 @@
 """How much of the closed loop's buffer error the IMUs can see: ``python
 benchmarks/closed_loop_observability.py [--checkpoint PATH] [--mode refined|predicted]
-[--every N] [--json OUT] [--markdown README.md]``.
+[--every N] [--json OUT] [--markdown docs/results.md]``.
 
-Runs the checkpoint in closed loop over its test sequences (``pinkp.runtime.closed_loop``, as
+Runs the checkpoint in closed loop over its test sequences (``pinkp.closed_loop``, as
 ``python -m pinkp.evaluate --buffer refined`` does) and splits each buffered state's error
 ``e = s_loop - s_true`` at the true state: the part in the row space of the IMU orientations'
 Jacobian with respect to the joints (what a change of the measured orientations, or of the
@@ -29,11 +29,11 @@ import numpy as np
 import torch
 
 from pinkp.checkpoint import checkpoint_folders, load_checkpoint
+from pinkp.closed_loop import MODES, closed_loop_states
 from pinkp.evaluate import evaluation_joints, evaluation_windows
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import publish
 from pinkp.resources import default_urdf
-from pinkp.runtime.closed_loop import MODES, closed_loop_states
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,7 +87,7 @@ def markdown(r: dict) -> str:
     lines.append(
         f"Closed loop `{r['mode']}`, test subjects; the IMU orientations' Jacobian has rank "
         f"{r['rank']} of the 31 joints. Written by `benchmarks/closed_loop_observability.py "
-        "--markdown README.md`."
+        "--markdown docs/results.md`."
     )
     return "\n".join(lines)
 

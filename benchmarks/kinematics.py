@@ -4,18 +4,20 @@ Run from the project root::
 
     .venv/bin/python benchmarks/kinematics.py            # full run, about 4 min on 2 idle cores
     .venv/bin/python benchmarks/kinematics.py --quick    # smaller batches, about 1 min
-    .venv/bin/python benchmarks/kinematics.py --markdown README.md   # and rewrite README's table
+    .venv/bin/python benchmarks/kinematics.py --markdown docs/benchmarks.md   # and its table
 
-Model: the 66-DoF Xsens-style fixture with the paper's 31 joints (DESIGN §6) as degrees of
+Model: the 66-DoF Xsens-style fixture with the paper's 31 joints (docs/design.md §6) as degrees of
 freedom; every other joint is held at 0 (pinocchio: ``pin.buildReducedModel`` locks them at 0;
 pytorch_kinematics: zeros in its 66-joint configuration; adam: they are not in its joint list,
 hence fixed at 0). Floating base = Pelvis with random rigid poses; ``s`` uniform in [-1, 1].
 
 Tasks:
  (a) FK of the 5 IMU links, batched over N states.
- (b) FK + MIXED Jacobians (DESIGN §2: rows [linear; angular], columns [base lin, base ang, s])
+ (b) FK + MIXED Jacobians (docs/design.md §2: rows [linear; angular], columns [base lin, base ang,
+ s])
      of the 5 IMU links over N states.
- (c) forward + backward of the physics loss L_FK + L_DK (DESIGN §5) over B x K states and the
+ (c) forward + backward of the physics loss L_FK + L_DK (docs/design.md §5) over B x K states and
+ the
      4 limb links, differentiable in s and ṡ, with random targets.
 
 The same protocol for every library and row: the same states and batch sizes; one untimed
@@ -74,9 +76,9 @@ from pinkp.kinematics import KinematicModel, link_poses, link_twists
 from pinkp.markdown import write_block
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_URDF = ROOT / ".." / "shared" / "fixtures" / "urdf" / "humanSubject01_66dof.urdf"
+DEFAULT_URDF = ROOT / "tests" / "fixtures" / "urdf" / "humanSubject01_66dof.urdf"
 
-# DESIGN §6, paper order: upper body 12 | lower body 19.
+# docs/design.md §6, paper order: upper body 12 | lower body 19.
 PAPER_JOINTS = [
     "jT9T8_rotx",
     "jT9T8_rotz",
@@ -246,7 +248,7 @@ def check(what: str, a, b, tol: float) -> float:
 
 
 # ------------------------------------------------------------------------------------------
-# The physics loss (DESIGN §5), shared by every library
+# The physics loss (docs/design.md §5), shared by every library
 
 
 @dataclass
@@ -278,7 +280,8 @@ class LossTargets:
 def physics_loss(p, R, v, tgt: LossTargets, scale: float) -> torch.Tensor:
     """L_FK + L_DK = scale * Σ_states Σ_i (||p - p*||² + ||R - R*||²_F + ||v - v*||²).
 
-    ``scale = 1 / (D K B)``: DESIGN §5's 1/(DK) Σ_i Σ_t, averaged over the batch. The sum over
+    ``scale = 1 / (D K B)``: docs/design.md §5's 1/(DK) Σ_i Σ_t, averaged over the batch. The sum
+    over
     states is separable, so a subsample's gradients equal the full batch's rows.
     """
     l_fk = ((p - tgt.p) ** 2).sum() + ((R - tgt.R) ** 2).sum()

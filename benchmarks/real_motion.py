@@ -1,12 +1,14 @@
 """How well checkpoints transfer to real motion, side by side on the same windows:
 ``python benchmarks/real_motion.py --checkpoint LABEL=PATH [...] [--statistics] [--json OUT]
-[--markdown README.md]``.
+[--bandai DIR] [--markdown docs/results.md]``.
 
-The real recordings of ``../shared/mocap`` are imported once into ``runs/data/`` (the README's
-commands): all of Bandai Namco dataset 1, split by style (``--split-by subject``, seed 0), so
+The real recordings are imported once into ``runs/data/`` (docs/data.md's commands): all of
+Bandai Namco dataset 1 (``--bandai DIR``, default ``$PINKP_TEST_RECORDINGS/bandai1``), split by
+style (``--split-by subject``, seed 0), so
 the test styles (childish, chimpira, old) are never trained on by ``configs/mixed.toml``, which
 trains on the training styles of this same import; and GAMES-105 (another lab, skeleton and
-person; all test). Each checkpoint is evaluated on their test windows with the truth buffer (as
+person; all test; the clips the project carries in ``tests/fixtures/mocap/games105``). Each
+checkpoint is evaluated on their test windows with the truth buffer (as
 ``python -m pinkp.evaluate``): pMAE and vMAE at t = 1, 30, 60 per content label next to
 holding the last state and constant velocity, and the fraction of out-of-distribution
 windows. The table shows pMAE at t = 30 and, per recording set, the mean over locomotion and
@@ -24,6 +26,7 @@ stride harmonics of the out-of-plane joints, the pelvis's yaw and the foot's in 
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import sys
 from pathlib import Path
@@ -35,26 +38,28 @@ from scipy.signal import butter, filtfilt, hilbert
 
 from pinkp.body import PAPER_JOINTS
 from pinkp.checkpoint import load_checkpoint
-from pinkp.data import schema
-from pinkp.data.importer import IMPORTER_VERSION, import_recordings
-from pinkp.data.legs import stance_speed
-from pinkp.data.synth import ensure_default_dataset
+from pinkp.dataset import schema
 from pinkp.evaluate import evaluate, evaluation_windows
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import publish
+from pinkp.mocap.importer import IMPORTER_VERSION, import_recordings
+from pinkp.synth.generate import ensure_default_dataset
+from pinkp.synth.legs import stance_speed
 
 ROOT = Path(__file__).resolve().parents[1]
-MOCAP = ROOT.parent / "shared" / "mocap"
+GAMES105 = ROOT / "tests" / "fixtures" / "mocap" / "games105"
+#: The folder of the recordings the project may not carry (docs/data.md, "Test data").
+RECORDINGS_VARIABLE = "PINKP_TEST_RECORDINGS"
 DATA = ROOT / "runs" / "data"
 IMPORTS = {
     "bandai1": dict(
-        files=sorted((MOCAP / "bandai1").glob("dataset-1_*.bvh")),
+        files="dataset-1_*.bvh",
         task_from_name=r"dataset-1_(?P<task>[a-z-]+)_",
         subject_from_name=r"dataset-1_[a-z-]+_(?P<subject>[a-z-]+)_",
         split="subject",
     ),
     "games105": dict(
-        files=sorted((MOCAP / "games105").glob("*.bvh")),
+        files="*.bvh",
         task_from_name=r"^(?P<task>walk|run|idle)",
         subject="games105",
         split="test",
@@ -66,9 +71,16 @@ WALKING = re.compile(r"^walk")
 STANDING = re.compile(r"^(idle|bow|bye|byebye|guide|respond|call|punch|slash|kick|dance.*)$")
 
 
-def ensure_imports() -> dict[str, Path]:
-    """``{name: folder}`` of the imports of :data:`IMPORTS`, imported anew where missing or
-    made by another importer version."""
+def default_bandai() -> Path | None:
+    """``$PINKP_TEST_RECORDINGS/bandai1``, or None when the variable is not set."""
+    recordings = os.environ.get(RECORDINGS_VARIABLE)
+    return Path(recordings) / "bandai1" if recordings else None
+
+
+def ensure_imports(bandai: Path) -> dict[str, Path]:
+    """``{name: folder}`` of the imports of :data:`IMPORTS` (Bandai's BVH files from
+    ``bandai``), imported anew where missing or made by another importer version."""
+    sources = {"bandai1": Path(bandai), "games105": GAMES105}
     folders = {}
     for name, options in IMPORTS.items():
         folder = DATA / name
@@ -78,7 +90,14 @@ def ensure_imports() -> dict[str, Path]:
         )
         if not current:
             options = dict(options)
-            import_recordings("bvh", options.pop("files"), folder, progress=False, **options)
+            files = sorted(sources[name].glob(options.pop("files")))
+            if not files:
+                raise SystemExit(
+                    f"error: no {name} recordings in {sources[name]} (Bandai: pass --bandai "
+                    f"DIR with the BVH files of Bandai Namco Research Motion Dataset 1, or set "
+                    f"{RECORDINGS_VARIABLE})"
+                )
+            import_recordings("bvh", files, folder, progress=False, **options)
         folders[name] = folder
     return folders
 
@@ -290,7 +309,7 @@ def standing_statistics(folder: Path, task: re.Pattern, synthetic: bool = False)
 
 
 #: Joints whose stride harmonics :func:`stride_harmonics` reports: the out-of-plane rotations
-#: that generator version 13 fitted to the real walking (``pinkp.data.motion``).
+#: that the synthesiser fits to the real walking (``pinkp.synth.motion``).
 HARMONIC_JOINTS = (
     *(
         f"j{side}{joint}"
@@ -410,6 +429,10 @@ def main(argv: list[str] | None = None) -> int:
         "--checkpoint", action="append", required=True, metavar="LABEL=PATH",
         help="a checkpoint to evaluate, with its column label (repeatable)",
     )  # fmt: skip
+    parser.add_argument(
+        "--bandai", type=Path, default=default_bandai(),
+        help="the BVH files of Bandai Namco dataset 1 (default: $PINKP_TEST_RECORDINGS/bandai1)",
+    )  # fmt: skip
     parser.add_argument("--statistics", action="store_true", help="also compare the data")
     parser.add_argument("--json", type=Path, help="write every metric as JSON")
     parser.add_argument("--markdown", type=Path, help="write the tables into this file's block")
@@ -420,7 +443,9 @@ def main(argv: list[str] | None = None) -> int:
         if not path:
             parser.error(f"--checkpoint takes LABEL=PATH, got {item!r}")
         checkpoints[label] = Path(path)
-    folders = ensure_imports()
+    if args.bandai is None:
+        parser.error(f"pass --bandai DIR or set {RECORDINGS_VARIABLE} (docs/data.md)")
+    folders = ensure_imports(args.bandai)
     results = {
         name: {label: evaluate_on(path, folder) for label, path in checkpoints.items()}
         for name, folder in folders.items()

@@ -1,5 +1,5 @@
 """Run-time latency, one thread: ``python benchmarks/runtime.py [--checkpoint PATH] [--steps N]
-[--json OUT] [--markdown README.md]``.
+[--json OUT] [--markdown docs/benchmarks.md]``.
 
 A checkpoint (default ``runs/quick/best.pt``, the README's main command) replays the shipped
 sample recording (``data/sample``, forward walking, cycled) through ``pinkp.runtime.Stream``
@@ -40,14 +40,15 @@ import torch
 
 from pinkp.checkpoint import checkpoint_folders
 from pinkp.config import Config
-from pinkp.data.windows import NETWORK_INPUTS
+from pinkp.dataset.windows import NETWORK_INPUTS
 from pinkp.markdown import publish
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
 from pinkp.runtime.network import DEFAULT_PRECISION, PRECISIONS, pack
 from pinkp.runtime.peers import linearize, solve_casadi_ipopt, solve_clarabel_python
 from pinkp.runtime.refine import Refiner
-from pinkp.runtime.stream import DEFAULT_EPSILON, read_replay
+from pinkp.runtime.replay import read_replay
+from pinkp.runtime.stream import DEFAULT_EPSILON
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = "S02_forward_walking_normal.parquet"
@@ -85,7 +86,7 @@ def precision_accuracy(
     """How far the packed networks (``nets``, by precision) are from torch on the test windows,
     per weight precision: max |Δs| and |Δṡ| over all steps, and the change of pMAE at t = 30
     (deg, all joints)."""
-    from pinkp.data import WindowDataset
+    from pinkp.dataset.windows import WindowDataset
 
     ds = WindowDataset(state_folders, "test", stream.joint_names, stream.imu_links, stride=stride)
     w = ds[torch.arange(len(ds))]
@@ -240,7 +241,7 @@ def markdown(r: dict) -> str:
         f"interior-point iterations per step (at most {r['refine_iterations']['max']}); the other "
         f"{r['steps'] - r['refine_solved_steps']} steps' predictions already hold every cone "
         "within the joint limits, and the refinement keeps them without a solve. Written by "
-        "`benchmarks/runtime.py --markdown README.md`."
+        "`benchmarks/runtime.py --markdown docs/benchmarks.md`."
     )
     return "\n".join(rows)
 

@@ -1,5 +1,5 @@
 """Fault injection into the run-time stream: ``python benchmarks/stream_faults.py [--checkpoint
-PATH] [--steps 100000] [--bad 0.01] [--json OUT] [--markdown README.md]``.
+PATH] [--steps 100000] [--bad 0.01] [--json OUT] [--markdown docs/results.md]``.
 
 Replays the shipped sample recording (cycled, timestamps at 60 Hz) through
 ``pinkp.runtime.Stream`` for ``--steps`` steps; a ``--bad`` fraction of the frames is replaced
@@ -23,7 +23,7 @@ from pinkp.errors import InputError
 from pinkp.markdown import publish
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
-from pinkp.runtime.stream import read_replay
+from pinkp.runtime.replay import read_replay
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = "S02_forward_walking_normal.parquet"
@@ -93,7 +93,7 @@ def run(checkpoint: Path, steps: int, bad: float, seed: int = 0) -> dict:
         # Every 500 frames one is skipped: a short gap the stream bridges.
         t += (2 if k % 500 == 499 else 1) / stream.fps
         pred = stream.step(acc, ori, gyro, t=t)
-        bridged += "bridged" in pred.status
+        bridged += pred.bridged > 0
         if not (np.isfinite(pred.s).all() and np.isfinite(pred.sdot).all()):
             crashes += 1
             crash_messages.append(f"step {k}: non-finite prediction")
@@ -115,7 +115,7 @@ def markdown(r: dict) -> str:
         f"{r['reported']:,} reported as `InputError`, {r['crashes']} crashes; "
         f"{r['bridged_gaps']} short gaps bridged; resident memory {r['rss_mb']['start']:.0f} -> "
         f"{r['rss_mb']['end']:.0f} MB ({r['rss_mb']['growth']:+.1f} MB). Written by "
-        "`benchmarks/stream_faults.py --markdown README.md`."
+        "`benchmarks/stream_faults.py --markdown docs/results.md`."
     )
 
 

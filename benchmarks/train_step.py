@@ -18,10 +18,11 @@ from dataclasses import replace
 import torch
 
 from pinkp.config import Config
-from pinkp.data.windows import context_joints
+from pinkp.dataset.windows import context_joints
+from pinkp.device import to_device
 from pinkp.kinematics import KinematicModel
 from pinkp.losses import PhysicsLoss
-from pinkp.train import Trainer, to_device
+from pinkp.train import Trainer
 
 
 def all_context_loss(trainer: Trainer) -> tuple[PhysicsLoss, int]:

@@ -1,9 +1,9 @@
 """Regenerates the sample recording committed under ``data/sample/``:
 ``python scripts/make_sample.py [--out DIR]``.
 
-A few seconds made by the project's synthesizer (:func:`pinkp.data.synth.generate`, seed 0,
-the default IMU noise), a dataset folder like any other (DESIGN §4): one test subject with 4 s
-of a locomotion task and 4 s of a whole-body task, enough to replay through the online loop
+A few seconds made by the project's synthesizer (:func:`pinkp.synth.generate.generate`, seed
+0, the default IMU noise), a dataset folder like any other (docs/design.md §4): one test subject
+with 4 s of a locomotion task and 4 s of a whole-body task, enough to replay through the online loop
 and to evaluate (a window and horizon span 70 frames), and one training subject with 1 s per
 task, there only because a dataset's normalisation statistics come from its training split.
 There is no validation subject, so the sample cannot be trained on: every frame costs about
@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pinkp.data.synth import generate
+from pinkp.synth.generate import generate
 
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample"
 TASKS = ("forward_walking_normal", "forward_walking_waving_arms")

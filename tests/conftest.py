@@ -1,8 +1,18 @@
-"""Shared test helpers: fixture paths, random rigid transforms, random URDF trees, and the
-mapping between pinkp's and pinocchio's configuration and velocity conventions."""
+"""Shared test helpers: fixture paths, the recordings folder, random rigid transforms, random
+URDF trees, and the mapping between pinkp's and pinocchio's configuration and velocity
+conventions.
+
+Test data: what its licence lets the project carry is under ``tests/fixtures`` (the paper's
+subject URDFs and the GAMES-105 clips, BSD-3-Clause, each with its LICENSE and source). The
+recordings it may not carry (Bandai Namco Research Motion Dataset 1, CC BY-NC 4.0; the Xsens
+MVNX samples, GPL-3.0 / LGPL-2.1; CMU, no resale) are read from the folder named by
+``PINKP_TEST_RECORDINGS`` (docs/data.md, "Test data"): without it the tests that need them are
+skipped, with a reason naming the variable; with it set to a folder that lacks a file, they
+fail."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +21,46 @@ import pytest
 from pinkp import body
 
 ROOT = Path(__file__).resolve().parent.parent
-FIXTURES = ROOT.parent / "shared" / "fixtures" / "urdf"
-URDF_66 = FIXTURES / "humanSubject01_66dof.urdf"
-URDF_48 = [FIXTURES / "humanSubject03_48dof.urdf", FIXTURES / "humanSubject08_48dof.urdf"]
+FIXTURES = ROOT / "tests" / "fixtures"
+URDF_66 = FIXTURES / "urdf" / "humanSubject01_66dof.urdf"
+URDF_48 = [
+    FIXTURES / "urdf" / "humanSubject03_48dof.urdf",
+    FIXTURES / "urdf" / "humanSubject08_48dof.urdf",
+]
+GAMES105 = FIXTURES / "mocap" / "games105"
+
+#: The environment variable naming the folder of the recordings the project may not carry.
+RECORDINGS_VARIABLE = "PINKP_TEST_RECORDINGS"
+_recordings = os.environ.get(RECORDINGS_VARIABLE)
+#: That folder (``bandai1/``, ``mvnx/``, ``cmu/``), or None when the variable is not set.
+RECORDINGS: Path | None = Path(_recordings).resolve() if _recordings else None
+if RECORDINGS is not None and not RECORDINGS.is_dir():
+    raise RuntimeError(f"{RECORDINGS_VARIABLE}={_recordings} is not a folder")
+RECORDINGS_REASON = (
+    f"needs the recordings the project may not redistribute (Bandai Namco Research Motion "
+    f"Dataset 1, Xsens MVNX samples, CMU): set {RECORDINGS_VARIABLE} to their folder "
+    "(docs/data.md, 'Test data')"
+)
+#: Marks a test that reads :func:`recorded` files.
+needs_recordings = pytest.mark.skipif(RECORDINGS is None, reason=RECORDINGS_REASON)
+
+
+def recorded(relative: str) -> Path:
+    """The file or folder ``relative`` in the recordings folder (a path that does not exist
+    when :data:`RECORDINGS` is unset: mark the test :data:`needs_recordings`)."""
+    return (RECORDINGS or Path(f"<{RECORDINGS_VARIABLE} not set>")) / relative
+
+
+def recordings(folder: str, pattern: str = "*.bvh", every: int = 1) -> list:
+    """``pytest.param`` of every ``every``-th file matching ``pattern`` in the recordings'
+    ``folder``, named by file; one skipped parameter when the recordings are not there."""
+    if RECORDINGS is None:
+        return [pytest.param(None, id=f"{folder}-unavailable", marks=needs_recordings)]
+    paths = sorted((RECORDINGS / folder).glob(pattern))[::every]
+    if not paths:
+        raise RuntimeError(f"{RECORDINGS / folder} has no {pattern} files")
+    return [pytest.param(p, id=p.name) for p in paths]
+
 
 PAPER_JOINTS = list(body.PAPER_JOINTS)
 IMU_LINKS = list(body.IMU_LINKS)
@@ -121,7 +168,7 @@ def urdf_66_text() -> str:
 def clean_dataset(tmp_path_factory):
     """A small noise-free synthetic dataset: 1 training subject x 7 tasks x 45 s, plus one
     validation and one test subject x 12 s per task."""
-    from pinkp.data.synth import generate
+    from pinkp.synth.generate import generate
 
     return generate(
         tmp_path_factory.mktemp("clean") / "ds",

@@ -15,8 +15,7 @@ from conftest import PAPER_JOINTS, ROOT
 
 from pinkp.checkpoint import load_checkpoint
 from pinkp.config import Config
-from pinkp.data import WindowDataset
-from pinkp.data.windows import NETWORK_INPUTS
+from pinkp.dataset.windows import NETWORK_INPUTS, WindowDataset
 from pinkp.errors import InputError
 from pinkp.nets import KINDS, SequenceNet, build_network, parameter_count
 from pinkp.resources import default_urdf

@@ -1,5 +1,5 @@
-"""The BVH reader/writer (pinkp.data.bvh) against independent truths: scipy's Euler angles,
-the peer reader bvhio on every shared recording, hand-computed poses, and round trips."""
+"""The BVH reader/writer (pinkp.mocap.bvh) against independent truths: scipy's Euler angles,
+the peer reader bvhio on every real recording, hand-computed poses, and round trips."""
 
 from __future__ import annotations
 
@@ -9,9 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import GAMES105 as GAMES105_FOLDER
+from conftest import needs_recordings, recorded, recordings
 from scipy.spatial.transform import Rotation
 
-from pinkp.data.bvh import (
+from pinkp.errors import InputError, RecordingError, UnknownNameError
+from pinkp.mocap.bvh import (
     CHANNEL_NAMES,
     Bvh,
     bvh_string,
@@ -23,13 +26,19 @@ from pinkp.data.bvh import (
     world_poses,
     write_bvh,
 )
-from pinkp.errors import InputError, RecordingError, UnknownNameError
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
-BANDAI = sorted((MOCAP / "bandai1").glob("*.bvh"))[::17]  # 11 of the 174 clips
-GAMES105 = sorted((MOCAP / "games105").glob("*.bvh"))
-TEST_MOCAP = MOCAP / "mvnx" / "test_mocap.bvh"
-SHARED = [*BANDAI, *GAMES105, TEST_MOCAP]
+GAMES105 = sorted(GAMES105_FOLDER.glob("*.bvh"))
+BANDAI = recordings("bandai1", every=17)  # 11 of the 174 clips
+TEST_MOCAP = pytest.param(
+    recorded("mvnx/test_mocap.bvh"), id="test_mocap.bvh", marks=needs_recordings
+)
+REAL = [*BANDAI, *GAMES105, TEST_MOCAP]
+
+
+def _bandai() -> list[Path]:
+    return sorted(recorded("bandai1").glob("*.bvh"))[::17]
+
+
 Y_UP = np.array(
     [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
 )  # new (x, y, z) = old (z, x, y)
@@ -140,7 +149,7 @@ def test_hand_computed_pose_with_partial_position_channels_and_end_sites():
 
 
 @pytest.mark.filterwarnings("ignore:Importing PyGLM:PendingDeprecationWarning")
-@pytest.mark.parametrize("path", SHARED, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", REAL, ids=lambda p: p.name)
 def test_global_positions_match_bvhio(path):
     """bvhio applies position channels like the standard (they replace the OFFSET component,
     on any joint) but keeps no End Site joints, so those are checked in the hand-computed
@@ -164,9 +173,10 @@ def test_global_positions_match_bvhio(path):
     np.testing.assert_allclose(theirs, ours, rtol=0, atol=2e-6 * np.abs(ours).max())
 
 
+@needs_recordings
 def test_bandai_position_channels_equal_the_offsets_except_at_the_hips():
     """Why the replace semantics matter only at Bandai's Hips (its OFFSET z is -452 cm)."""
-    bvh = read_bvh(BANDAI[0])
+    bvh = read_bvh(_bandai()[0])
     translations = bvh.local_translations()
     others = [j for j, n in enumerate(bvh.names) if n not in ("joint_Root", "Hips")]
     np.testing.assert_allclose(
@@ -275,14 +285,18 @@ def _scaled(bvh: Bvh, factor: float) -> Bvh:
     )
 
 
-def test_units_of_the_shared_files_and_of_rescaled_copies():
-    assert {units(read_bvh(p)) for p in BANDAI} == {("cm", 0.01)}
+def test_units_of_the_real_files_and_of_rescaled_copies():
     assert {units(read_bvh(p)) for p in GAMES105} == {("m", 1.0)}
-    mvn = read_bvh(TEST_MOCAP)  # Xsens MVN export: centimetres (thigh 39.6, height 187)
-    assert units(mvn) == ("cm", 0.01)
     metres = read_bvh(GAMES105[0])
     for name, size in [("mm", 0.001), ("in", 0.0254), ("cmu", 0.0254 / 0.45)]:
         assert units(_scaled(metres, 1 / size)) == (name, size)
+
+
+@needs_recordings
+def test_units_of_the_recordings_and_of_a_renamed_copy():
+    assert {units(read_bvh(p)) for p in _bandai()} == {("cm", 0.01)}
+    mvn = read_bvh(recorded("mvnx/test_mocap.bvh"))  # Xsens MVN: cm (thigh 39.6, height 187)
+    assert units(mvn) == ("cm", 0.01)
     renamed = Bvh(
         tuple(f"mixamorig:{n.upper()}" for n in mvn.names),
         mvn.parents,
@@ -384,8 +398,9 @@ def test_up_axis_fallbacks():
     np.testing.assert_allclose(found @ [-1.0, 0, 0], [0, 0, 1])
 
 
+@needs_recordings
 def test_world_poses_scale_and_axes():
-    bvh = read_bvh(TEST_MOCAP)
+    bvh = read_bvh(recorded("mvnx/test_mocap.bvh"))
     positions, rotations = bvh.global_poses()
     turn = Rotation.from_euler("z", 30, degrees=True).as_matrix()
     ours_p, ours_r = world_poses(bvh, scale=2.0, axes=turn)

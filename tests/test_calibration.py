@@ -1,10 +1,10 @@
 """IMU calibration (pinkp.runtime.calibration) on raw signals made from the synthetic pipeline.
 
 One continuous recording per case: sensors held in a box (heading reference), the subject in a
-known pose, then a walking sequence of :func:`pinkp.data.synth.synthesize`. Each physical sensor
+known pose, then a walking sequence of :func:`pinkp.synth.generate.synthesize`. Each physical sensor
 sits on its URDF sensor frame with a random (large) rotation, reports its orientation in its own
 gravity-aligned frame of random heading, its specific force and gyro in its own frame, with the
-project's noise model (:class:`pinkp.data.imu.ImuNoise`) on top. The truth is the clean
+project's noise model (:class:`pinkp.synth.imu.ImuNoise`) on top. The truth is the clean
 synthetic ``imu/<Link>/R``, ``acc`` and ``gyro``.
 """
 
@@ -17,10 +17,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, random_rotation
 
-from pinkp.body import IMU_LINKS
-from pinkp.data.imu import GRAVITY, ImuNoise, ImuSignals, sensor_frame
-from pinkp.data.motion import GaitStyle
-from pinkp.data.synth import FPS, synthesize
+from pinkp.body import FPS, GRAVITY, IMU_LINKS, sensor_frame
 from pinkp.errors import InputError, UnknownNameError
 from pinkp.kinematics import KinematicModel
 from pinkp.rotations import exp_so3
@@ -29,6 +26,9 @@ from pinkp.runtime.calibration import (
     calibrate,
     calibration_pose,
 )
+from pinkp.synth.generate import synthesize
+from pinkp.synth.imu import ImuNoise, ImuSignals
+from pinkp.synth.motion import GaitStyle
 
 DT = 1.0 / FPS
 LINKS = list(IMU_LINKS)

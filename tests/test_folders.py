@@ -1,4 +1,4 @@
-"""Output folders (pinkp.data.folders): a folder that is neither new, empty nor a pinkp dataset
+"""Output folders (pinkp.dataset.folders): a folder that is neither new, empty nor a pinkp dataset
 is refused and left byte-identical, with no staging folder created; an old dataset is replaced
 only once the new one is complete; the synthesiser's command line obeys the same rules."""
 
@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from pinkp.data import schema
-from pinkp.data.folders import (
+from pinkp.dataset import schema
+from pinkp.dataset.folders import (
     MARKER,
     begin_output,
     check_output,
@@ -118,7 +118,7 @@ def test_stale_staging_folders_ours_by_the_marker_only(tmp_path):
 def _synth(out: Path) -> subprocess.CompletedProcess:
     flags = ["--subjects", "1", "--minutes-per-task", "0.02", "--eval-subjects", "0", "0"]
     return subprocess.run(
-        [sys.executable, "-m", "pinkp.data.synth", "--out", str(out), *flags, "--clean"],
+        [sys.executable, "-m", "pinkp.synth.generate", "--out", str(out), *flags, "--clean"],
         cwd=ROOT,
         capture_output=True,
         text=True,

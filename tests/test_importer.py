@@ -1,4 +1,4 @@
-"""BVH / MVNX import: skeleton detection, a BVH round trip through IK, every shared recording,
+"""BVH / MVNX import: skeleton detection, a BVH round trip through IK, every real recording,
 the real IMU columns of MVNX, and the dataset folder the importer writes."""
 
 from __future__ import annotations
@@ -10,23 +10,23 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+from conftest import GAMES105, RECORDINGS, RECORDINGS_REASON, needs_recordings, recorded
 from scipy.spatial.transform import Rotation
 
 from pinkp.body import PAPER_JOINTS
-from pinkp.data import schema
-from pinkp.data.bvh import Bvh, read_bvh, write_bvh
-from pinkp.data.importer import bvh_motion, import_recordings, main
-from pinkp.data.legs import stance_speed
-from pinkp.data.mvnx import read_mvnx
-from pinkp.data.retarget import SourceMotion, flat_foot_offsets
-from pinkp.data.skeletons import FAMILIES, MODEL_PARENT, detect
-from pinkp.data.windows import WindowDataset
+from pinkp.dataset import schema
+from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import OutputFolderError, RecordingError
 from pinkp.humanmodel import human_urdf
 from pinkp.kinematics import KinematicModel
+from pinkp.mocap.bvh import Bvh, read_bvh, write_bvh
+from pinkp.mocap.importer import bvh_motion, import_recordings, main
+from pinkp.mocap.mvnx import read_mvnx
+from pinkp.mocap.retarget import SourceMotion, flat_foot_offsets
+from pinkp.mocap.skeletons import FAMILIES, MODEL_PARENT, detect
+from pinkp.synth.legs import stance_speed
 
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
-BANDAI = MOCAP / "bandai1"
+BANDAI = recorded("bandai1")
 DEG = np.pi / 180
 
 
@@ -38,12 +38,12 @@ def _joint_names(path: Path) -> list[str]:
 @pytest.mark.parametrize(
     ("path", "expected"),
     [
-        (BANDAI / "dataset-1_walk_normal_001.bvh", "bandai"),
-        (MOCAP / "games105" / "walk_forward.bvh", "games105"),
-        (MOCAP / "mvnx" / "test_mocap.bvh", "xsens"),
+        pytest.param(BANDAI / "dataset-1_walk_normal_001.bvh", "bandai", marks=needs_recordings),
+        (GAMES105 / "walk_forward.bvh", "games105"),
+        pytest.param(recorded("mvnx/test_mocap.bvh"), "xsens", marks=needs_recordings),
     ],
 )
-def test_detects_the_shared_skeletons(path, expected):
+def test_detects_the_real_skeletons(path, expected):
     assert detect(_joint_names(path)).name == expected
 
 
@@ -328,9 +328,9 @@ def test_a_skeleton_whose_toes_sit_lower_stands_on_flat_feet(tmp_path, subject):
 
 
 # ---------------------------------------------------------------------------------------------
-# The shared real recordings.
+# The real recordings.
 
-SHARED_BVH = [*sorted((MOCAP / "games105").glob("*.bvh")), MOCAP / "mvnx" / "test_mocap.bvh"]
+GAMES105_BVH = sorted(GAMES105.glob("*.bvh"))
 BANDAI_SAMPLE = [
     BANDAI / f"dataset-1_{c}_normal_001.bvh"
     for c in ("walk", "walk-back", "walk-left", "bye", "run", "bow")
@@ -339,6 +339,8 @@ BANDAI_SAMPLE = [
 
 @pytest.fixture(scope="module")
 def bandai_dataset(tmp_path_factory):
+    if RECORDINGS is None:
+        pytest.skip(RECORDINGS_REASON)
     out = tmp_path_factory.mktemp("bandai") / "ds"
     folder, reports = import_recordings(
         "bvh",
@@ -389,9 +391,9 @@ def test_bandai_walking_is_gait(bandai_dataset):
 def test_imported_feet_stand_flat_wherever_they_stand_still(bandai_dataset):
     """A foot on the ground is level: in every clip, standing or walking or running, the
     imported foot's roll over the frames where it moves slower than 5 cm/s is within 5 deg
-    of level (median). Importer version 1 took the foot's frame offset from a positions-only
-    IK, which cannot see its roll: this style's walks stood on the edge of the left foot by
-    23-30 deg and its run by 29."""
+    of level (median). A foot frame offset from a positions-only IK cannot see the roll:
+    with one, this style's walks stand on the edge of the left foot by 23-30 deg and its run
+    by 29."""
     folder, _ = bandai_dataset
     manifest = schema.read_manifest(folder)
     for record in manifest["sequences"]:
@@ -455,14 +457,22 @@ def test_imported_dataset_feeds_windows(bandai_dataset):
     assert "imu/Pelvis/acc/x" in stats
 
 
-def test_every_shared_bvh_imports(tmp_path):
-    _out, reports = import_recordings("bvh", SHARED_BVH, tmp_path / "ds", progress=False)
-    assert [r.status for r in reports] == ["ok"] * len(SHARED_BVH), [r.status for r in reports]
-    assert {r.skeleton for r in reports} == {"games105", "xsens"}
+def test_every_games105_bvh_imports(tmp_path):
+    _out, reports = import_recordings("bvh", GAMES105_BVH, tmp_path / "ds", progress=False)
+    assert [r.status for r in reports] == ["ok"] * len(GAMES105_BVH), [r.status for r in reports]
+    assert {r.skeleton for r in reports} == {"games105"}
 
 
+@needs_recordings
+def test_the_xsens_bvh_export_imports(tmp_path):
+    path = recorded("mvnx/test_mocap.bvh")
+    _out, reports = import_recordings("bvh", [path], tmp_path / "ds", progress=False)
+    assert [(r.status, r.skeleton) for r in reports] == [("ok", "xsens")]
+
+
+@needs_recordings
 def test_mvnx_without_the_lower_leg_imus_fails_with_its_reason(tmp_path):
-    path = MOCAP / "mvnx" / "test_mocap.mvnx"
+    path = recorded("mvnx/test_mocap.mvnx")
     missing = read_mvnx(path).missing_sensors(["LeftLowerLeg", "RightLowerLeg"])
     assert missing  # an upper-body configuration
     with pytest.raises(RecordingError, match="cannot be used for training"):
@@ -470,8 +480,9 @@ def test_mvnx_without_the_lower_leg_imus_fails_with_its_reason(tmp_path):
     assert not (tmp_path / "ds").exists()
 
 
+@needs_recordings
 def test_mvnx_real_imu_columns_are_the_recorded_signals(tmp_path):
-    path = MOCAP / "mvnx" / "Meri-020.mvnx"
+    path = recorded("mvnx/Meri-020.mvnx")
     recording = read_mvnx(path)
     out, reports = import_recordings(
         "mvnx", [path], tmp_path / "ds", fps=recording.frame_rate, progress=False
@@ -499,12 +510,12 @@ def test_refuses_a_foreign_output_folder(tmp_path):
     out.mkdir()
     (out / "thesis.tex").write_text("precious")
     with pytest.raises(OutputFolderError):
-        import_recordings("bvh", SHARED_BVH[:1], out, progress=False)
+        import_recordings("bvh", GAMES105_BVH[:1], out, progress=False)
     assert (out / "thesis.tex").read_text() == "precious"
 
 
 def test_cli_prints_the_summary_and_splits_by_subject(tmp_path, capsys):
-    files = [str(p) for p in sorted((MOCAP / "games105").glob("*.bvh"))]
+    files = [str(p) for p in GAMES105_BVH]
     code = main(["bvh", *files, "--out", str(tmp_path / "ds"), "--split-by", "subject"])
     assert code == 0
     printed = capsys.readouterr().out
@@ -543,7 +554,7 @@ def test_physics_losses_vanish_at_the_ground_truth_of_a_real_recording(bandai_da
 
 
 def _stance_speed(folder: Path, record: dict) -> np.ndarray:
-    """:func:`pinkp.data.legs.stance_speed` of one imported sequence."""
+    """:func:`pinkp.synth.legs.stance_speed` of one imported sequence."""
     manifest = schema.read_manifest(folder)
     subject = next(s for s in manifest["subjects"] if s["name"] == record["subject"])
     model = KinematicModel.from_urdf(folder / subject["urdf"])
@@ -589,15 +600,16 @@ def _agrees_with_geometry(folder: Path, record: dict, path: Path) -> None:
             assert np.corrcoef(a, b)[0, 1] >= 0.9 and rms <= 6.0, (path.name, side, name, rms)
 
 
-def test_shared_walks_of_other_families_agree_with_geometry(tmp_path):
-    walks = [MOCAP / "games105" / "walkF.bvh", MOCAP / "games105" / "walk_and_turn_left.bvh"]
+def test_games105_walks_agree_with_geometry(tmp_path):
+    walks = [GAMES105 / "walkF.bvh", GAMES105 / "walk_and_turn_left.bvh"]
     out, _ = import_recordings("bvh", walks, tmp_path / "ds", progress=False, noise=None)
     for record in schema.read_manifest(out)["sequences"]:
-        _agrees_with_geometry(out, record, MOCAP / "games105" / record["source"])
+        _agrees_with_geometry(out, record, GAMES105 / record["source"])
 
 
+@needs_recordings
 def test_all_of_bandai1_imports_and_walks_like_people(tmp_path):
-    """Every clip of ../shared/mocap/bandai1 imports (about a minute). Every walking clip's
+    """Every clip of Bandai Namco's dataset 1 imports (about a minute). Every walking clip's
     hip and knee flexion agree with the independent geometric retargeting, and its knee
     peaks with the recording's own; normal walking peaks at 50-75 degrees (some styles lift
     the knee further in the recording itself); the stance foot is slower than 10 cm/s (median
@@ -631,11 +643,12 @@ def test_all_of_bandai1_imports_and_walks_like_people(tmp_path):
     assert max(v for k, v in stance.items() if "happy" not in k) < 0.15, stance
 
 
+@needs_recordings
 def test_mvnx4_free_acceleration_is_stored_as_recorded(tmp_path):
     """MVNX 4 records sensorFreeAcceleration: with the 5-IMU requirement lifted, the upper-body
     session imports and its IMU columns are the file's values (orientation up to the one
     constant mounting rotation)."""
-    path = MOCAP / "mvnx" / "test_mocap.mvnx"
+    path = recorded("mvnx/test_mocap.mvnx")
     recording = read_mvnx(path)
     out, reports = import_recordings(
         "mvnx", [path], tmp_path / "ds", require_imus=(), progress=False

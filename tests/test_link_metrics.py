@@ -12,7 +12,7 @@ import pytest
 import torch
 from conftest import IMU_LINKS, PAPER_JOINTS
 
-from pinkp.data import WindowDataset
+from pinkp.dataset.windows import WindowDataset
 from pinkp.evaluate import (
     BUFFERS,
     LINK_METRICS,

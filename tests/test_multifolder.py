@@ -19,12 +19,17 @@ from conftest import ROOT
 
 from pinkp.body import LOSS_LINKS
 from pinkp.config import Config
-from pinkp.data import WindowDataset, schema
-from pinkp.data.synth import generate
-from pinkp.data.windows import STATISTICS, combine_statistics, training_statistics
+from pinkp.dataset.windows import (
+    STATISTICS,
+    WindowDataset,
+    combine_statistics,
+    schema,
+    training_statistics,
+)
 from pinkp.errors import InputError
 from pinkp.evaluate import evaluation_joints
 from pinkp.losses import link_mask
+from pinkp.synth.generate import generate
 
 A_TASKS = ("forward_walking_normal", "forward_walking_waving_arms")
 B_TASKS = ("side_stepping", "forward_walking_waving_arms")

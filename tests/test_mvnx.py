@@ -1,4 +1,5 @@
-"""The MVNX reader on the two real Xsens files in ../shared/mocap/mvnx: values against an
+"""The MVNX reader on the two real Xsens files of the recordings folder (``mvnx/``, GPL-3.0 and
+LGPL-2.1, so not carried by the project: conftest.RECORDINGS): values against an
 independent parse of the same text (regex, xml.dom.minidom), quaternions against scipy, physical
 consistency of the recorded signals, the subject's height against the BVH export of the same
 take, and hostile files."""
@@ -13,13 +14,15 @@ from xml.dom import minidom
 
 import numpy as np
 import pytest
+from conftest import needs_recordings, recorded
 from scipy.spatial.transform import Rotation
 
 from pinkp.body import IMU_LINKS
-from pinkp.data.mvnx import Mvnx, quaternion_to_matrix, read_mvnx
 from pinkp.errors import RecordingError, UnknownNameError
+from pinkp.mocap.mvnx import Mvnx, quaternion_to_matrix, read_mvnx
 
-MVNX = Path(__file__).resolve().parents[1].parent / "shared" / "mocap" / "mvnx"
+pytestmark = needs_recordings
+MVNX = recorded("mvnx")
 TEST_MOCAP = MVNX / "test_mocap.mvnx"
 MERI = MVNX / "Meri-020.mvnx"
 XSENS_17 = (

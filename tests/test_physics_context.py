@@ -14,16 +14,15 @@ import polars as pl
 import pytest
 import torch
 
-from pinkp.body import PAPER_JOINTS
-from pinkp.data import WindowDataset, schema
-from pinkp.data.columns import sequence_columns
-from pinkp.data.motion import GaitStyle
-from pinkp.data.synth import FPS, clap_azimuth, synthesize_motion
-from pinkp.data.windows import compute_statistics
+from pinkp.body import FPS, PAPER_JOINTS
+from pinkp.dataset.windows import WindowDataset, compute_statistics, schema
 from pinkp.errors import InputError
 from pinkp.humanmodel import human_urdf
 from pinkp.kinematics import KinematicModel
 from pinkp.losses import PhysicsLoss
+from pinkp.synth.generate import clap_azimuth, synthesize_motion
+from pinkp.synth.motion import GaitStyle
+from pinkp.synth.sequence import sequence_columns
 
 M, K = 10, 20
 TASKS = ("forward_walking_normal", "forward_walking_waving_arms")

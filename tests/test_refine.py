@@ -12,7 +12,7 @@ from pinkp.body import LOSS_LINKS
 from pinkp.errors import InputError, UnknownNameError
 from pinkp.kinematics import KinematicModel
 from pinkp.runtime.peers import linearize, solve_clarabel_python
-from pinkp.runtime.refine import Refiner, refine_states
+from pinkp.runtime.refine import RefineKind, Refiner, RefineStatus, refine_states
 
 ANGULAR = np.tile([0.0, 0, 0, 1, 1, 1], (len(LOSS_LINKS), 1))
 
@@ -48,7 +48,7 @@ def test_matches_clarabel_python(model, full):
         x, peer = solve_clarabel_python(
             linearize(model, LOSS_LINKS, bp, bt, s, sdot), eps, measured, mask, tolerance=1e-9
         )
-        assert status == "solved"
+        assert status.kind is RefineKind.SOLVED
         # "AlmostSolved" means Clarabel's reduced tolerances (5e-5): not a reference. Two
         # interior-point solves of the same program agree to a few 1e-7..1e-6 (measured: the
         # Rust solve's own step from tolerance 1e-10 to 1e-12 is up to 1.7e-6).
@@ -74,7 +74,7 @@ def test_predictions_on_their_limits_match_clarabel_python(model):
         s = np.where(on < 0.25, lo, np.where(on < 0.5, hi, s))
         measured = model.link_twist(LOSS_LINKS, bp, bt, s, sdot) + 0.3 * rng.normal(size=(4, 6))
         rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, ANGULAR)
-        assert status == "solved" and refiner.iterations > 0
+        assert status.kind is RefineKind.SOLVED and refiner.iterations > 0
         lin = linearize(model, LOSS_LINKS, bp, bt, s, sdot)
         x, _ = solve_clarabel_python(lin, eps, measured, ANGULAR, tolerance=1e-10)
         np.testing.assert_allclose(np.r_[rs - s, rv - sdot], x, atol=5e-6)
@@ -90,7 +90,7 @@ def test_solution_satisfies_the_cones_and_limits(model):
     for _ in range(5):
         bp, bt, s, sdot, measured = random_problem(model, rng, spread=2.0)
         rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, ANGULAR)
-        assert status == "solved"
+        assert status.kind is RefineKind.SOLVED
         lin = linearize(model, LOSS_LINKS, bp, bt, s, sdot)
         linear = lin.g + lin.A @ np.r_[rs - s, rv - sdot]
         residual = (ANGULAR * (linear - measured)) ** 2
@@ -115,7 +115,7 @@ def test_relinearizing_makes_the_true_twist_feasible(model):
     errors = []
     for refiner in (once, thrice):
         rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, mask)
-        assert status == "solved"
+        assert status.kind is RefineKind.SOLVED
         true = model.link_twist(LOSS_LINKS, bp, bt, rs, rv)
         errors.append((mask * (true - measured) ** 2).sum(-1).max())
     assert errors[1] <= eps * (1 + 1e-3)
@@ -127,7 +127,7 @@ def test_loose_tolerance_returns_the_prediction(model):
     refiner = Refiner(model, LOSS_LINKS, 1e6)
     bp, bt, s, sdot, measured = random_problem(model, rng)
     rs, rv, status = refiner.refine(bp, bt, s, sdot, measured, ANGULAR)
-    assert status == "solved"
+    assert status.kind is RefineKind.SOLVED
     np.testing.assert_allclose(rs, s, atol=1e-7)
     np.testing.assert_allclose(rv, sdot, atol=1e-7)
 
@@ -144,11 +144,11 @@ ARM = """<robot name="arm">
 @pytest.mark.parametrize(
     "lo, hi, expected",
     [
-        (-0.5, 0.5, "fallback: PrimalInfeasible"),
-        (-2.0, 2.0, "solved"),
+        (-0.5, 0.5, RefineStatus(RefineKind.FALLBACK, "PrimalInfeasible")),
+        (-2.0, 2.0, RefineStatus(RefineKind.SOLVED)),
         # The upper limit is the nearer one, the lower one is what stops the correction.
-        (-0.5, 0.1, "fallback: PrimalInfeasible"),
-        (-2.0, 0.1, "solved"),
+        (-0.5, 0.1, RefineStatus(RefineKind.FALLBACK, "PrimalInfeasible")),
+        (-2.0, 0.1, RefineStatus(RefineKind.SOLVED)),
     ],
 )
 def test_joint_limits_against_a_far_measurement(lo, hi, expected):
@@ -162,7 +162,10 @@ def test_joint_limits_against_a_far_measurement(lo, hi, expected):
     s, sdot = np.zeros(1), np.ones(1)
     rs, rv, status = refiner.refine(np.eye(4), np.zeros(6), s, sdot, measured, mask)
     assert status == expected
-    if expected == "solved":
+    assert str(status) == (
+        "solved" if expected.kind is RefineKind.SOLVED else "fallback: PrimalInfeasible"
+    )
+    if expected.kind is RefineKind.SOLVED:
         assert rs[0] == pytest.approx(-0.9, abs=1e-3)  # |−Δs − 1|² = ε at the optimum
     else:
         assert rs[0] == 0.0 and rv[0] == 1.0
@@ -177,7 +180,7 @@ def test_batch_equals_one_by_one(model):
     refiner = Refiner(model, LOSS_LINKS, 0.01)
     for i in range(len(problems)):
         rs, rv, status = refiner.refine(bp[i], bt[i], s[i], sdot[i], measured[i], mask[i])
-        assert status == statuses[i] == "solved"
+        assert status == statuses[i] == RefineStatus(RefineKind.SOLVED)
         np.testing.assert_allclose(bs[i], rs, atol=1e-12)
         np.testing.assert_allclose(bv[i], rv, atol=1e-12)
 

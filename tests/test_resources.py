@@ -12,12 +12,12 @@ import polars as pl
 import pytest
 from conftest import ROOT
 
-from pinkp.body import ARM_TASKS, LOCOMOTION_TASKS
-from pinkp.data import WindowDataset, schema
-from pinkp.data.synth import FPS, GENERATOR_VERSION
+from pinkp.body import ARM_TASKS, FPS, LOCOMOTION_TASKS
+from pinkp.dataset.windows import WindowDataset, schema
 from pinkp.errors import ResourceNotFoundError
 from pinkp.resources import ROOT as RESOURCES
 from pinkp.resources import default_urdf, resource, sample_dataset
+from pinkp.synth.generate import GENERATOR_VERSION
 
 SAMPLE = ROOT / "data" / "sample"
 SHIPPED = ("urdf", "configs", "data")

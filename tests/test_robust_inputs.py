@@ -3,20 +3,18 @@ the out-of-distribution score that evaluate reports."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
+from conftest import GAMES105
 
 from pinkp.body import IMU_LINKS, PAPER_JOINTS
-from pinkp.data import schema
-from pinkp.data.importer import import_recordings
-from pinkp.data.windows import NETWORK_INPUTS, STD_FLOORS, Normalization, WindowDataset
+from pinkp.dataset import schema
+from pinkp.dataset.windows import NETWORK_INPUTS, WindowDataset
 from pinkp.evaluate import evaluate
+from pinkp.mocap.importer import import_recordings
 from pinkp.nets import INPUT_CLIP, OOD_K, OOD_WINDOW, PINKP
-
-MOCAP = Path(__file__).resolve().parents[1].parent / "shared" / "mocap"
+from pinkp.normalization import STD_FLOORS, Normalization
 
 
 def _statistics(std: float) -> dict:
@@ -69,7 +67,7 @@ def test_far_inputs_are_clipped_and_scored_out_of_distribution():
 def real_walks(tmp_path_factory):
     out, _ = import_recordings(
         "bvh",
-        sorted((MOCAP / "games105").glob("walk*.bvh")),
+        sorted(GAMES105.glob("walk*.bvh")),
         tmp_path_factory.mktemp("real") / "ds",
         split="test",
         task="walk",

@@ -9,15 +9,16 @@ import torch
 from conftest import IMU_LINKS, PAPER_JOINTS
 
 from pinkp.body import task_links
-from pinkp.data import Normalization, WindowDataset
+from pinkp.closed_loop import closed_loop_predictions
+from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
 from pinkp.nets import PINKP
+from pinkp.normalization import Normalization
 from pinkp.resources import default_urdf, sample_dataset
-from pinkp.runtime import Stream
-from pinkp.runtime.closed_loop import closed_loop_predictions
+from pinkp.runtime import RefineKind, Stream
 from pinkp.runtime.network import pack
-from pinkp.runtime.stream import read_replay
+from pinkp.runtime.replay import read_replay
 
 SAMPLE = "S02_forward_walking_normal.parquet"
 
@@ -135,8 +136,14 @@ def test_replay_equals_the_closed_loop_evaluation(net, refine):
         for j, step in enumerate((1, 30, 60)):
             np.testing.assert_allclose(preds[w].s[step - 1], s[w, j].numpy(), atol=1e-5)
             np.testing.assert_allclose(preds[w].sdot[step - 1], sdot[w, j].numpy(), atol=1e-4)
-    statuses = {p.status.split(";")[0] for p in preds}
-    assert statuses == ({"solved"} if refine else {"skipped: refine=None"})
+    statuses = {(p.status.kind, p.status.reason) for p in preds}  # notes: the OOD windows
+    if refine:
+        assert statuses == {(RefineKind.SOLVED, "")} and all(p.refined for p in preds)
+    else:
+        assert statuses == {(RefineKind.SKIPPED, "refine=None")}
+        assert {p.status.headline for p in preds} == {"skipped: refine=None"}
+    noted = next(p.status for p in preds if p.status.notes)
+    assert str(noted) == "; ".join([noted.headline, *noted.notes])
 
 
 @pytest.mark.parametrize("mode", ["predicted", "refined"])
@@ -214,7 +221,7 @@ def test_gaps_are_bridged_with_predictions(net, model):
     for k in range(3):
         last = stream.step(*frames[k], t=k / 60)
     jumped = stream.step(*frames[5], t=5 / 60)
-    assert "bridged 2 missing frames" in jumped.status
+    assert jumped.bridged == 2 and jumped.status.notes == ("bridged 2 missing frames",)
     # What the stream pushed for frames 3 and 4 are steps 2 and 3 of the last prediction.
     reference = Stream(net, IMU_LINKS, model, refine=None)
     for k in range(3):
@@ -262,7 +269,7 @@ def test_link_velocity_measures_every_component(net, model):
     faster = plain.sdot[0] + 0.5
     twists = model.link_twist(stream.refine_links, np.eye(4), np.zeros(6), inside, faster)
     pred = stream.step(acc, ori, gyro, link_velocity=twists, **base)
-    assert pred.status.startswith("solved")
+    assert pred.status.kind is RefineKind.SOLVED and pred.refined
     assert np.abs(pred.sdot[0] - plain.sdot[0]).max() > 1e-2
     np.testing.assert_array_equal(pred.s[1:], plain.s[1:])
 
@@ -274,8 +281,8 @@ def test_closed_loop_leaves_a_sequence_shorter_than_the_window_true(net, tmp_pat
     import json
     import shutil
 
-    from pinkp.data import schema
-    from pinkp.runtime.closed_loop import closed_loop_states
+    from pinkp.closed_loop import closed_loop_states
+    from pinkp.dataset import schema
 
     folder = tmp_path / "ds"
     shutil.copytree(sample_dataset(), folder)
@@ -301,3 +308,60 @@ def test_closed_loop_leaves_a_sequence_shorter_than_the_window_true(net, tmp_pat
     p, _, _ = closed_loop_predictions(net, with_short, "predicted", (1, 30))
     q, _, _ = closed_loop_predictions(net, plain, "predicted", (1, 30))
     torch.testing.assert_close(p, q)
+
+
+def test_any_real_array_converts_once_at_the_boundary(net, model):
+    """Columns read with polars (``df.select(...).to_numpy()`` is column-major, so each row is
+    a strided view), float32 and nested lists give the predictions of C-contiguous float64
+    arrays; what is not a real array raises the project's InputError, not a bare ValueError."""
+    import polars as pl
+
+    from pinkp.columns import base_columns, imu_columns, link_columns
+
+    frame = pl.read_parquet(sample_dataset() / SAMPLE)
+    links = ("LeftForeArm", "RightForeArm", "LeftLowerLeg", "RightLowerLeg")
+
+    def select(names):
+        values = frame.select(names).to_numpy()
+        assert not values.flags.c_contiguous  # what a user gets from polars
+        return values
+
+    acc = select([c for link in IMU_LINKS for c in imu_columns(link)["acc"]])
+    ori = select([c for link in IMU_LINKS for c in imu_columns(link)["R"]])
+    base = base_columns()
+    twist = select([*base["v"], *base["w"]])
+    position, rotation = select(base["p"]), select(base["R"])
+    velocity = select([c for link in links for k in ("v", "w") for c in link_columns(link)[k]])
+
+    def inputs(k, convert):
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = rotation[k].reshape(3, 3), position[k]
+        return dict(
+            acc=convert(acc[k].reshape(5, 3)), ori=convert(ori[k].reshape(5, 3, 3)),
+            base_pose=convert(pose), base_twist=convert(twist[k]),
+            link_velocity=convert(velocity[k].reshape(4, 6)), t=k / 60,
+        )  # fmt: skip
+
+    conversions = {
+        "contiguous": np.ascontiguousarray,
+        "column-major rows": lambda a: a,
+        "lists": lambda a: np.asarray(a).tolist(),
+        "float32": lambda a: np.asarray(a, dtype=np.float32),
+    }
+    predictions = {}
+    for name, convert in conversions.items():
+        stream = Stream(net, IMU_LINKS, model, refine_links=links)
+        predictions[name] = [stream.step(**inputs(k, convert)) for k in range(12)]
+    reference = predictions.pop("contiguous")
+    assert all(p.refined for p in reference)
+    for name, preds in predictions.items():
+        for a, b in zip(reference, preds, strict=True):
+            if name == "float32":
+                np.testing.assert_allclose(b.s, a.s, atol=1e-3, err_msg=name)
+            else:
+                np.testing.assert_array_equal(b.s, a.s, err_msg=name)
+    stream = Stream(net, IMU_LINKS, model)
+    good = inputs(0, np.ascontiguousarray)
+    for bad in (dict(base_twist="fast"), dict(acc=[[1, 2, 3]] * 4 + [[1, 2]]), dict(gyro=object())):
+        with pytest.raises(InputError):
+            stream.step(**(good | bad))

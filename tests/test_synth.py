@@ -11,11 +11,15 @@ import polars as pl
 import pytest
 import torch
 
-from pinkp.body import ARM_TASKS, LOCOMOTION_TASKS, PAPER_JOINTS, TASKS
-from pinkp.data import schema, synth
-from pinkp.data.imu import ImuNoise
-from pinkp.data.locomotion import contact_offset
-from pinkp.data.motion import (
+from pinkp.body import ARM_TASKS, FPS, LOCOMOTION_TASKS, PAPER_JOINTS, TASKS
+from pinkp.dataset import schema
+from pinkp.errors import InputError
+from pinkp.kinematics import KinematicModel
+from pinkp.synth import generate as synth
+from pinkp.synth.generate import STORED_LINKS, generate
+from pinkp.synth.imu import ImuNoise
+from pinkp.synth.locomotion import contact_offset
+from pinkp.synth.motion import (
     BOW_HIP_SHIFT,
     BOW_PELVIS,
     CURVINESS,
@@ -27,9 +31,6 @@ from pinkp.data.motion import (
     Schedule,
     SlowNoise,
 )
-from pinkp.data.synth import FPS, STORED_LINKS, generate
-from pinkp.errors import InputError
-from pinkp.kinematics import KinematicModel
 
 DT = 1.0 / FPS
 
@@ -202,8 +203,7 @@ def test_walks_go_straight_on_or_curve():
     walk at 36): over many schedules, more than 15 % of the walks are nearly straight (an RMS
     turning rate under 3 deg/s; 23 % here) and more than 10 % keep curving (over 10 deg/s;
     35 %). The heading is a sum of sinusoids of the walked distance (∫e, the gait envelope's
-    integral), so its RMS rate at a steady 1.2 m/s is 1.2 sqrt(Σ (2π f a)² / 2). Up to
-    generator version 12 every walk curved (13–40 deg/s here)."""
+    integral), so its RMS rate at a steady 1.2 m/s is 1.2 sqrt(Σ (2π f a)² / 2)."""
     rng = np.random.default_rng(0)
     rates = []
     for _ in range(300):
@@ -273,8 +273,8 @@ def test_a_moving_foot_is_off_the_floor(clean_dataset):
     """Per locomotion task, the share of the feet's horizontal travel (of the contact point)
     in walking frames that happens with the sole within 1 cm of the floor: under a quarter
     in forward walking (a real foot rolls over heel and toe, the rest is swing), and under
-    0.9 in side stepping (here about 0.8; version 16, its lift a narrow bump in mid-swing:
-    0.9–1, the foot slid sideways along the floor; still the task that slides most)."""
+    0.9 in side stepping (here about 0.8; with its lift a narrow bump in mid-swing, 0.9–1:
+    the foot slides sideways along the floor; still the task that slides most)."""
     low = {}
     for record, frame in _sequences(clean_dataset):
         if record["task"] not in LOCOMOTION_TASKS:
@@ -410,8 +410,8 @@ def test_the_swinging_arm_abducts_as_it_swings_forward(clean_dataset):
     """Imported real walking (Bandai, GAMES-105) abducts each hanging arm as it flexes: the
     shoulder's ``rotx`` (90 deg less the abduction on the right, its negative on the left)
     moves against its ``rotz`` (flexion on the right, its negative on the left) on both
-    sides, the stride harmonics in antiphase (within 25 deg in all four arms); up to
-    generator version 12 they were a quarter of a stride apart."""
+    sides, the stride harmonics in antiphase (within 25 deg in all four arms), not a quarter
+    of a stride apart."""
     for record, frame in _sequences(clean_dataset):
         if record["task"] != "forward_walking_normal":
             continue
@@ -488,7 +488,7 @@ def test_same_seed_same_bytes_and_noise_model(tmp_path):
 
 
 def test_default_dataset_is_regenerated_when_stale(tmp_path, monkeypatch):
-    import pinkp.data.synth as synth
+    import pinkp.synth.generate as synth
 
     calls = []
 
@@ -539,7 +539,7 @@ def test_the_shoulder_rocks_with_the_wave(urdf_66_text, tmp_path, monkeypatch, p
     humerus abducts and flexes as the elbow flexes, so the right shoulder's ``rotx`` (90 deg
     less the abduction) moves against the elbow's flexion and its ``rotz`` (the flexion) with
     it. A person standing still waves with the right hand (1.5 Hz, from 2 to 6 s), high in
-    front, sideways or low; up to generator version 12 only the elbow and the wrist waved."""
+    front, sideways or low, with the shoulder, not only the elbow and the wrist."""
     rng = np.random.default_rng(5)
     waving = _standing_schedule(
         rng, 8.0, arm_bouts=((2.0, 4.0, 0.15, 1.0, posture, 1.5, 0.5, 0.5, 1.0, low, 0.0, 0.0),)
@@ -614,8 +614,8 @@ def test_people_stand_wide_or_narrow_over_either_leg_on_bent_or_straight_knees(
     urdf_66_text, tmp_path, monkeypatch
 ):
     """Real people stand in many ways (retargeted Bandai standing: hips abducted by −6–15
-    deg, shifted over one leg by up to 18, knees bent 3–32 deg); up to generator version 14
-    the synthetic person stood with the hips within ±0.5 deg. Against standing neutrally, by
+    deg, shifted over one leg by up to 18, knees bent 3–32 deg), so the synthetic person does
+    not stand with the hips within ±0.5 deg of neutral. Against standing neutrally, by
     the forward kinematics: a 6 deg ``width`` puts the feet 2 L sin 6° further apart (L: the
     hip-to-ankle length); an 8 deg ``shift`` moves the pelvis L sin 8° over the right foot;
     15 deg of ``knee`` bends both knees by about that; a 4 deg ``list`` raises the left hip
@@ -709,7 +709,7 @@ def test_side_steppers_keep_facing_the_same_way(urdf_66_text, tmp_path, monkeypa
     :data:`CURVINESS`), the forward walker turns by more than 30 deg over 3–18 s and the side
     stepper by under a fifth of that (here 258 and 25 deg); under the side stepper's planted
     feet the legs' IK adds less than 2.5 deg std of hip axial rotation to the nominal gait
-    (1.9 here; version 15, turning as the walker did: 10.6)."""
+    (1.9 here; turning as the walker does: 10.6)."""
     rng = np.random.default_rng(7)
     curving = _standing_schedule(  # but walking from 1 s on
         rng, 20.0, ramp_starts=(1.0,),

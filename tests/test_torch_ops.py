@@ -76,7 +76,8 @@ def test_float32_outputs_and_grads(model):
 
 
 def test_gradient_of_a_physics_loss_matches_finite_differences(model):
-    """The L_FK + L_DK shape of loss (DESIGN §5) through both ops against central differences."""
+    """The L_FK + L_DK shape of loss (docs/design.md §5) through both ops against central
+    differences."""
     H, vb, s, sdot = _state(model, (5,), seed=5)
     rng = np.random.default_rng(6)
     p_t, v_t = torch.tensor(rng.normal(size=(5, 3, 3))), torch.tensor(rng.normal(size=(5, 3, 6)))

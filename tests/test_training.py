@@ -19,7 +19,7 @@ from conftest import ROOT
 from pinkp.body import LOSS_LINKS, PAPER_JOINTS, body_part
 from pinkp.checkpoint import load_checkpoint
 from pinkp.config import Config
-from pinkp.data import WindowDataset
+from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
 from pinkp.evaluate import BUFFERS, evaluate
 from pinkp.kinematics import KinematicModel, link_poses, link_twists, physics_loss
@@ -318,7 +318,7 @@ def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
 
 
 def train_set_tasks(folder):
-    from pinkp.data import schema
+    from pinkp.dataset import schema
 
     return {r["task"] for r in schema.read_manifest(folder)["sequences"]}
 
@@ -398,8 +398,8 @@ def test_perturbed_buffers():
     """Only the buffers of about the configured share of windows move, by offsets of the
     configured size growing towards the newest state; targets stay; same generator, same
     perturbation."""
+    from pinkp.augment import perturb_buffers
     from pinkp.config import DataConfig
-    from pinkp.train import perturb_buffers
 
     b, m, n = 4000, 9, 31
     batch = {
@@ -428,7 +428,7 @@ def test_perturbed_buffers():
 def test_mix_loop_buffers():
     """About the configured share of windows read the loop's buffers, the others the truth,
     and exactly those are flagged as the loop; the loop buffers do not reach the network."""
-    from pinkp.train import mix_loop_buffers
+    from pinkp.augment import mix_loop_buffers
 
     b, m, n = 4000, 9, 31
     batch = {
@@ -452,7 +452,7 @@ def test_frozen_windows_are_a_person_at_rest(train_set):
     and future, with every rate and free acceleration zero and the buffer counted as ground
     truth; the others are untouched; and a frozen window is still a consistent recording:
     the physics losses vanish at its (held) ground truth."""
-    from pinkp.train import freeze_windows
+    from pinkp.augment import freeze_windows
 
     batch = train_set[torch.arange(0, len(train_set), max(1, len(train_set) // 400))]
     b = len(batch["s"])
@@ -487,9 +487,9 @@ def test_frozen_windows_stand_still_in_postures_near_their_own(train_set, clean_
     the new posture, by the forward kinematics of the subject's full 66-DoF URDF (the clean
     dataset's IMUs have no noise, so they equal their sensor frames); the physics losses
     still vanish at the window's ground truth (the link poses moved with it)."""
-    from pinkp.data import schema
-    from pinkp.data.imu import sensor_frame
-    from pinkp.train import StillPostures, freeze_windows
+    from pinkp.augment import StillPostures, freeze_windows
+    from pinkp.body import sensor_frame
+    from pinkp.dataset import schema
 
     batch = train_set[torch.arange(0, len(train_set), max(1, len(train_set) // 400))]
     spread = 0.5
@@ -536,7 +536,7 @@ def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
     """With closed_loop_fraction, the epochs from closed_loop_from on run the training
     sequences in closed loop first, and the windows then carry that loop's buffers: ground
     truth for a sequence's first M-1 frames, the loop's first steps after that."""
-    from pinkp.runtime.closed_loop import closed_loop_predictions, closed_loop_states
+    from pinkp.closed_loop import closed_loop_predictions, closed_loop_states
 
     toml = _tiny_config(clean_dataset, tmp_path / "t.toml", epochs=2)
     text = toml.read_text().replace(

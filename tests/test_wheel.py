@@ -25,8 +25,8 @@ from typing import Any
 import pytest
 from conftest import ROOT
 
+from pinkp.body import FPS
 from pinkp.config import Config
-from pinkp.data.synth import FPS
 
 pytestmark = pytest.mark.wheel
 
@@ -127,7 +127,7 @@ def test_installed_package_ships_the_urdfs_configs_and_sample(installed):
     }
     assert shipped == source
     windows = installed.python_json(
-        "import json; from pinkp.data import WindowDataset; from pinkp.resources import "
+        "import json; from pinkp.dataset.windows import WindowDataset; from pinkp.resources import "
         "sample_dataset\nw = WindowDataset(sample_dataset(), 'test', stride=15)\n"
         "print(json.dumps({'windows': len(w), 'tasks': list(w.tasks)}))"
     )
@@ -141,7 +141,7 @@ def test_installed_stream_replays_the_sample(installed):
     data, run = installed.root / "tiny", installed.root / "run"
     installed.run(
         "-c",
-        "from pinkp.data.synth import generate\n"
+        "from pinkp.synth.generate import generate\n"
         f"generate({str(data)!r}, train_subjects=1, minutes_per_task=2 / 60, val_subjects=1,"
         " test_subjects=0, eval_minutes_per_task=2 / 60,"
         " tasks=('forward_walking_normal', 'forward_walking_waving_arms'), progress=False)",

@@ -12,8 +12,7 @@ import pytest
 import torch
 
 from pinkp.body import LOSS_LINKS
-from pinkp.data import WindowDataset, schema
-from pinkp.data.windows import STATISTICS, compute_statistics
+from pinkp.dataset.windows import STATISTICS, WindowDataset, compute_statistics, schema
 from pinkp.errors import DatasetError, DatasetNotFoundError, InputError
 
 M, K = 10, 60

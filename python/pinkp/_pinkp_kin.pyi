@@ -1,6 +1,7 @@
-"""Type stubs of the Rust extension (crates/pinkp_kin/src/python.rs). Arrays are flat,
+"""Type stubs of the Rust extension (crates/pinkp_kin/src/python/). Arrays are flat,
 C-contiguous float64; `pinkp.kinematics.KinematicModel` does the shaping."""
 
+import enum
 from typing import TypedDict
 
 import numpy as np
@@ -108,7 +109,7 @@ def physics_loss(
 ) -> list[_F64]:
     """``[fk (N), dk (N), grad_s_fk (N*n), grad_s_dk (N*n), grad_sdot_dk (N*n)]``."""
 
-# -- run time (crates/pinkp_kin/src/python_runtime.rs) ----------------------------------------
+# -- run time (crates/pinkp_kin/src/python/runtime.rs) ----------------------------------------
 
 _F32 = npt.NDArray[np.float32]
 _Layer = tuple[_F32, _F32]
@@ -125,6 +126,16 @@ class RefineSpec(TypedDict):
 
 DEFAULT_TOLERANCE: float
 
+class StepKind(enum.Enum):
+    """What became of a step's first predicted state (``pinkp.runtime.RefineKind`` maps it)."""
+
+    Predicted = 0
+    Solved = 1
+    Fallback = 2
+
+#: ``(kind, reason)``: the reason is Clarabel's status on a fallback, else empty.
+_Status = tuple[StepKind, str]
+
 class Refiner:
     def __init__(self, model: Model, refine: RefineSpec) -> None: ...
     @property
@@ -138,8 +149,8 @@ class Refiner:
         sdot: _F64,
         link_velocity: _F64,
         mask: _F64,
-    ) -> tuple[_F64, _F64, str]:
-        """``(s, sdot, status)``; status "solved" or "fallback: <Clarabel status>"."""
+    ) -> tuple[_F64, _F64, _Status]:
+        """``(s, sdot, (kind, reason))``; kind ``Solved`` or ``Fallback``."""
 
 def refine_states(
     model: Model,
@@ -150,7 +161,7 @@ def refine_states(
     sdot: _F64,
     link_velocity: _F64,
     mask: _F64,
-) -> tuple[_F64, _F64, list[str]]: ...
+) -> tuple[_F64, _F64, list[_Status]]: ...
 
 class Network:
     def __init__(
@@ -196,8 +207,8 @@ class StreamCore:
         link_velocity: _F64 | None = None,
         mask: _F64 | None = None,
         imu: tuple[_F64, _F64] | None = None,
-    ) -> tuple[_F64, _F64, str, float]:
-        """``(s, sdot, status, ood)``; status "predicted", "solved" or "fallback: ..."."""
+    ) -> tuple[_F64, _F64, _Status, float]:
+        """``(s, sdot, (kind, reason), ood)``; kind ``Predicted``, ``Solved`` or ``Fallback``."""
     def bridge(self, missing: int) -> None: ...
 
 def closed_loop_sequences(

@@ -1,7 +1,27 @@
-"""Named sets of the Xsens-style human model (DESIGN.md §3, §5, §6): IMUs, predicted joints,
-the links of the physics losses and the refinement, and the synthetic dataset's tasks."""
+"""The body contract (docs/design.md §2, §3, §5, §6): named sets of the Xsens-style human model
+(IMUs, predicted joints, the links of the physics losses and the refinement, the synthetic
+dataset's tasks), the sample rate, gravity, and where an IMU sits on its link.
+
+Everything here is a definition the synthesiser, the importers, training and the run time
+share; it imports nothing of theirs, so the run time loads neither the synthesiser nor the IMU
+simulator."""
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from pinkp.kinematics import KinematicModel
+
+#: The sample rate of every dataset and of the run time (Hz), and its period (s).
+FPS = 60
+DT = 1.0 / FPS
+
+#: Gravity in the world frame I (docs/design.md §2), m/s².
+GRAVITY = np.array([0.0, 0.0, -9.80665])
+GRAVITY.flags.writeable = False
 
 #: The five input IMUs, in network input order.
 IMU_LINKS: tuple[str, ...] = (
@@ -40,7 +60,7 @@ def body_part(joint: str) -> str:
     return "lower" if any(marker in joint for marker in _LOWER_BODY_MARKERS) else "upper"
 
 
-#: The links of the physics losses and of the run-time refinement (DESIGN §5).
+#: The links of the physics losses and of the run-time refinement (docs/design.md §5).
 LOSS_LINKS: tuple[str, ...] = ("LeftForeArm", "RightForeArm", "LeftLowerLeg", "RightLowerLeg")
 
 #: The links that count for every task; the others of :data:`LOSS_LINKS` (the forearms) for
@@ -67,3 +87,20 @@ def task_links(task: str, locomotion_tasks=LOCOMOTION_TASKS) -> tuple[str, ...]:
     """The physics links of ``task``: the lower legs for a locomotion task, all of
     :data:`LOSS_LINKS` for a whole-body one."""
     return LOWER_LEGS if task in locomotion_tasks else LOSS_LINKS
+
+
+def sensor_frame(model: KinematicModel, link: str) -> str:
+    """The accelerometer frame of the IMU on ``link`` (iDynTree naming), else the link itself."""
+    names = {s.name for s in model.sensors}
+    return f"{link}_accelerometer" if f"{link}_accelerometer" in names else link
+
+
+def imu_links(model: KinematicModel) -> list[str]:
+    """Links carrying an accelerometer sensor tag, in file order."""
+    return [s.link for s in model.sensors if s.type == "accelerometer"]
+
+
+def free_acceleration(orientation: np.ndarray, specific_force: np.ndarray) -> np.ndarray:
+    """World free acceleration ``R f + g`` of accelerometers whose specific force ``f (..., 3)``
+    is measured in their own frame, oriented ``R (..., 3, 3)`` in the world."""
+    return np.einsum("...ij,...j->...i", orientation, specific_force) + GRAVITY

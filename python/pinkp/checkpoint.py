@@ -11,24 +11,32 @@ scheduler, epoch and history so that ``--resume`` continues exactly.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from pinkp.config import Config
-from pinkp.data import Normalization, WindowDataset
-from pinkp.data.windows import subject_records
 from pinkp.errors import InputError
 from pinkp.nets import build_network
+from pinkp.normalization import Normalization
+
+if TYPE_CHECKING:  # the dataset layer is not loaded to read a checkpoint
+    from pinkp.dataset.windows import WindowDataset
 
 FORMAT = "pinkp-checkpoint/1"
 
 
-def describe(config: Config, dataset: WindowDataset, folders: Sequence[Path]) -> dict:
+def describe(
+    config: Config,
+    dataset: WindowDataset,
+    folders: Sequence[Path],
+    urdf_sha256: Mapping[str, str],
+) -> dict:
     """The self-describing part of a checkpoint of a network trained with ``config`` on
-    ``dataset`` (read from ``folders``)."""
+    ``dataset`` (read from ``folders``, whose subjects' URDFs have the hashes ``urdf_sha256``)."""
     return {
         "format": FORMAT,
         "config": config.as_dict(),
@@ -36,10 +44,7 @@ def describe(config: Config, dataset: WindowDataset, folders: Sequence[Path]) ->
         "imu_links": list(dataset.imu_links),
         "links": list(dataset.links),
         "normalization": dataset.normalization.as_dict(),
-        "urdf_sha256": {
-            name: record.get("urdf_sha256", "")
-            for name, (_, record) in subject_records(folders).items()
-        },
+        "urdf_sha256": dict(urdf_sha256),
         "datasets": [str(Path(f).resolve()) for f in folders],
     }
 

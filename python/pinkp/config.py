@@ -19,7 +19,7 @@ class DataConfig:
 
     ``buffer_noise`` (rad) and ``buffer_noise_sdot`` (rad/s): during training, a
     ``buffer_noise_fraction`` of the windows get their joint-state buffer perturbed (a random
-    offset plus a random drift per joint, :func:`pinkp.train.perturb_buffers`) while the targets
+    offset plus a random drift per joint, :func:`pinkp.augment.perturb_buffers`) while the targets
     stay true, so the network learns to correct a buffer that is not ground truth, as in the
     closed loop where it holds the network's own first steps (defaults: the quick config's;
     0 turns it off, as configs/paper.toml does).
@@ -27,16 +27,16 @@ class DataConfig:
     ``closed_loop_fraction``: from epoch ``closed_loop_from`` (1-based) on, before each epoch
     the network runs every training sequence in closed loop (``closed_loop_mode``:
     ``refined`` as :class:`pinkp.runtime.Stream` runs, or ``predicted``;
-    :func:`pinkp.runtime.closed_loop.closed_loop_states`), and this fraction of the windows
+    :func:`pinkp.closed_loop.closed_loop_states`), and this fraction of the windows
     reads its buffer from that loop instead of the ground truth, the targets staying true: the
     network is trained on the states its own loop feeds it (DAgger-style), not only on
     synthetic perturbations. 0 turns it off.
 
     ``still_fraction``: this fraction of the training windows shows the person frozen in the
-    posture of the window's current frame, past and future (:func:`pinkp.train.freeze_windows`):
+    posture of the window's current frame, past and future (:func:`pinkp.augment.freeze_windows`):
     a window without motion most likely goes on without it, whatever the posture. 0 turns it
     off. ``still_posture_spread``: each frozen window's posture is moved by a normal draw of
-    this many training standard deviations per predicted joint (:class:`pinkp.train.
+    this many training standard deviations per predicted joint (:class:`pinkp.augment.
     StillPostures`), so the person is still in postures the data never stands in too; 0 holds
     the recorded posture."""
 

@@ -3,7 +3,7 @@ built-in exception a Python user would expect (``ValueError``, ``KeyError``, ...
 ``except pinkp.PinkpError`` and ``except ValueError`` work.
 
 The Rust extension raises these classes directly (the mapping lives in one place,
-``crates/pinkp_kin/src/python.rs``).
+``crates/pinkp_kin/src/python/errors.rs``).
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ folders given with ``--data`` (which may be datasets the model never saw, e.g. a
 recording with only a test split): pMAE (deg) and vMAE (deg/s) at prediction steps
 t = 1, 30, 60 per task — over the lower-body joints for locomotion tasks (the manifest's
 ``locomotion_tasks``, by default the synthetic four) and all predicted joints for whole-body
-tasks (DESIGN §5) — for PINKP and two baselines on the same windows: ``hold`` (the last
+tasks (docs/design.md §5) — for PINKP and two baselines on the same windows: ``hold`` (the last
 buffered state, held, at zero velocity) and ``constant_velocity`` (extrapolated from the last
 buffered state and velocity).
 
@@ -25,7 +25,7 @@ values, as in the physics losses (:mod:`pinkp.losses`); the true ones are the da
 ``--buffer`` chooses what feeds PINKP's joint-state buffer: ``truth`` (teacher forcing, method
 ``pinkp``), ``predicted`` (closed loop on its own first steps, ``pinkp_predicted``),
 ``refined`` (closed loop on the first steps refined against the IMUs' angular velocities,
-``pinkp_refined``; :mod:`pinkp.runtime.closed_loop`) or ``all``. The baselines always hold or
+``pinkp_refined``; :mod:`pinkp.closed_loop`) or ``all``. The baselines always hold or
 extrapolate the true last state. A baseline's checkpoint (``[model] kind`` lstm, tcn or tip)
 names its methods by its kind (``tcn``, ``tcn_predicted``, ...).
 """
@@ -42,19 +42,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pinkp.body import body_part, task_links
+from pinkp.body import FPS, body_part, task_links
 from pinkp.checkpoint import checkpoint_folders, load_checkpoint
+from pinkp.closed_loop import closed_loop_predictions
 from pinkp.config import Config
-from pinkp.data import WindowDataset
-from pinkp.data.synth import FPS
-from pinkp.data.windows import NETWORK_INPUTS
+from pinkp.dataset.windows import NETWORK_INPUTS, WindowDataset
+from pinkp.device import pick_device
 from pinkp.errors import DatasetError, PinkpError
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
 from pinkp.rotations import rotation_angle
-from pinkp.runtime.closed_loop import closed_loop_predictions
-from pinkp.train import pick_device
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
@@ -459,7 +457,8 @@ def main(argv: list[str] | None = None) -> int:
         "--markdown-block",
         default="evaluate",
         metavar="NAME",
-        help="the block's name (default evaluate; the README's closed-loop table: closed_loop)",
+        help="the block's name (default evaluate; the closed-loop table of README.md and "
+        "docs/results.md: closed_loop)",
     )
     args = parser.parse_args(argv)
     try:

@@ -1,7 +1,7 @@
 """Xsens-style human URDF generator, scaled from body height and mass.
 
 ``human_urdf(height, mass, dofs)`` returns the URDF text of a 23-segment Xsens-style human
-(DESIGN.md §3, §6): the segments Pelvis, L5, L3, T12, T8, Neck, Head and, per side, Shoulder,
+(docs/design.md §3, §6): the segments Pelvis, L5, L3, T12, T8, Neck, Head and, per side, Shoulder,
 UpperArm, ForeArm, Hand, UpperLeg, LowerLeg, Foot, Toe, plus the zero-mass frames RightHandCOM and
 LeftHandCOM. Each spherical joint ``jX`` is the chain ``jX_rotx -> jX_roty -> jX_rotz`` through
 zero-mass links ``<Child>_f1``, ``<Child>_f2``; the 48-DoF variant keeps only the axes the

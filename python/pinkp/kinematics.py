@@ -1,6 +1,6 @@
 """Kinematics of URDF human models: the Rust core wrapped for numpy and torch.
 
-Conventions (DESIGN.md §2): metres and radians; world z up; the floating base is the URDF root
+Conventions (docs/design.md §2): metres and radians; world z up; the floating base is the URDF root
 link with pose ``base_pose`` (4x4); MIXED velocities, i.e. a twist is ``(ṗ, ω)``, linear velocity
 of the frame origin and angular velocity, both in the world frame; Jacobians are 6 x (6 + n) with
 rows ``[linear; angular]`` and columns ``[base linear, base angular, joints]``.
@@ -472,7 +472,7 @@ def _names(links: Links | None) -> list[str] | None:
 # --------------------------------------------------------------------------------------------
 # torch autograd ops. Forward and backward run in Rust on host memory (float64); tensors on
 # other devices or in float32 are converted there and back. Gradients flow to ``s`` and ``sdot``
-# only: the base pose and twist are measured quantities (DESIGN §5), treated as constants.
+# only: the base pose and twist are measured quantities (docs/design.md §5), treated as constants.
 
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Data-fit and physics-informed losses (DESIGN.md §5), each averaged over the batch.
+"""Data-fit and physics-informed losses (docs/design.md §5), each averaged over the batch.
 
 ``L_pos = 1/(2K) Σ_t ||s̃_t - s_t||²`` and ``L_vel`` likewise (so ``L_data = L_pos + L_vel``;
 with ``data = "absolute"`` the same sums of absolute errors, ``"relative"`` those weighed per
@@ -10,7 +10,7 @@ D links selected per sample (lower legs for locomotion tasks, plus forearms for 
 tasks). Each subject is evaluated on its own kinematic model.
 
 The joints that are not predicted but move a loss link (the *context joints*, e.g. the spine
-and the knee ``rotx`` of the Xsens model; :func:`pinkp.data.windows.context_joints`) take
+and the knee ``rotx`` of the Xsens model; :func:`pinkp.dataset.windows.context_joints`) take
 their recorded values: the model is evaluated at ``s = (s̃, s_context)``, ``ṡ = (ṡ̃,
 ṡ_context)``, so a real person's moving spine is not blamed on the predicted joints, and the
 gradients reach the predicted joints only.
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 
 from pinkp.body import LOCOMOTION_TASKS, LOWER_LEGS
-from pinkp.data.windows import PHYSICS_KEYS, WindowDataset
+from pinkp.dataset.windows import PHYSICS_KEYS, WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, physics_loss
 

@@ -1,8 +1,9 @@
-"""README tables written by the commands that measured them: :func:`write_block` replaces the
-text between ``<!-- NAME:start -->`` and ``<!-- NAME:end -->`` in a Markdown file, so a table is
-regenerated, never copied by hand (``python -m pinkp.evaluate --markdown``,
-``benchmarks/real_motion.py --markdown``); :func:`publish` is the print / ``--json`` /
-``--markdown`` ending every benchmark script shares."""
+"""Tables of results written into the README and docs/ by the commands that measured them.
+
+:func:`write_block` replaces the text between ``<!-- NAME:start -->`` and ``<!-- NAME:end -->``
+in a Markdown file, so a table is regenerated, never copied by hand (``python -m pinkp.evaluate
+--markdown``, ``benchmarks/real_motion.py --markdown``); :func:`publish` is the print /
+``--json`` / ``--markdown`` ending every benchmark script shares."""
 
 from __future__ import annotations
 

@@ -36,6 +36,7 @@ def default_urdf() -> Path:
 
 
 def sample_dataset() -> Path:
-    """The sample recording ``data/sample/``: a small synthetic dataset folder (DESIGN §4) made
+    """The sample recording ``data/sample/``: a small synthetic dataset folder (docs/design.md §4)
+    made
     by ``scripts/make_sample.py``."""
     return resource("data", "sample")

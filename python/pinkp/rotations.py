@@ -1,11 +1,13 @@
-"""Rotation helpers shared by the data pipeline, the importers, the calibration and the demo
-(numpy, batched over leading dims)."""
+"""Rotation helpers shared by the synthesiser, the importers, the calibration and the demo
+(batched over leading dims): the one family of rotation builders (:func:`rot_x`, :func:`rot_y`,
+:func:`rot_z`, numpy or torch), Rodrigues' formula, projections and averages (numpy)."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import torch
 
 
 def exp_so3(w: np.ndarray) -> np.ndarray:
@@ -46,11 +48,38 @@ def chordal_median(rotations: np.ndarray, iterations: int = 20) -> np.ndarray:
     return median
 
 
-def rot_z(yaw: np.ndarray) -> np.ndarray:
-    """Rotations ``(..., 3, 3)`` about z by the angles ``yaw (...)`` (radians)."""
-    yaw = np.asarray(yaw, dtype=float)
-    c, s, z, o = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
-    return np.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*yaw.shape, 3, 3)
+def _about_axis(angle, axis: int):
+    """Rotations ``(..., 3, 3)`` about the principal ``axis`` (0 x, 1 y, 2 z) by ``angle (...)``
+    radians. A torch tensor gives a torch tensor (differentiable, forward mode included: the
+    synthesiser takes exact time derivatives through it); anything else a numpy array."""
+    if isinstance(angle, torch.Tensor):
+        c, s, stack = torch.cos(angle), torch.sin(angle), torch.stack
+        o, z = torch.ones_like(angle), torch.zeros_like(angle)
+    else:
+        angle = np.asarray(angle, dtype=float)
+        c, s, stack = np.cos(angle), np.sin(angle), np.stack
+        o, z = np.ones_like(angle), np.zeros_like(angle)
+    entries = (
+        (o, z, z, z, c, -s, z, s, c),
+        (c, z, s, z, o, z, -s, z, c),
+        (c, -s, z, s, c, z, z, z, o),
+    )[axis]
+    return stack(entries, -1).reshape(*angle.shape, 3, 3)
+
+
+def rot_x(angle):
+    """Rotations ``(..., 3, 3)`` about x by ``angle (...)`` (radians; numpy or torch)."""
+    return _about_axis(angle, 0)
+
+
+def rot_y(angle):
+    """Rotations ``(..., 3, 3)`` about y by ``angle (...)`` (radians; numpy or torch)."""
+    return _about_axis(angle, 1)
+
+
+def rot_z(angle):
+    """Rotations ``(..., 3, 3)`` about z by ``angle (...)`` (radians; numpy or torch)."""
+    return _about_axis(angle, 2)
 
 
 def nearest_rotation_about_z(m: np.ndarray) -> np.ndarray:

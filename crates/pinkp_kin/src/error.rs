@@ -145,6 +145,16 @@ pub enum KinError {
     #[error("base_pose of state {state} is not a rigid transform: {reason}")]
     InvalidBasePose { state: usize, reason: String },
 
+    /// An array that is not one C-contiguous block of `dtype` numbers: the bindings read arrays
+    /// in place, without copying.
+    #[error("{name} must be a C-contiguous {dtype} array")]
+    NotContiguous { name: String, dtype: &'static str },
+
+    /// Arguments of one call that do not go together: targets without their weights, part of a
+    /// measurement, a list of the wrong length, an empty list of models.
+    #[error("{message}")]
+    InvalidArguments { message: String },
+
     /// A value that is out of its domain: a negative weight, a target that is not finite where
     /// it is weighted, a matrix that is not a rotation, an option out of range. `at` locates it
     /// (e.g. "sequence 2, step 17, frame 'LeftHand'") or is empty.

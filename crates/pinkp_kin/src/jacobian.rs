@@ -1,5 +1,5 @@
 //! MIXED frame Jacobians, 6 x (6 + n), rows `[linear; angular]`, columns
-//! `[base linear, base angular, joints in the model's order]` (DESIGN §2).
+//! `[base linear, base angular, joints in the model's order]` (docs/design.md §2).
 
 use crate::columns::motion_column;
 use crate::data::Data;

@@ -1,5 +1,5 @@
-//! Forward recursions over the tree: poses, twists and classical accelerations (MIXED, DESIGN §2).
-//! Each pass fills `Data` for one state; the frame queries read it.
+//! Forward recursions over the tree: poses, twists and classical accelerations (MIXED,
+//! docs/design.md §2). Each pass fills `Data` for one state; the frame queries read it.
 
 use crate::data::{Data, Motion};
 use crate::model::Model;

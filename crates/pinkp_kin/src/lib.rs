@@ -5,10 +5,10 @@
 //! [`forward_kinematics`], [`forward_velocity`], [`forward_acceleration`], then frame queries
 //! ([`frame_pose`], [`frame_jacobian`], [`frame_twist`], derivatives and vector-Jacobian
 //! products). The [`batch`] module evaluates them over many states in parallel; [`ik`] solves
-//! multi-target inverse kinematics (batched in [`batch::inverse_kinematics_batch`]);
+//! multi-target inverse kinematics (batched in [`ik::inverse_kinematics_batch`]);
 //! [`refine`] refines predicted states against measured link twists (a cone program, Clarabel).
 //!
-//! Conventions (DESIGN §2): world z up, floating base at the URDF root, MIXED velocities
+//! Conventions (docs/design.md §2): world z up, floating base at the URDF root, MIXED velocities
 //! `v_i = (ṗ_i, ω_i)` in the world frame, Jacobians 6 x (6 + n) with rows `[linear; angular]` and
 //! columns `[base linear, base angular, joints]`.
 
@@ -26,8 +26,6 @@ pub mod network;
 mod pose;
 #[cfg(feature = "python")]
 mod python;
-#[cfg(feature = "python")]
-mod python_runtime;
 pub mod refine;
 pub mod stream;
 mod urdf;

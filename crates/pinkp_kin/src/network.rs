@@ -1,5 +1,5 @@
-//! The trained PINKP network (python/pinkp/nets.py) evaluated for one window at a time, for the
-//! run-time loop.
+//! The trained PINKP network (`PINKP` in python/pinkp/nets/pinkp.py) evaluated for one window at
+//! a time, for the run-time loop.
 //!
 //! Why not torch: at batch 1 the network is a chain of matrix-vector products over 3.5 M
 //! float32 weights; torch eager spends a large part of each step in per-module dispatch and

@@ -1,5 +1,6 @@
 //! A rigid transform kept as a rotation matrix and a translation: the representation the
-//! recursions multiply most cheaply, and the one DESIGN.md stores (row-major 3x3 + xyz).
+//! recursions multiply most cheaply, and the one the data contract stores (row-major 3x3 + xyz,
+//! docs/design.md §4).
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 

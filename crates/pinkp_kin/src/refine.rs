@@ -1,4 +1,4 @@
-//! Run-time refinement of a predicted state against measured link twists (DESIGN §5,
+//! Run-time refinement of a predicted state against measured link twists (docs/design.md §5,
 //! "Inference"), a second-order-cone program solved with Clarabel.
 //!
 //! Given the network's first predicted step `(s̃, ṡ̃)`, the base pose and twist, and for each
@@ -119,7 +119,7 @@ pub struct RefineOptions {
 }
 
 impl RefineOptions {
-    /// Unit weights (DESIGN §5) and one tolerance for all `frames` frames.
+    /// Unit weights (docs/design.md §5) and one tolerance for all `frames` frames.
     pub fn uniform(dofs: usize, frames: usize, epsilon: f64) -> RefineOptions {
         RefineOptions {
             position_weight: vec![1.0; dofs],

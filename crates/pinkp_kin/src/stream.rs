@@ -1,4 +1,4 @@
-//! The run-time loop's state (DESIGN §5, "Inference"): the IMU window and the joint-state
+//! The run-time loop's state (docs/design.md §5, "Inference"): the IMU window and the joint-state
 //! buffer, and one step of predict -> refine the first step -> push it into the buffer.
 //!
 //! [`Stream`] is what `pinkp.runtime.Stream` drives one frame at a time; [`closed_loop`] runs

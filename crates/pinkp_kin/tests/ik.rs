@@ -6,8 +6,8 @@ mod common;
 
 use common::*;
 use nalgebra::{Matrix3, Vector3};
-use pinkp_kin::batch::{self, IkProblem, IkSolution, Inputs};
-use pinkp_kin::ik::{IkOptions, Targets};
+use pinkp_kin::batch::{self, Inputs};
+use pinkp_kin::ik::{self, IkOptions, IkProblem, IkSolution, Targets};
 use pinkp_kin::{KinError, Model};
 use rand::Rng;
 
@@ -146,7 +146,7 @@ fn recovers_a_state_of_the_66_dof_fixture_from_a_nearby_start() {
             } else {
                 problem.base_pose = Some(&given_base);
             }
-            let out = batch::inverse_kinematics_batch(&model, &problem).unwrap();
+            let out = ik::inverse_kinematics_batch(&model, &problem).unwrap();
             let what = format!("{} DoF, solve_base {solve_base}", model.dofs());
             assert_recovered(&out, &truth, 1e-6, &what);
         }
@@ -196,7 +196,7 @@ fn recovers_states_of_random_trees_from_a_nearby_start() {
         let mut problem = full_problem(&frames, (1, 1), (&pos, &rot), &ones);
         problem.initial_s = Some(&start);
         problem.initial_base_pose = Some(&start_base);
-        let out = batch::inverse_kinematics_batch(&model, &problem).unwrap();
+        let out = ik::inverse_kinematics_batch(&model, &problem).unwrap();
         assert_recovered(&out, &[(base, s)], 1e-6, &format!("random tree {seed}"));
     }
 }
@@ -244,10 +244,10 @@ fn tracks_smooth_trajectories_warm_started_frame_by_frame() {
     // The pull towards the previous step lags a moving solution by about μ/σ² of its motion
     // per step (module docs of `ik`): negligible at μ = 1e-9, about 1e-5 rad at the default.
     problem.options.regularization = 1e-9;
-    let exact = batch::inverse_kinematics_batch(&model, &problem).unwrap();
+    let exact = ik::inverse_kinematics_batch(&model, &problem).unwrap();
     assert_recovered(&exact, &truth, 1e-6, "μ = 1e-9");
     problem.options.regularization = IkOptions::default().regularization;
-    let lagging = batch::inverse_kinematics_batch(&model, &problem).unwrap();
+    let lagging = ik::inverse_kinematics_batch(&model, &problem).unwrap();
     let n = model.dofs();
     let lag = max_abs_diff(&lagging.s, &exact.s);
     assert!(
@@ -273,7 +273,7 @@ fn tracks_smooth_trajectories_warm_started_frame_by_frame() {
     );
     alone.initial_s = Some(&start[n..]);
     alone.initial_base_pose = Some(&start_base[16..]);
-    let second = batch::inverse_kinematics_batch(&model, &alone).unwrap();
+    let second = ik::inverse_kinematics_batch(&model, &alone).unwrap();
     assert_eq!(second.s, lagging.s[steps * n..]);
     assert_eq!(second.base_pose, lagging.base_pose[steps * 16..]);
 }
@@ -291,11 +291,9 @@ fn the_default_start_aligns_the_base_with_the_targets() {
     let truth = vec![(base, s)];
     let (pos, rot) = pose_targets(&model, &frames, &truth);
     let ones = vec![1.0; frames.len()];
-    let out = batch::inverse_kinematics_batch(
-        &model,
-        &full_problem(&frames, (1, 1), (&pos, &rot), &ones),
-    )
-    .unwrap();
+    let out =
+        ik::inverse_kinematics_batch(&model, &full_problem(&frames, (1, 1), (&pos, &rot), &ones))
+            .unwrap();
     assert_recovered(&out, &truth, 1e-6, "default start");
 }
 
@@ -353,7 +351,7 @@ fn targets_outside_the_limits_put_the_joint_on_its_bound() {
             initial_base_pose: None,
             options: IkOptions::default(),
         };
-        let out = batch::inverse_kinematics_batch(&model, &problem).unwrap();
+        let out = ik::inverse_kinematics_batch(&model, &problem).unwrap();
         // Closed form: j1 on its bound 0.5, j2 makes up the rest of l2's turn, j3 on 0.2.
         assert_eq!(out.s[0], 0.5, "from {initial:?}");
         assert_close(out.s[1], 0.8, 1e-9, "j2");
@@ -393,7 +391,7 @@ fn weight_zero_ignores_a_nan_target_and_joints_without_targets_hold() {
     let start = truth[0].1.clone();
     let mut problem = full_problem(&frames, (1, steps), (&pos, &rot), &weights);
     problem.initial_s = Some(&start);
-    let with_nan = batch::inverse_kinematics_batch(&model, &problem).unwrap();
+    let with_nan = ik::inverse_kinematics_batch(&model, &problem).unwrap();
 
     // The same without the LeftHand frame.
     let fewer = &frames[..l - 1];
@@ -405,7 +403,7 @@ fn weight_zero_ignores_a_nan_target_and_joints_without_targets_hold() {
     let (pos2, rot2, weights2) = (strip(&pos, 3), strip(&rot, 9), strip(&weights, 1));
     let mut without = full_problem(fewer, (1, steps), (&pos2, &rot2), &weights2);
     without.initial_s = Some(&start);
-    let without = batch::inverse_kinematics_batch(&model, &without).unwrap();
+    let without = ik::inverse_kinematics_batch(&model, &without).unwrap();
     assert_eq!(with_nan.s, without.s);
     assert_eq!(with_nan.base_pose, without.base_pose);
     for t in 0..steps {
@@ -512,7 +510,7 @@ fn missing_and_invalid_limits() {
 
 #[track_caller]
 fn assert_invalid(model: &Model, problem: &IkProblem<'_>, words: &[&str]) {
-    match batch::inverse_kinematics_batch(model, problem) {
+    match ik::inverse_kinematics_batch(model, problem) {
         Ok(_) => panic!("expected an error mentioning {words:?}"),
         Err(e) => {
             let msg = e.to_string();
@@ -535,7 +533,7 @@ fn hostile_inputs_are_errors_not_panics() {
     }
     let ones = vec![1.0; s * t * l];
     let good = full_problem(&frames, (s, t), (&pos, &rot), &ones);
-    batch::inverse_kinematics_batch(&model, &good).unwrap();
+    ik::inverse_kinematics_batch(&model, &good).unwrap();
 
     let short = &pos[1..];
     assert_invalid(
@@ -648,7 +646,7 @@ fn hostile_inputs_are_errors_not_panics() {
     for _ in 0..s * t {
         base.extend_from_slice(&Tf::identity().to_h());
     }
-    batch::inverse_kinematics_batch(
+    ik::inverse_kinematics_batch(
         &model,
         &IkProblem {
             base_pose: Some(&base),
@@ -740,11 +738,11 @@ fn hostile_inputs_are_errors_not_panics() {
 
     // Empty batches and zero iterations are fine.
     let empty =
-        batch::inverse_kinematics_batch(&model, &full_problem(&frames, (0, 3), (&[], &[]), &[]))
+        ik::inverse_kinematics_batch(&model, &full_problem(&frames, (0, 3), (&[], &[]), &[]))
             .unwrap();
     assert!(empty.s.is_empty() && empty.converged.is_empty());
     let none =
-        batch::inverse_kinematics_batch(&model, &full_problem(&frames, (2, 0), (&[], &[]), &[]))
+        ik::inverse_kinematics_batch(&model, &full_problem(&frames, (2, 0), (&[], &[]), &[]))
             .unwrap();
     assert!(none.s.is_empty());
     let start = [0.1, 0.2, 0.05, 0.1, 0.2, 0.05];
@@ -756,7 +754,7 @@ fn hostile_inputs_are_errors_not_panics() {
         },
         ..good
     };
-    let out = batch::inverse_kinematics_batch(&model, &idle).unwrap();
+    let out = ik::inverse_kinematics_batch(&model, &idle).unwrap();
     assert_eq!(out.s[..3], start[..3]);
     assert!(out.iterations.iter().all(|&i| i == 0) && !out.converged[0]);
 
@@ -771,7 +769,7 @@ fn hostile_inputs_are_errors_not_panics() {
             }),
             ..good
         };
-        let out = batch::inverse_kinematics_batch(&model, &problem).unwrap();
+        let out = ik::inverse_kinematics_batch(&model, &problem).unwrap();
         for q in out.s.chunks(3) {
             assert!(
                 q[0].abs() <= 0.5 && q[1].abs() <= 2.0 && (0.0..=0.2).contains(&q[2]),

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pinkp.data import WindowDataset
+from pinkp.dataset.windows import WindowDataset
 from pinkp.nets import WindowNet
 
 #: The joint each trajectory plot shows: a knee for locomotion, an elbow for whole-body tasks.

@@ -124,8 +124,8 @@ def _at30_table(tasks: dict, methods: list[str], heads: list[str]) -> list[str]:
 
 
 def summary_table(results: dict) -> str:
-    """The README's tables: pMAE at t = 30 (deg) per task of every model with the true buffer
-    and of the PINKP networks in closed loop, and the preset's time."""
+    """The results tables (docs/results.md): pMAE at t = 30 (deg) per task of every model with
+    the true buffer and of the PINKP networks in closed loop, and the preset's time."""
     tasks = results["tasks"]
     first = next(iter(tasks.values()))
     truth = [m for m in first if not m.endswith(("_predicted", "_refined"))]
@@ -143,7 +143,7 @@ def summary_table(results: dict) -> str:
         f"Preset `{results['preset']}`: {results['minutes']:.1f} minutes for all "
         f"{len(results['params'])} models (training and evaluation, this 2-core machine); "
         f"PINKP is not best in {missed} of the report's cells (task x metric x step; the report "
-        "lists them). Written by `python -m pinkp.experiments ... --markdown README.md`.",
+        "lists them). Written by `python -m pinkp.experiments ... --markdown docs/results.md`.",
     ]
     return "\n".join(lines)
 

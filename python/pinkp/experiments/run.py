@@ -23,8 +23,8 @@ import torch
 
 from pinkp.checkpoint import load_checkpoint, read_checkpoint
 from pinkp.config import Config
-from pinkp.data import WindowDataset
-from pinkp.data.windows import NETWORK_INPUTS
+from pinkp.dataset.windows import NETWORK_INPUTS, WindowDataset
+from pinkp.device import pick_device
 from pinkp.errors import InputError
 from pinkp.evaluate import (
     BUFFERS,
@@ -35,7 +35,7 @@ from pinkp.evaluate import (
 )
 from pinkp.experiments.models import MODELS, REFERENCE_METHODS, model_config
 from pinkp.nets import WindowNet, parameter_count
-from pinkp.train import Trainer, pick_device
+from pinkp.train import Trainer
 
 
 def train(config: Config, folder: Path, progress: bool) -> float:

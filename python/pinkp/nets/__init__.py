@@ -12,11 +12,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from pinkp.config import Config
-from pinkp.data.windows import Normalization
 from pinkp.errors import InputError
 from pinkp.nets.base import INPUT_CLIP, OOD_K, OOD_WINDOW, WindowNet
 from pinkp.nets.pinkp import PINKP
 from pinkp.nets.sequence import LSTMNet, SequenceNet, TCNNet, TIPNet
+from pinkp.normalization import Normalization
 
 #: The network kinds of ``[model] kind``.
 KINDS = ("pinkp", "lstm", "tcn", "tip")

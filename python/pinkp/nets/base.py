@@ -1,10 +1,10 @@
-"""What every network of :mod:`pinkp.nets` shares: the inputs and outputs of DESIGN §5.
+"""What every network of :mod:`pinkp.nets` shares: the inputs and outputs of docs/design.md §5.
 
 Inputs are the acc and ori windows of the IMUs ``(B, M, I, 3)``, ``(B, M, I, 9)`` and the
 joint-state buffers ``(B, M-1, n)`` of ``s`` and ``ṡ``; outputs are ``s`` and ``ṡ`` of the
 ``n`` joints for the next ``K`` steps, each ``(B, K, n)``. Inputs are normalised inside the
 network with the training split's statistics (stored in the checkpoint with the weights;
-standard deviations floored at physical scales, pinkp.data.windows.STD_FLOORS) and clipped to
+standard deviations floored at physical scales, pinkp.dataset.windows.STD_FLOORS) and clipped to
 ±:data:`INPUT_CLIP` standard deviations, so an input the training data never showed cannot
 drive the network arbitrarily far. :meth:`WindowNet.ood_score` says how much of a window lies
 beyond :data:`OOD_K` standard deviations. With the buffer, joint positions are predicted as
@@ -18,7 +18,7 @@ closed loop), so it can correct a drifting buffer from the IMUs and still trust 
 one: with a measured buffer the first step (the current frame) is the buffer's last step
 repeated (its linear extrapolation) and the network predicts the motion from there, all K
 steps shifted by what its own first step differs from it. Without the flag, one behaviour
-serves both (DESIGN §5's four inputs).
+serves both (docs/design.md §5's four inputs).
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from pinkp.data.windows import Normalization
 from pinkp.errors import InputError
+from pinkp.normalization import Normalization
 
 #: Normalised inputs are clipped to this many standard deviations of the training data.
 INPUT_CLIP = 8.0

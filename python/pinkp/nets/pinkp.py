@@ -1,4 +1,4 @@
-"""The PINKP network (DESIGN.md §5).
+"""The PINKP network (docs/design.md §5).
 
 Four inputs — the acc and ori windows of the IMUs and the s and ṡ buffers, time flattened — each
 go through their own ``Linear(-> 256) + ELU``; the concatenation goes through a shared trunk
@@ -17,9 +17,9 @@ import torch
 from torch import nn
 
 from pinkp.body import body_part
-from pinkp.data.windows import Normalization
 from pinkp.errors import InputError
 from pinkp.nets.base import WindowNet
+from pinkp.normalization import Normalization
 
 #: The gate head's initial bias (sigmoid 0.95).
 GATE_OPEN = 3.0

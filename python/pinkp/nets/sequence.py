@@ -8,7 +8,7 @@ state, with a flag that is 1 on the newest frame, whose state is what is being p
 A linear layer embeds each token (``width``), the sequence model runs causally over the
 tokens (:meth:`SequenceNet.features`: the feature of token ``t`` depends on tokens ``<= t``
 only), and one head maps the newest token's feature to all ``K`` steps of ``s`` and ``ṡ``.
-Sizes (``width``, ``layers``, ``heads`` of ``[model]``) are documented in the README; the
+Sizes (``width``, ``layers``, ``heads`` of ``[model]``) are documented in docs/training.md; the
 defaults keep each within 2x of PINKP's parameter count.
 """
 
@@ -19,8 +19,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from pinkp.data.windows import Normalization
 from pinkp.nets.base import WindowNet
+from pinkp.normalization import Normalization
 
 
 class SequenceNet(WindowNet):

@@ -4,6 +4,7 @@ the Rust network and Clarabel refinement), the measured velocities it refines ag
 network's inputs (:mod:`pinkp.runtime.calibration`). ``python -m pinkp.runtime`` replays a
 recording through a stream."""
 
+from pinkp.runtime.refine import RefineKind, RefineStatus
 from pinkp.runtime.stream import Prediction, Stream
 
-__all__ = ["Prediction", "Stream"]
+__all__ = ["Prediction", "RefineKind", "RefineStatus", "Stream"]

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from pinkp.errors import PinkpError
-from pinkp.runtime.stream import Stream, read_replay
+from pinkp.runtime.replay import read_replay
+from pinkp.runtime.stream import Stream
 
 STEPS = (1, 30, 60)
 
@@ -35,7 +36,7 @@ def replay_report(stream: Stream, path: Path) -> dict:
         "latency_us": {q: float(np.percentile(latency, int(q[1:]))) for q in ("p50", "p90", "p99")},
         "pMAE": {},
         "vMAE": {},
-        "status": dict(Counter(p.status.split(";")[0] for p in preds)),
+        "status": dict(Counter(p.status.headline for p in preds)),
         "ood_windows": float(np.mean([p.ood > 0.05 for p in preds])) if preds else 0.0,
     }
     for step in STEPS:
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--checkpoint", required=True, type=Path)
-    parser.add_argument("--data", required=True, type=Path, help="a DESIGN §4 parquet file")
+    parser.add_argument("--data", required=True, type=Path, help="a docs/design.md §4 parquet file")
     parser.add_argument("--refine", choices=("clarabel", "none"), default="clarabel")
     parser.add_argument("--urdf", type=Path, default=None, help="the person's model")
     parser.add_argument("--json", type=Path, default=None, help="write the report as JSON")

@@ -1,8 +1,8 @@
 """IMU calibration for live sensors: raw IMU signals -> the network's ``acc`` and ``ori``.
 
-The network reads, per IMU link k (DESIGN.md §3), ``ori`` = the world orientation of the URDF
+The network reads, per IMU link k (docs/design.md §3), ``ori`` = the world orientation of the URDF
 sensor frame ``U_k`` of link k (the iDynTree ``<sensor>`` frame,
-:func:`pinkp.data.imu.sensor_frame`) and ``acc`` = the sensor's free acceleration in the world
+:func:`pinkp.body.sensor_frame`) and ``acc`` = the sensor's free acceleration in the world
 ``I``, gravity removed. A live IMU knows neither ``I`` nor its link: it reports its own
 orientation ``R_{I'_k S_k}`` relative to a gravity-aligned frame ``I'_k`` of arbitrary heading
 (different per sensor), its specific force ``f_S = R_{I S_k}ᵀ (p̈ - g)`` and its angular velocity
@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pinkp.data.imu import free_acceleration, sensor_frame
+from pinkp.body import free_acceleration, sensor_frame
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
 from pinkp.rotations import (
@@ -60,6 +60,7 @@ from pinkp.rotations import (
     nearest_rotation_about_z,
     rotation_angle,
 )
+from pinkp.runtime.validate import ROTATION_TOLERANCE, real_array, rotations
 
 __all__ = [
     "MAX_REFERENCE_TILT",
@@ -73,7 +74,6 @@ __all__ = [
     "calibration_pose",
 ]
 
-#: Gravity in the world frame (DESIGN.md §2), m/s².
 #: Largest spread (rad) of a sensor's orientation over a calibration stage: beyond it the
 #: sensor is taken to have moved (see the module docstring).
 MAX_SPREAD = math.radians(5.0)
@@ -82,13 +82,9 @@ SPREAD_QUANTILE = 0.95
 #: Largest angle (rad) between a heading estimate and its rotation about z. A larger tilt means
 #: the sensors were not in the orientation ``reference`` says (upside down, on their side).
 MAX_REFERENCE_TILT = math.radians(10.0)
-#: A matrix is a rotation if ``max |RᵀR - I| <= ROTATION_TOLERANCE`` and ``det R > 0``: loose
-#: enough for float32 quaternion conversions (about 1e-7), tight enough to catch a scaled or
-#: garbled matrix (a 0.1 % scale error already exceeds it).
-ROTATION_TOLERANCE = 1e-3
 #: Weiszfeld iterations of the median: each shrinks the step about 2.5x; after 20 it is below
 #: Shoulder angles of the N-pose: arms hanging at the sides, palms towards the thighs (the
-#: T-pose arm turned 90 degrees down about the forward axis, DESIGN §6 joint naming).
+#: T-pose arm turned 90 degrees down about the forward axis, docs/design.md §6 joint naming).
 NPOSE_SHOULDERS = {"jRightShoulder_rotx": math.pi / 2, "jLeftShoulder_rotx": -math.pi / 2}
 
 _FORMAT = "pinkp.imu_calibration"
@@ -126,10 +122,7 @@ class ImuCalibration:
             raise InputError(f"links must be a non-empty sequence of link names, got {links!r}")
         object.__setattr__(self, "links", links)
         for name in ("heading", "mounting", "sensor_offset"):
-            value = _rotations(name, getattr(self, name), (len(links),))
-            if value.ndim != 3:
-                raise InputError(f"{name} must have shape ({len(links)}, 3, 3), got {value.shape}")
-            value = value.copy()
+            value = rotations(name, getattr(self, name), (len(links),)).copy()
             value.flags.writeable = False
             object.__setattr__(self, name, value)
 
@@ -148,9 +141,9 @@ class ImuCalibration:
         non-finite values or orientations that are not rotations.
         """
         n = len(self.links)
-        force = _array("specific_force", specific_force, (n, 3))
-        rot = _rotations("orientation", orientation, (n,))
-        omega = None if gyro is None else _array("gyro", gyro, (n, 3))
+        force = real_array("specific_force", specific_force, (n, 3), batch=True)
+        rot = rotations("orientation", orientation, (n,), batch=True)
+        omega = None if gyro is None else real_array("gyro", gyro, (n, 3), batch=True)
         named = {"specific_force": force.shape[:-2], "orientation": rot.shape[:-3]}
         if omega is not None:
             named["gyro"] = omega.shape[:-2]
@@ -166,7 +159,7 @@ class ImuCalibration:
         return CalibratedImu(acc=acc, ori=world @ to_urdf, gyro=urdf_gyro)
 
     def as_dict(self) -> dict:
-        """A JSON-able dict; rotations as 9 numbers each, row-major (DESIGN §2)."""
+        """A JSON-able dict; rotations as 9 numbers each, row-major (docs/design.md §2)."""
         out: dict = {"format": _FORMAT, "version": _VERSION, "links": list(self.links)}
         for name in ("heading", "mounting", "sensor_offset"):
             out[name] = getattr(self, name).reshape(-1, 9).tolist()
@@ -208,7 +201,7 @@ def calibration_pose(model: KinematicModel, pose: str | np.ndarray) -> np.ndarra
                 raise InputError(f"pose='npose' needs the joints {missing}, not in the model")
             return np.array([NPOSE_SHOULDERS.get(j, 0.0) for j in model.joint_names])
         raise InputError(f"pose must be 'tpose', 'npose' or joint angles, got {pose!r}")
-    return _array("pose", pose, (model.dofs,), batch=False)
+    return real_array("pose", pose, (model.dofs,))
 
 
 def calibrate(
@@ -247,7 +240,7 @@ def calibrate(
     T = model.forward_kinematics([*links, *frames], np.eye(4), calibration_pose(model, pose))
     link_rot, sensor_rot = T[:n, :3, :3], T[n:, :3, :3]
     reference = np.eye(3) if reference is None else reference
-    ref = _rotations("reference", reference, ())
+    ref = rotations("reference", reference, batch=True)
     if ref.ndim == 2:
         ref = np.broadcast_to(ref, (n, 3, 3))
     elif ref.shape != (n, 3, 3):
@@ -300,7 +293,7 @@ def _heading(
 def _still_median(name: str, value, links: Sequence[str], max_spread: float) -> np.ndarray:
     """``(N, 3, 3)`` robust mean orientation per sensor of a ``(T, N, 3, 3)`` recording that
     must be still (spread at most ``max_spread``)."""
-    recorded = _rotations(name, value, (len(links),))
+    recorded = rotations(name, value, (len(links),), batch=True)
     if recorded.ndim != 4 or recorded.shape[0] < 1:
         raise InputError(
             f"{name} must have shape (T, {len(links)}, 3, 3) with T >= 1, got {recorded.shape}"
@@ -317,35 +310,3 @@ def _still_median(name: str, value, links: Sequence[str], max_spread: float) -> 
             "allowed"
         )
     return median
-
-
-def _array(name: str, value, trailing: tuple[int, ...], batch: bool = True) -> np.ndarray:
-    """``value`` as float64 with shape ``(..., *trailing)`` (exactly ``trailing`` if not
-    ``batch``), all finite."""
-    a = np.asarray(value)
-    if a.dtype.kind not in "fiu":
-        raise InputError(f"{name} must be a real numeric array, got dtype {a.dtype}")
-    k = len(trailing)
-    if a.ndim < k or a.shape[a.ndim - k :] != trailing or (not batch and a.ndim != k):
-        want = "(" + ("..., " if batch else "") + ", ".join(map(str, trailing)) + ")"
-        raise InputError(f"{name} must have shape {want}, got {a.shape}")
-    a = a.astype(np.float64)
-    if not np.isfinite(a).all():
-        raise InputError(f"{name} has non-finite values (NaN or inf)")
-    return a
-
-
-def _rotations(name: str, value, count: tuple[int, ...]) -> np.ndarray:
-    """``value`` as float64 rotations ``(..., *count, 3, 3)`` (:data:`ROTATION_TOLERANCE`)."""
-    a = _array(name, value, (*count, 3, 3))
-    error = np.abs(np.swapaxes(a, -1, -2) @ a - np.eye(3)).max(axis=(-2, -1))
-    bad = (error > ROTATION_TOLERANCE) | (np.linalg.det(a) <= 0)
-    if bad.any():
-        index = tuple(int(i) for i in np.argwhere(bad)[0])
-        where = str(list(index)) if index else ""
-        raise InputError(
-            f"{name}{where} is not a rotation matrix (max |RᵀR - I| = "
-            f"{error[index]:.2g}, det = {np.linalg.det(a[index]):.3g}; tolerance "
-            f"{ROTATION_TOLERANCE:g})"
-        )
-    return a

@@ -1,5 +1,5 @@
 """What the run-time refinement is measured against, from the IMUs alone or with the base state
-and link velocities a motion-capture stream gives (DESIGN §5, "Inference").
+and link velocities a motion-capture stream gives (docs/design.md §5, "Inference").
 
 From the IMUs alone: a sensor is rigidly fixed on its link, so the link's angular velocity is
 the sensor's, ``ω = R_S gyro`` in the world (``gyro`` is in the sensor frame). The base (the
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pinkp.data.imu import sensor_frame
+from pinkp.body import sensor_frame
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
 

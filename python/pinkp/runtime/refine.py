@@ -1,5 +1,5 @@
-"""The run-time refinement (DESIGN §5, "Inference") for Python callers: :class:`Refiner` solves
-one step's cone program in Rust (``pinkp_kin::refine``: Clarabel, one solver updated in
+"""The run-time refinement (docs/design.md §5, "Inference") for Python callers: :class:`Refiner`
+solves one step's cone program in Rust (``pinkp_kin::refine``: Clarabel, one solver updated in
 place), :func:`refine_states` many independent ones in parallel. The program:
 
 ``min |W_s (s - s̃)|² + |W_v (ṡ - ṡ̃)|²  s.t.  |M_i (G_i(s, ṡ) - v_i)|² <= ε_i,  lower <= s <= upper``
@@ -8,11 +8,16 @@ with the MIXED twists ``G_i`` of the refinement links linearised at the predicti
 ``relinearizations``, again at each solution); ``tolerance`` is Clarabel's gap and feasibility
 tolerance, by default ``DEFAULT_TOLERANCE`` (1e-10, tighter than Clarabel's 1e-8: the error of
 the step goes as the square root of the gap where a constraint is weakly active; see
-``pinkp_kin::refine``)."""
+``pinkp_kin::refine``).
+
+What became of a step is a :class:`RefineStatus`: a :class:`RefineKind` (solved, skipped,
+fallback), the reason and notes; ``str()`` of it is the text for logs and files."""
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,6 +25,51 @@ from pinkp import _pinkp_kin
 from pinkp.kinematics import KinematicModel
 
 DEFAULT_TOLERANCE = _pinkp_kin.DEFAULT_TOLERANCE
+
+
+class RefineKind(enum.Enum):
+    """What the refinement did with a step's first predicted state."""
+
+    #: Replaced by the solution of the cone program.
+    SOLVED = "solved"
+    #: Not refined: no refiner, or nothing measured (the reason says which).
+    SKIPPED = "skipped"
+    #: Left as predicted because the solver did not solve (the reason is its status).
+    FALLBACK = "fallback"
+
+
+@dataclass(frozen=True)
+class RefineStatus:
+    """A step's refinement outcome: ``kind``, ``reason`` (why it was skipped, or the solver's
+    status on a fallback; empty when solved) and ``notes`` (bridged frames, out of
+    distribution). ``str(status)`` is ``"solved"``, ``"skipped: <reason>"`` or ``"fallback:
+    <solver status>"``, then the notes, joined by ``"; "``."""
+
+    kind: RefineKind
+    reason: str = ""
+    notes: tuple[str, ...] = ()
+
+    @property
+    def headline(self) -> str:
+        """The kind and reason, without the notes (what a summary counts)."""
+        return f"{self.kind.value}: {self.reason}" if self.reason else self.kind.value
+
+    def __str__(self) -> str:
+        return "; ".join([self.headline, *self.notes])
+
+
+#: The Rust core's step kinds; ``Predicted`` (nothing refined) is :data:`RefineKind.SKIPPED`.
+_KINDS = {
+    _pinkp_kin.StepKind.Predicted: RefineKind.SKIPPED,
+    _pinkp_kin.StepKind.Solved: RefineKind.SOLVED,
+    _pinkp_kin.StepKind.Fallback: RefineKind.FALLBACK,
+}
+
+
+def refine_status(core: tuple, notes: Sequence[str] = ()) -> RefineStatus:
+    """The :class:`RefineStatus` of the Rust core's ``(StepKind, reason)``."""
+    kind, reason = core
+    return RefineStatus(_KINDS[kind], reason, tuple(notes))
 
 
 def _flat(a) -> np.ndarray:
@@ -61,9 +111,11 @@ class Refiner:
     def refine(self, base_pose, base_twist, s, sdot, link_velocity, mask):
         """``(s, sdot, status)``: ``base_pose (4, 4)``, ``base_twist (6,)``, the prediction
         ``s``, ``sdot`` ``(n,)``, measured ``link_velocity (D, 6)`` and its ``mask (D, 6)``
-        (1 measured, 0 not); status ``"solved"`` or ``"fallback: <Clarabel status>"`` (then
-        the prediction is returned unchanged)."""
-        return self._rust.refine(*map(_flat, (base_pose, base_twist, s, sdot, link_velocity, mask)))
+        (1 measured, 0 not); status a :class:`RefineStatus`, solved or a fallback (then the
+        prediction is returned unchanged, the reason is Clarabel's status)."""
+        arrays = map(_flat, (base_pose, base_twist, s, sdot, link_velocity, mask))
+        out_s, out_sdot, status = self._rust.refine(*arrays)
+        return out_s, out_sdot, refine_status(status)
 
     @property
     def iterations(self) -> int:
@@ -83,11 +135,11 @@ def refine_states(
     link_velocity,
     mask,
     **options,
-) -> tuple[np.ndarray, np.ndarray, list[str]]:
+) -> tuple[np.ndarray, np.ndarray, list[RefineStatus]]:
     """:meth:`Refiner.refine` for N states at once (``(N, ...)`` arrays), in parallel."""
     s = np.asarray(s, dtype=np.float64)
     out_s, out_sdot, status = _pinkp_kin.refine_states(
         model._rust, refine_options(links, epsilon, **options),
         *map(_flat, (base_pose, base_twist, s, sdot, link_velocity, mask)),
     )  # fmt: skip
-    return out_s.reshape(s.shape), out_sdot.reshape(s.shape), status
+    return out_s.reshape(s.shape), out_sdot.reshape(s.shape), [refine_status(x) for x in status]

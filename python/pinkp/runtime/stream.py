@@ -1,4 +1,5 @@
-"""``pinkp.runtime.Stream``: the online predict -> refine -> buffer loop (DESIGN §5, "Inference").
+"""``pinkp.runtime.Stream``: the online predict -> refine -> buffer loop (docs/design.md §5,
+"Inference").
 
 Each :meth:`Stream.step` takes one frame of the 5 IMUs, predicts the next ``K`` joint states
 from the IMU window and the joint-state buffer, refines the first predicted step against the
@@ -9,12 +10,13 @@ run with the GIL released; with ``backend="torch"`` (e.g. ``device="cuda"``, and
 for the baselines of :mod:`pinkp.nets.sequence`, which the Rust network does not pack) the
 network runs in torch and the rest stays the same.
 
-Inputs are checked before anything changes: a bad frame raises :class:`pinkp.errors.InputError`
+Inputs are checked before anything changes (:mod:`pinkp.runtime.validate`): any real array
+converts (any layout, float32, lists); a bad frame raises :class:`pinkp.errors.InputError`
 naming the argument and leaves the stream as it was. Rotations must be orthonormal to
-:data:`ROTATION_TOLERANCE` (max. entry of ``RᵀR - I``) with determinant +1. Timestamps ``t``
-must increase; a gap of more than one frame period is bridged with the stream's own
-predictions (it has ``K`` steps ahead; ``pred.status`` says so) for up to ``K - 1`` missing
-frames, and beyond that the stream asks for a :meth:`Stream.reset`.
+:data:`~pinkp.runtime.validate.ROTATION_TOLERANCE` (max. entry of ``RᵀR - I``) with determinant
++1. Timestamps ``t`` must increase; a gap of more than one frame period is bridged with the
+stream's own predictions (it has ``K`` steps ahead; ``pred.status`` says so) for up to
+``K - 1`` missing frames, and beyond that the stream asks for a :meth:`Stream.reset`.
 """
 
 from __future__ import annotations
@@ -29,23 +31,20 @@ import numpy as np
 import torch
 
 from pinkp import _pinkp_kin
-from pinkp.body import LOSS_LINKS
+from pinkp.body import FPS, LOSS_LINKS
 from pinkp.checkpoint import load_checkpoint
-from pinkp.data import schema
-from pinkp.data.synth import FPS
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
 from pinkp.nets import OOD_K, OOD_WINDOW, PINKP, WindowNet
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
-from pinkp.runtime.refine import refine_options
+from pinkp.runtime.refine import RefineKind, RefineStatus, refine_options, refine_status
+from pinkp.runtime.validate import real_array, rigid_transform, rotations
 
-#: Largest entry of ``RᵀR - I`` accepted for an orientation (float32 sensors reach 1e-6).
-ROTATION_TOLERANCE = 1e-3
 #: Default ``ε`` of every refinement link: squared norm of the twist residual allowed,
 #: (rad/s)² — 0.1 rad/s, a few times the gyro noise and orientation error of an Xsens-class IMU
-#: (pinkp.data.imu.ImuNoise) at walking angular rates.
+#: (pinkp.synth.imu.ImuNoise) at walking angular rates.
 DEFAULT_EPSILON = 0.01
 REFINERS = ("clarabel", None)
 
@@ -56,37 +55,17 @@ class Prediction:
 
     s: np.ndarray
     sdot: np.ndarray
-    #: Whether the refinement changed the first step.
+    #: Whether the refinement changed the first step (``status.kind`` is ``SOLVED``).
     refined: bool
-    #: ``"solved"``, ``"skipped: <why>"`` or ``"fallback: <solver status>"``, then notes
-    #: (``"; bridged N frames"``, ``"; out of distribution (x % of inputs)"``).
-    status: str
+    #: What the refinement did, why, and notes (bridged frames, out of distribution);
+    #: ``str(status)`` is the text for logs and files.
+    status: RefineStatus
     #: Fraction of this window's network inputs beyond ``pinkp.nets.OOD_K`` training std.
     ood: float
     #: Wall time of the step, seconds.
     latency_s: float
-
-
-def _array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        a = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"{name} must be a float array of shape {shape}") from None
-    if a.shape != shape:
-        raise InputError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.isfinite(a).all():
-        raise InputError(f"{name} contains a non-finite value (NaN or infinity)")
-    return a
-
-
-def _check_rotations(name: str, r: np.ndarray) -> None:
-    error = np.abs(np.swapaxes(r, -1, -2) @ r - np.eye(3)).max(axis=(-2, -1))
-    bad = np.flatnonzero((error > ROTATION_TOLERANCE) | (np.linalg.det(r) <= 0))
-    if len(bad):
-        raise InputError(
-            f"{name}[{bad[0]}] is not a rotation matrix (orthonormal to {ROTATION_TOLERANCE:g} "
-            "with determinant +1)"
-        )
+    #: Missing frames bridged with the stream's own predictions before this step.
+    bridged: int = 0
 
 
 class Stream:
@@ -177,13 +156,12 @@ class Stream:
         for name, value in (("s", s), ("sdot", sdot)):
             value = np.zeros(n) if value is None else np.asarray(value, dtype=np.float64)
             shape = (n,) if value.ndim == 1 else (m - 1, n)
-            arrays.append(_array(name, value, shape))
+            arrays.append(real_array(name, value, shape))
         history = None
         if (acc is None) != (ori is None):
             raise InputError("acc and ori of the history go together")
         if acc is not None:
-            history = (_array("acc", acc, (m - 1, i, 3)), _array("ori", ori, (m - 1, i, 3, 3)))
-            _check_rotations("ori", history[1].reshape(-1, 3, 3))
+            history = (real_array("acc", acc, (m - 1, i, 3)), rotations("ori", ori, (m - 1, i)))
         self._core.reset(arrays[0].ravel(), arrays[1].ravel())
         if history is not None:
             for a, r in zip(*history, strict=True):
@@ -210,21 +188,17 @@ class Stream:
         refinement is skipped."""
         start = time.perf_counter()
         i, d = len(self.imu_links), len(self.refine_links)
-        acc = _array("acc", acc, (i, 3))
-        ori = _array("ori", ori, (i, 3, 3))
-        _check_rotations("ori", ori)
-        gyro = None if gyro is None else _array("gyro", gyro, (i, 3))
+        acc = real_array("acc", acc, (i, 3))
+        ori = rotations("ori", ori, (i,))
+        gyro = None if gyro is None else real_array("gyro", gyro, (i, 3))
         if base_pose is not None:
-            base_pose = _array("base_pose", base_pose, (4, 4))
-            _check_rotations("base_pose", base_pose[None, :3, :3])
-            if np.abs(base_pose[3] - (0, 0, 0, 1)).max() > ROTATION_TOLERANCE:
-                raise InputError("base_pose is not rigid: its last row must be (0, 0, 0, 1)")
+            base_pose = rigid_transform("base_pose", base_pose)
         if base_twist is not None:
-            base_twist = _array("base_twist", base_twist, (6,))
+            base_twist = real_array("base_twist", base_twist, (6,))
         if link_velocity is not None:
             if base_pose is None or base_twist is None:
                 raise InputError("link_velocity needs base_pose and base_twist")
-            link_velocity = _array("link_velocity", link_velocity, (d, 6))
+            link_velocity = real_array("link_velocity", link_velocity, (d, 6))
         missing = self._missing_frames(t)
         notes = []
         if missing:
@@ -246,22 +220,25 @@ class Stream:
             kwargs["prediction"], ood = self._torch_prediction()
         else:
             kwargs["imu"] = imu
-        s, sdot, status, rust_ood = self._core.advance(**kwargs)
+        s, sdot, core_status, rust_ood = self._core.advance(**kwargs)
         ood = rust_ood if self.backend == "rust" else ood
         if t is not None:
             self._t = float(t)
         self._steps += 1
-        if not self.refine:
-            status = "skipped: refine=None"
-        elif not measured:
-            status = "skipped: nothing measured (no gyro or link_velocity)"
         if ood > OOD_WINDOW:
             notes.append(f"out of distribution ({ood:.0%} of inputs beyond {OOD_K:g} std)")
+        if not self.refine:
+            status = RefineStatus(RefineKind.SKIPPED, "refine=None", tuple(notes))
+        elif not measured:
+            reason = "nothing measured (no gyro or link_velocity)"
+            status = RefineStatus(RefineKind.SKIPPED, reason, tuple(notes))
+        else:
+            status = refine_status(core_status, notes)
         k, n = self.horizon, len(self.joint_names)
         return Prediction(
-            s=s.reshape(k, n), sdot=sdot.reshape(k, n), refined=status == "solved",
-            status="; ".join([status, *notes]), ood=float(ood),
-            latency_s=time.perf_counter() - start,
+            s=s.reshape(k, n), sdot=sdot.reshape(k, n),
+            refined=status.kind is RefineKind.SOLVED, status=status, ood=float(ood),
+            latency_s=time.perf_counter() - start, bridged=missing,
         )  # fmt: skip
 
     def _missing_frames(self, t: float | None) -> int:
@@ -303,10 +280,12 @@ class Stream:
     # -- recordings ------------------------------------------------------------------------
 
     def replay(self, parquet_path: str | Path) -> Iterator[Prediction]:
-        """Predictions over a recorded sequence (DESIGN §4 parquet), as the loop would make
+        """Predictions over a recorded sequence (docs/design.md §4 parquet), as the loop would make
         them live: the buffer starts from the recording's first ``M-1`` states (and their IMU
         frames), then every later frame is one :meth:`step` on its IMUs (acc, ori, gyro) and
         timestamp; the recording's joint states are never read again."""
+        from pinkp.runtime.replay import read_replay  # polars: loaded only to read files
+
         frames = read_replay(Path(parquet_path), self.imu_links, self.joint_names)
         m = self.window
         self.reset(
@@ -317,27 +296,3 @@ class Stream:
             yield self.step(
                 frames["acc"][k], frames["ori"][k], frames["gyro"][k], t=float(frames["t"][k])
             )
-
-
-def read_replay(
-    path: Path, imu_links: Sequence[str], joints: Sequence[str]
-) -> dict[str, np.ndarray]:
-    """The columns a replay reads: ``t (T,)``, ``acc (T, I, 3)``, ``ori (T, I, 3, 3)``, ``gyro
-    (T, I, 3)``, ``s`` and ``sdot (T, n)``."""
-    columns = {
-        k: [c for link in imu_links for c in schema.imu_columns(link)[k]]
-        for k in ("acc", "R", "gyro")
-    }
-    s_cols, sdot_cols = schema.joint_columns(joints, "s"), schema.joint_columns(joints, "sdot")
-    frame = schema.read_sequence(
-        path, ["t", *columns["acc"], *columns["R"], *columns["gyro"], *s_cols, *sdot_cols]
-    )
-    i = len(imu_links)
-    return {
-        "t": frame["t"].to_numpy(),
-        "acc": schema.read_block(frame, columns["acc"], (i, 3)),
-        "ori": schema.read_block(frame, columns["R"], (i, 3, 3)),
-        "gyro": schema.read_block(frame, columns["gyro"], (i, 3)),
-        "s": schema.read_block(frame, s_cols),
-        "sdot": schema.read_block(frame, sdot_cols),
-    }

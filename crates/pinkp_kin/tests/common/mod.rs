@@ -12,21 +12,21 @@ use rand::{Rng, SeedableRng};
 
 pub const FIXTURE_66: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/urdf/humanSubject01_66dof.urdf"
+    "/../../tests/fixtures/urdf/humanSubject01_66dof.urdf"
 );
 pub const FIXTURE_48A: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/urdf/humanSubject03_48dof.urdf"
+    "/../../tests/fixtures/urdf/humanSubject03_48dof.urdf"
 );
 pub const FIXTURE_48B: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../../../shared/fixtures/urdf/humanSubject08_48dof.urdf"
+    "/../../tests/fixtures/urdf/humanSubject08_48dof.urdf"
 );
 
 /// (path, expected DoFs) of the three real fixtures.
 pub const FIXTURES: [(&str, usize); 3] = [(FIXTURE_66, 66), (FIXTURE_48A, 48), (FIXTURE_48B, 48)];
 
-/// The paper's 31 predicted joints (DESIGN §6), in order.
+/// The paper's 31 predicted joints (docs/design.md §6), in order.
 pub const JOINTS_31: [&str; 31] = [
     "jT9T8_rotx",
     "jT9T8_rotz",
