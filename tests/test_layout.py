@@ -24,7 +24,14 @@ def _loaded(module: str) -> list[str]:
 
 
 @pytest.mark.parametrize(
-    "module", ["pinkp.runtime", "pinkp.runtime.calibration", "pinkp.nets", "pinkp.checkpoint"]
+    "module",
+    [
+        "pinkp.runtime",
+        "pinkp.runtime.calibration",
+        "pinkp.runtime.live",
+        "pinkp.nets",
+        "pinkp.checkpoint",
+    ],
 )
 def test_light_modules_load_no_dataset_layer(module):
     heavy = [m for m in _loaded(module) if m.split(".")[0] in HEAVY or m.startswith(HEAVY)]
@@ -58,7 +65,7 @@ def test_the_run_time_imports_neither_synthesiser_nor_dataset():
     offenders = [
         f"{path.relative_to(ROOT)}: {module}"
         for path in (ROOT / "python" / "pinkp" / "runtime").glob("*.py")
-        if path.name != "replay.py"  # reads recorded sequences, on demand
+        if path.name not in ("replay.py", "run.py")  # read and write files, on demand
         for module, _ in _imports(path)
         if module.startswith(("pinkp.synth", "pinkp.mocap", "pinkp.dataset", "polars"))
     ]

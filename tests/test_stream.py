@@ -254,7 +254,7 @@ def test_replay_report(net, model, tmp_path):
     assert set(report["pMAE"]) == {"1", "30", "60"}
     assert all(np.isfinite(v) for v in report["pMAE"].values())
     assert report["latency_us"]["p50"] <= report["latency_us"]["p99"]
-    assert main(["--checkpoint", str(tmp_path / "none.pt"), "--data", "x.parquet"]) == 2
+    assert main(["replay", "--checkpoint", str(tmp_path / "none.pt"), "--data", "x.parquet"]) == 2
 
 
 def test_link_velocity_measures_every_component(net, model):

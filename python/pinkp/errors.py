@@ -38,6 +38,11 @@ class InputError(PinkpError, ValueError):
     transform."""
 
 
+class StreamGapError(InputError):
+    """More frames are missing before a run-time step than the stream can bridge with its own
+    predictions: the stream must be reset (:meth:`pinkp.runtime.Stream.reset`)."""
+
+
 class DatasetError(PinkpError, ValueError):
     """A dataset folder, its manifest, statistics or one of its sequences is missing pieces or
     inconsistent (the message names the folder or file)."""
@@ -70,6 +75,7 @@ __all__ = [
     "PinkpError",
     "RecordingError",
     "ResourceNotFoundError",
+    "StreamGapError",
     "UnknownNameError",
     "UrdfError",
     "UrdfFileNotFoundError",

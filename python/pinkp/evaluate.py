@@ -438,6 +438,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="write the metrics as JSON")
     parser.add_argument("--plots", type=Path, default=None, help="folder for trajectory PNGs")
     parser.add_argument(
+        "--filmstrip",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="write the qualitative figure: the current pose, the truth and the prediction 30 "
+        "steps ahead at 1 s intervals, for the first test sequence of --filmstrip-task",
+    )
+    parser.add_argument(
+        "--filmstrip-task",
+        default=None,
+        metavar="TASK",
+        help="the filmstrip's task (default: forward_walking_waving_arms if the data has it, "
+        "else the first task)",
+    )
+    parser.add_argument(
         "--stride", type=int, default=None, help="window stride (default: the config's eval_stride)"
     )
     parser.add_argument("--device", default="auto")
@@ -481,6 +496,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.plots:
             for path in plot(net, dataset, state, args.plots, device):
                 print(f"wrote {path}")
+        if args.filmstrip:
+            from pinkp.view import evaluation_filmstrip
+
+            path = evaluation_filmstrip(
+                net, dataset, state, args.filmstrip, device, task=args.filmstrip_task
+            )
+            print(f"wrote {path}")
     except (PinkpError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

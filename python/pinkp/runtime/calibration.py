@@ -72,6 +72,8 @@ __all__ = [
     "ImuCalibration",
     "calibrate",
     "calibration_pose",
+    "pelvis_orientation",
+    "still_spread",
 ]
 
 #: Largest spread (rad) of a sensor's orientation over a calibration stage: beyond it the
@@ -189,6 +191,16 @@ class ImuCalibration:
         return cls(links=tuple(data["links"]), **arrays)
 
 
+def pelvis_orientation(calibration: ImuCalibration, orientation) -> np.ndarray | None:
+    """``(..., 3, 3)`` ``R_{I B}`` of the pelvis from raw orientations ``(..., N, 3, 3)`` of the
+    calibration's sensors (step 3 of the module docstring), or None without a pelvis sensor."""
+    if "Pelvis" not in calibration.links:
+        return None
+    k = calibration.links.index("Pelvis")
+    raw = rotations("orientation", orientation, (len(calibration.links),), batch=True)
+    return calibration.heading[k] @ raw[..., k, :, :] @ calibration.mounting[k].T
+
+
 def calibration_pose(model: KinematicModel, pose: str | np.ndarray) -> np.ndarray:
     """Joint angles ``(n,)`` of a calibration pose: ``"tpose"`` (all zeros, the model's zero),
     ``"npose"`` (:data:`NPOSE_SHOULDERS`, the rest zero) or an explicit array."""
@@ -290,6 +302,15 @@ def _heading(
     return np.broadcast_to(common, (n, 3, 3))
 
 
+def still_spread(recorded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The robust mean orientation ``(N, 3, 3)`` (chordal median) of each sensor over a
+    calibration stage ``(T, N, 3, 3)`` and its spread ``(N,)`` (rad): the
+    :data:`SPREAD_QUANTILE` quantile of the frames' angles to it (module docstring)."""
+    median = chordal_median(recorded)
+    deviation = rotation_angle(np.swapaxes(median, -1, -2) @ recorded)  # (T, N)
+    return median, np.quantile(deviation, SPREAD_QUANTILE, axis=0)
+
+
 def _still_median(name: str, value, links: Sequence[str], max_spread: float) -> np.ndarray:
     """``(N, 3, 3)`` robust mean orientation per sensor of a ``(T, N, 3, 3)`` recording that
     must be still (spread at most ``max_spread``)."""
@@ -298,9 +319,7 @@ def _still_median(name: str, value, links: Sequence[str], max_spread: float) -> 
         raise InputError(
             f"{name} must have shape (T, {len(links)}, 3, 3) with T >= 1, got {recorded.shape}"
         )
-    median = chordal_median(recorded)
-    deviation = rotation_angle(np.swapaxes(median, -1, -2) @ recorded)  # (T, N)
-    spread = np.quantile(deviation, SPREAD_QUANTILE, axis=0)
+    median, spread = still_spread(recorded)
     worst = int(np.argmax(spread))
     if spread[worst] > max_spread:
         raise InputError(

@@ -33,7 +33,7 @@ import torch
 from pinkp import _pinkp_kin
 from pinkp.body import FPS, LOSS_LINKS
 from pinkp.checkpoint import load_checkpoint
-from pinkp.errors import InputError
+from pinkp.errors import InputError, StreamGapError
 from pinkp.kinematics import KinematicModel
 from pinkp.nets import OOD_K, OOD_WINDOW, PINKP, WindowNet
 from pinkp.resources import default_urdf
@@ -257,7 +257,7 @@ class Stream:
             )
         missing = frames - 1
         if missing >= self.horizon:
-            raise InputError(
+            raise StreamGapError(
                 f"{missing} frames are missing before t = {t}: more than the stream can bridge "
                 f"({self.horizon - 1}); call reset()"
             )
