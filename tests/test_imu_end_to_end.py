@@ -94,11 +94,18 @@ def test_calibrate_and_run_from_dot_files(tmp_path, sequence, checkpoint, layout
         str(checkpoint), "--calibration", str(calibration), "--urdf", str(urdf),
         "--span", span(*session.motion), "--horizons", f"1,{AHEAD}", "--refine", refine,
         "--out", str(out), "--no-progress",
+        *(["--view", str(tmp_path / "run.rrd")] if layout == "acc_gyro" else []),
     ]) == 0  # fmt: skip
     table = pl.read_parquet(out)
     assert len(table) == len(frames["t"])
     kinds = set(table["status_kind"])
     assert kinds == ({"solved"} if layout == "acc_gyro" else {"skipped"})
+    if layout == "acc_gyro":  # the 3-D view's recording: every frame, read back
+        from test_view import _chunks, _rows
+
+        batches, _ = _chunks(tmp_path / "run.rrd")
+        for entity in ("/world/body/estimate", "/world/body/ahead_30", "/imu/gyro"):
+            assert _rows(batches[entity]) == list(range(len(frames["t"]))), entity
 
     # The calibrated signals are the clean inputs, to the noise the files were written with.
     from pinkp.imu import read_recording

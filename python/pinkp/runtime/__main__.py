@@ -267,40 +267,38 @@ def _run(args) -> int:
     stream = _stream(args)
     recording = _read(args, calibration.links)
     frames = recording.span(*args.span) if args.span else slice(None)
+    t, orientation = recording.t[frames], recording.orientation[frames]
+    force = recording.specific_force[frames]
     gyro = None if recording.gyro is None else recording.gyro[frames]
-    result = run_recording(
-        CalibratedStream(stream, calibration), recording.t[frames],
-        recording.orientation[frames], recording.specific_force[frames], gyro,
-        horizons=args.horizons, progress=not args.no_progress,
-    )  # fmt: skip
-    write_predictions(args.out, result)
     view = _view(args, stream)
+    on_prediction = None
     if view is not None:
-        with view:
-            _log_run(view, result, recording, frames, stream, calibration)
+        calibrated = calibration.apply(force, orientation, gyro)
+        rows = [calibration.links.index(link) for link in stream.imu_links]
+        poses = _base_poses(view, calibration, orientation)
+
+        def on_prediction(k, pred):
+            view.log(
+                frame=k, t=float(t[k]), base_pose=poses[k], s_now=pred.s[0], predictions=pred,
+                acc=calibrated.acc[k, rows],
+                gyro=None if calibrated.gyro is None else calibrated.gyro[k, rows],
+            )  # fmt: skip
+
+    try:
+        result = run_recording(
+            CalibratedStream(stream, calibration), t, orientation, force, gyro,
+            horizons=args.horizons, progress=not args.no_progress, on_prediction=on_prediction,
+        )  # fmt: skip
+    finally:
+        if view is not None:
+            view.close()
+    write_predictions(args.out, result)
     summary = result.summary()
     _print_summary(summary)
-    print(f"wrote {args.out}")
+    print(f"wrote {args.out}" + (f" and {args.view}" if view is not None else ""))
     if args.json:
         args.json.write_text(json.dumps(summary, indent=1) + "\n")
     return 0
-
-
-def _log_run(view, result, recording, frames, stream, calibration) -> None:
-    """The run's frames into the 3-D view: the current estimate and the predictions ahead."""
-    x = calibration.apply(
-        recording.specific_force[frames], recording.orientation[frames],
-        None if recording.gyro is None else recording.gyro[frames],
-    )  # fmt: skip
-    rows = [calibration.links.index(link) for link in stream.imu_links]
-    poses = _base_poses(view, calibration, recording.orientation[frames])
-    for k in range(len(result.t)):
-        view.log(
-            frame=k, t=float(result.t[k]), base_pose=poses[k], s_now=result.s[k, 0],
-            predictions=result.s[k], acc=x.acc[k, rows],
-            gyro=None if x.gyro is None else x.gyro[k, rows], status=result.status[k],
-            ood=float(result.ood[k]),
-        )  # fmt: skip
 
 
 def _print_summary(summary: dict) -> None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,10 +105,12 @@ def run_recording(
     gyro: np.ndarray | None,
     horizons: Sequence[int] | str = DEFAULT_HORIZONS,
     progress: bool = True,
+    on_prediction: Callable[[int, Prediction], None] | None = None,
 ) -> RunResult:
     """Every frame ``k`` of a recording (``t (T,)``, ``orientation (T, N, 3, 3)``,
     ``specific_force (T, N, 3)``, ``gyro (T, N, 3)`` or None) through ``stream`` from its
-    current state, as the live loop would see it."""
+    current state, as the live loop would see it; ``on_prediction(k, prediction)`` sees each
+    frame's whole prediction (e.g. a 3-D view)."""
     chosen = horizons_of(stream.stream, horizons)
     index = np.array(chosen) - 1
     rows = []
@@ -116,6 +118,8 @@ def run_recording(
     for k in frames:
         g = None if gyro is None else gyro[k]
         rows.append(stream.step(orientation[k], specific_force[k], g, t=float(t[k])))
+        if on_prediction is not None:
+            on_prediction(k, rows[-1])
     n = len(stream.stream.joint_names)
     shape = (len(rows), len(chosen), n)
     return RunResult(
