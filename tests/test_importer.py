@@ -470,6 +470,55 @@ def test_the_xsens_bvh_export_imports(tmp_path):
     assert [(r.status, r.skeleton) for r in reports] == [("ok", "xsens")]
 
 
+def _file_flexion(path: Path, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """A CMU 3dsMax-friendly file's own hip and knee flexion (degrees) at its frames, in the
+    model's conventions. Hip: the thigh's direction in the file's own pelvis frame (the
+    ``Hips`` joint's, which stands upright facing +z in the rest pose: the toes point
+    there), as the model's hip reads it (its ``rotx`` turns before ``roty``, so flexion,
+    ``-roty``, is the arcsine of the unit thigh's forward component). Knee: the file's knee
+    ``Xrotation`` channel (its knee bends about that axis alone)."""
+    bvh = read_bvh(path)
+    positions, rotations = bvh.global_poses()
+    thigh = positions[:, bvh.index(f"{side}Knee")] - positions[:, bvh.index(f"{side}Hip")]
+    in_pelvis = np.einsum("fji,fj->fi", rotations[:, bvh.index("Hips")], thigh)
+    forward = in_pelvis[:, 2] / np.linalg.norm(in_pelvis, axis=-1)
+    knee = bvh.index(f"{side}Knee")
+    column = sum(len(c) for c in bvh.channels[:knee]) + bvh.channels[knee].index("Xrotation")
+    return np.degrees(np.arcsin(forward)), bvh.motion[:, column]
+
+
+@needs_recordings
+def test_the_cmu_3dsmax_conversion_imports_and_its_legs_follow_the_file(tmp_path):
+    """CMU 131_03 ("Start Hop Stop", 9 s at 120 fps), whose skeleton has zero-length
+    LHipJoint/RHipJoint, lowerback, lowerneck and collars, imports as ``cmu_3dsmax``, and
+    the imported hip and knee flexion (``s/j<Side>Hip_roty``, ``s/j<Side>Knee_roty``) follow
+    the file's own (:func:`_file_flexion`): correlation >= 0.99 (measured 0.9955-0.9991),
+    RMS <= 3 degrees (measured 1.4-1.6, over knees swinging through 130 degrees and hips
+    through 50-70) and standard deviations within 10 % of the file's (measured 0.96-1.03).
+    Retargeting that hangs the model's hips from CMU's pelvis joint, 10 cm above them, gives
+    4.2-5.1 degrees RMS (hips and knees 4-5 degrees too straight): the RMS bar tells the two
+    apart."""
+    path = recorded("cmu/131_03.bvh")
+    out, reports = import_recordings("bvh", [path], tmp_path / "ds", noise=None, progress=False)
+    assert [(r.status, r.skeleton) for r in reports] == [("ok", "cmu_3dsmax")]
+    assert reports[0].position_cm[0] < 1.0, reports[0]  # measured 0.4
+    frame = pl.read_parquet(next(out.glob("*.parquet")))
+    t = frame["t"].to_numpy()
+    motion, _ = bvh_motion(path)
+    times = np.arange(len(motion.positions)) / motion.fps
+    inside = times <= t[-1]
+    for side in ("Left", "Right"):
+        ours = {
+            "hip": -np.degrees(np.interp(times, t, frame[f"s/j{side}Hip_roty"].to_numpy())),
+            "knee": np.degrees(np.interp(times, t, frame[f"s/j{side}Knee_roty"].to_numpy())),
+        }
+        for name, theirs in zip(("hip", "knee"), _file_flexion(path, side), strict=True):
+            a, b = ours[name][inside], theirs[inside]
+            r, rms = np.corrcoef(a, b)[0, 1], np.sqrt(np.mean((a - b) ** 2))
+            spread = a.std() / b.std()
+            assert r >= 0.99 and rms <= 3.0 and 0.9 <= spread <= 1.1, (side, name, r, rms, spread)
+
+
 @needs_recordings
 def test_mvnx_without_the_lower_leg_imus_fails_with_its_reason(tmp_path):
     path = recorded("mvnx/test_mocap.mvnx")

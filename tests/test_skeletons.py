@@ -381,10 +381,40 @@ def _written(
     return bvh_string(bvh), flexion
 
 
-def _cmu_like(tmp_path: Path) -> tuple[Path, dict[str, tuple[np.ndarray, ...]]]:
-    """The CMU-like skeleton with the known legs, the zero-length joints turning too (the
-    lumbar bending, the collars shrugging up by 0-8 degrees, within the model's limits), so
-    their frames matter."""
+#: The 3dsMax-friendly names of CMU_LIKE -> those of the other common CMU conversion
+#: (MotionBuilder-friendly: ``LeftUpLeg``, ...), whose zero-length joints are its ``Neck`` and
+#: its collars (``LeftShoulder``), both at ``Spine1``.
+MOTIONBUILDER_NAMES = {
+    "lowerback": "LowerBack",
+    "Chest": "Spine",
+    "Chest2": "Spine1",
+    "lowerneck": "Neck",
+    "Neck": "Neck1",
+    "lhand": "LeftFingerBase",
+    "rhand": "RightFingerBase",
+} | {
+    f"{side}{old}": f"{side}{new}"
+    for side in ("Left", "Right")
+    for old, new in (
+        ("Collar", "Shoulder"),
+        ("Shoulder", "Arm"),
+        ("Elbow", "ForeArm"),
+        ("Wrist", "Hand"),
+        ("Hip", "UpLeg"),
+        ("Knee", "Leg"),
+        ("Ankle", "Foot"),
+        ("Toe", "ToeBase"),
+    )
+}
+
+
+def _cmu_like(
+    tmp_path: Path, names: dict[str, str] | None = None
+) -> tuple[Path, dict[str, tuple[np.ndarray, ...]]]:
+    """The CMU-like skeleton (its joints renamed by ``names``) with the known legs, the
+    zero-length joints turning too (the lumbar bending, the collars shrugging up by 0-8
+    degrees, within the model's limits), so their frames matter."""
+    names = names or {}
     t = np.arange(round(2.0 * FPS)) / FPS
     shrug = 4 + 4 * np.sin(2 * np.pi * 0.7 * t)
     extra = {
@@ -394,7 +424,13 @@ def _cmu_like(tmp_path: Path) -> tuple[Path, dict[str, tuple[np.ndarray, ...]]]:
         ("LeftShoulder", "Zrotation"): 15 + 10 * np.sin(2 * np.pi * 0.9 * t),
         ("RightShoulder", "Zrotation"): -15 - 10 * np.sin(2 * np.pi * 0.9 * t),
     }
-    text, flexion = _written(CMU_LIKE, "Hips", 97.0, CMU_LEGS, extra)
+    lines = [
+        " ".join(names.get(word, word) if k == 1 else word for k, word in enumerate(line.split()))
+        for line in CMU_LIKE.splitlines()
+    ]
+    extra = {(names.get(joint, joint), channel): v for (joint, channel), v in extra.items()}
+    legs = {side: tuple(names.get(j, j) for j in joints) for side, joints in CMU_LEGS.items()}
+    text, flexion = _written("\n".join(lines) + "\n", "Hips", 97.0, legs, extra)
     path = tmp_path / "cmu_like.bvh"
     path.write_text(text)
     return path, flexion
@@ -425,22 +461,32 @@ def _leg_errors(folder: Path, flexion: dict[str, tuple[np.ndarray, ...]]) -> dic
     return errors
 
 
-def test_coincident_joints_are_merged_into_their_parents_place(tmp_path):
-    """A skeleton with zero-length bones (CMU's 3dsMax-friendly layout: the collars at Chest2,
-    lowerback at the Hips) imports: those segments keep their frames but no place of their
-    own, and the legs' written hip and knee flexion return within 0.5 degrees RMS (measured
-    0.08-0.16; the skeleton's trunk and shoulders are not the model's, so the IK compromises
-    by 0.3 cm on average)."""
-    path, flexion = _cmu_like(tmp_path)
+@pytest.mark.parametrize(
+    ("names", "family_name", "merged"),
+    [
+        (None, "cmu_3dsmax", {"L5", "LeftShoulder", "RightShoulder"}),
+        (MOTIONBUILDER_NAMES, "cmu", {"Neck", "LeftShoulder", "RightShoulder"}),
+    ],
+    ids=["3dsmax", "motionbuilder"],
+)
+def test_coincident_joints_are_merged_into_their_parents_place(
+    tmp_path, names, family_name, merged
+):
+    """A skeleton with zero-length bones (CMU's layouts: the collars at the top of the
+    thorax, the lumbar joint at the Hips or the neck joint at the thorax) imports: those
+    segments keep their frames but no place of their own, and the legs' written hip and knee
+    flexion return within 0.5 degrees RMS (measured 0.06-0.17; the skeleton's trunk and
+    shoulders are not the model's, so the IK compromises by 0.3 cm on average)."""
+    path, flexion = _cmu_like(tmp_path, names)
     motion, name = bvh_motion(path)
-    assert name == "cmu_3dsmax"
+    assert name == family_name
     places = placement(motion)
-    assert places.merged == {"L5", "LeftShoulder", "RightShoulder"}
+    assert places.merged == merged
     assert places.parent["LeftUpperArm"] == "T8" and places.parent["L3"] == "Pelvis"
     out, reports = import_recordings(
         "bvh", [path], tmp_path / "ds", noise=None, progress=False, task="step"
     )
-    assert [(r.status, r.skeleton) for r in reports] == [("ok", "cmu_3dsmax")]
+    assert [(r.status, r.skeleton) for r in reports] == [("ok", family_name)]
     assert np.isfinite(reports[0].position_cm).all() and reports[0].position_cm[0] < 1.0
     errors = _leg_errors(out, flexion)
     assert max(errors.values()) < 0.5, errors

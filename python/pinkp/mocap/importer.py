@@ -7,7 +7,8 @@ The output folder is the same kind as the synthetic one (docs/design.md §4 parq
 ``Stream.replay`` read it unchanged.
 
 Per file: the recording's joint centres and segment frames (BVH: any skeleton of
-pinkp.mocap.skeletons, units and up axis detected; MVNX: the Xsens segments), retargeted onto
+pinkp.mocap.skeletons, or one a ``--joint-map`` TOML maps, units and up axis detected; MVNX: the
+Xsens segments), retargeted onto
 the subject's model by IK (pinkp.mocap.retarget), filtered and resampled to ``--fps`` with exact
 derivatives (pinkp.synth.trajectory), then the columns of pinkp.synth.sequence. BVH clips get the
 simulated IMUs and noise model of the synthetic data; MVNX files keep their **recorded** IMU
@@ -26,7 +27,7 @@ import hashlib
 import json
 import re
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,10 +48,11 @@ from pinkp.mocap.retarget import (
     Retargeted,
     SourceMotion,
     flat_foot_offsets,
+    placement,
     retarget,
     toe_raise,
 )
-from pinkp.mocap.skeletons import FAMILIES, MODEL_PARENT, SkeletonMap, detect, family, resolve
+from pinkp.mocap.skeletons import FAMILIES, MODEL_PARENT, choose, read_joint_map, resolve
 from pinkp.rotations import chordal_median, vee
 from pinkp.synth.imu import ImuNoise, ImuSignals
 from pinkp.synth.sequence import STORED_LINKS, sequence_columns
@@ -58,9 +60,10 @@ from pinkp.synth.trajectory import DEFAULT_CUTOFF, lowpass, resample
 
 GENERATOR = "pinkp.mocap"
 #: Bumped whenever an import's joint states change for the same files (2: the feet's frames
-#: from where they stand still), so that a stale import is redone (``importer_version`` in the
-#: manifest; ``benchmarks/real_motion.py`` checks it).
-IMPORTER_VERSION = 2
+#: from where they stand still; 3: the model's own pelvis on the recorded hip joints), so that
+#: a stale import is redone (``importer_version`` in the manifest; ``benchmarks/real_motion.py``
+#: checks it).
+IMPORTER_VERSION = 3
 #: Noise of the simulated IMUs of BVH clips: the synthetic data's (pinkp.synth.generate).
 DEFAULT_NOISE = ImuNoise()
 #: Task names that count as locomotion (lower-body metrics and loss links) unless
@@ -106,13 +109,24 @@ class FileReport:
 # Reading: file -> SourceMotion
 
 
-def bvh_motion(path: Path, skeleton: str | None = None, scale: float | None = None):
+def bvh_motion(
+    path: Path,
+    skeleton: str | None = None,
+    scale: float | None = None,
+    joint_map: Mapping[str, str] | None = None,
+):
     """The mapped joint centres and frames of a BVH file (and of its rest pose, every channel
-    zero), and the name of the skeleton map used."""
+    zero), and the name of the skeleton map used: the family ``skeleton`` or the detected one,
+    overridden and extended by ``joint_map`` (``{model segment: recorded joint}``,
+    :func:`pinkp.mocap.skeletons.read_joint_map`).
+
+    Raises :class:`~pinkp.errors.RecordingError` naming the model segments it cannot place
+    (no joint for them, or a joint at its parent's place) and how to pass a joint map.
+    """
     bvh = read_bvh(path)
     names = [n for n, end in zip(bvh.names, bvh.is_end, strict=True) if not end]
-    chosen: SkeletonMap = family(skeleton) if skeleton else detect(names, str(path))
-    joints = resolve(chosen, names, str(path))
+    chosen = choose(names, str(path), skeleton, joint_map)
+    joints = resolve(chosen, names, str(path), joint_map)
     scale = units(bvh)[1] if scale is None else scale
     axes = up_axis(bvh)
     positions, rotations = world_poses(bvh, scale=scale, axes=axes)
@@ -125,7 +139,9 @@ def bvh_motion(path: Path, skeleton: str | None = None, scale: float | None = No
         source=str(path),
         rest_positions=scale * bvh.rest_positions()[index] @ axes.T,
         rest_orientations=np.broadcast_to(axes, (len(index), 3, 3)),
+        joints=tuple(joints.values()),
     )
+    placement(motion)  # refuses, at reading, a required segment that cannot be placed
     return motion, chosen.name
 
 
@@ -303,7 +319,8 @@ def _sequence(
 
 
 def _report(rec: Recording, result: Retargeted, frames: int, fps: float, height: float):
-    pos = result.position_residual * 100
+    # Merged links have no position target: NaN residuals, left out.
+    pos = result.position_residual[np.isfinite(result.position_residual)] * 100
     ori = (
         np.degrees(result.orientation_residual)
         if result.orientation_residual is not None
@@ -333,6 +350,7 @@ def import_recordings(
     height: float | None = None,
     mass: float | None = None,
     skeleton: str | None = None,
+    joint_map: str | Path | Mapping[str, str] | None = None,
     scale: float | None = None,
     task: str | None = None,
     task_from_name: str | None = None,
@@ -353,7 +371,9 @@ def import_recordings(
     Files that cannot be imported are reported (status ``"failed: <reason>"``) and skipped; a
     run in which none imports raises :class:`~pinkp.errors.RecordingError`. ``out`` must be
     new, empty or a pinkp dataset folder (then it is replaced); anything else raises
-    :class:`~pinkp.errors.OutputFolderError` before any file is read.
+    :class:`~pinkp.errors.OutputFolderError` before any file is read. ``joint_map`` (BVH
+    only): a TOML file of ``Segment = "joint"`` lines, or that mapping, overriding and
+    extending the skeleton family (pinkp.mocap.skeletons.choose).
     """
     from tqdm import tqdm
 
@@ -367,6 +387,10 @@ def import_recordings(
         raise InputError("--fps and --cutoff must be positive")
     if urdf is not None and not Path(urdf).is_file():
         raise InputError(f"--urdf {urdf}: no such file")
+    if joint_map is not None and kind != "bvh":
+        raise InputError("--joint-map applies to BVH files (MVNX names the model's segments)")
+    if isinstance(joint_map, str | Path):
+        joint_map = read_joint_map(joint_map)
     task_re = re.compile(task_from_name) if task_from_name else None
     subject_re = re.compile(subject_from_name) if subject_from_name else None
     out = check_output(out)
@@ -378,7 +402,7 @@ def import_recordings(
             if not path.is_file():
                 raise InputError(f"no such file: {path}")
             if kind == "bvh":
-                motion, used = bvh_motion(path, skeleton, scale)
+                motion, used = bvh_motion(path, skeleton, scale, joint_map)
                 mvnx = None
             else:
                 mvnx, used = read_mvnx(path), "xsens-mvnx"
@@ -546,6 +570,13 @@ def _parser() -> argparse.ArgumentParser:
         choices=[s.name for s in FAMILIES],
         help="force a skeleton map (default: chosen from the joint names)",
     )
+    p.add_argument(
+        "--joint-map",
+        type=Path,
+        metavar="FILE.toml",
+        help='model segment = recorded joint lines (Pelvis = "Hips"), overriding and extending '
+        "the skeleton map (docs/data.md)",
+    )
     p.add_argument("--scale", type=float, help="metres per BVH unit (default: detected)")
     task = p.add_mutually_exclusive_group()
     task.add_argument("--task", help="task name of every file")
@@ -593,6 +624,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             height=args.height,
             mass=args.mass,
             skeleton=args.skeleton,
+            joint_map=args.joint_map,
             scale=args.scale,
             task=args.task,
             task_from_name=args.task_from_name,

@@ -4,11 +4,20 @@ The recorded person and the model differ in proportions, and skeletons differ in
 (T-pose, A-pose, Bandai's bones along +X), so neither positions nor joint rotations can be
 copied. Instead, for the model links a skeleton map names (pinkp.mocap.skeletons):
 
-1. **Scaled targets.** Each mapped link's target is its mapped parent's target plus the model's
-   own segment length along the recorded segment direction; the root follows the recorded
-   pelvis, scaled by the ratio of the model's leg length to the recording's (so strides and
-   feet stay consistent with the model's legs). The targets are thus reachable by the model
-   up to its rigid segments (pelvis, shoulder girdle), whatever the recording's proportions.
+0. **Places.** A mapped joint at the same place as its mapped parent's in every frame (a
+   zero-length bone: CMU's ``LeftCollar`` at ``Chest2``, ``lowerback`` at ``Hips``) stands for
+   a segment merged into its parent's place (:func:`placement`): it gets no position target,
+   only its frame, and its children are placed from the nearest ancestor with a place of its
+   own. A required segment (pinkp.mocap.skeletons.REQUIRED_LINKS) cannot be merged: the
+   recording is refused, naming it and how to pass a joint map.
+1. **Scaled targets.** Each placed link's target is its placing parent's target plus the model's
+   own segment length along the recorded segment direction. The targets are thus reachable
+   by the model up to its rigid shoulder girdle, whatever the recording's proportions. The
+   pelvis is rigid too, and where a skeleton puts its pelvis joint relative to its hips is a
+   convention, so the midpoint of the recorded hip joints, scaled by the ratio of the model's
+   leg length to the recording's (so strides and feet stay consistent with the model's
+   legs), carries the model's own hips and pelvis origin, turned with the recorded hip axis
+   and trunk (:func:`scaled_targets`).
    One segment's direction is a skeleton convention rather than a posture: where a skeleton
    puts its ankle and toe joints. Bandai's ankle sits 12 cm above the floor, so its
    ankle-to-toe line dips 40 degrees in quiet standing where the model's dips 20; copied, it
@@ -42,7 +51,7 @@ import numpy as np
 from pinkp.errors import RecordingError
 from pinkp.humanmodel import BodyDimensions
 from pinkp.kinematics import KinematicModel
-from pinkp.mocap.skeletons import MODEL_PARENT, SIDES
+from pinkp.mocap.skeletons import MODEL_PARENT, REQUIRED_LINKS, SIDES, joint_map_hint
 from pinkp.rotations import chordal_median, exp_so3, rot_z, rotation_angle
 
 #: Hip-to-knee plus knee-to-ankle length per metre of standing height, in pinkp.humanmodel's
@@ -58,6 +67,9 @@ REST_TOLERANCE_DEG = 15.0
 FLAT_FOOT_SPEED = 0.1
 #: Standing time (seconds, over all of a subject's clips) below which no toe raise is taken.
 FLAT_FOOT_MIN_SECONDS = 0.5
+#: A mapped joint closer than this (metres) to its mapped parent's joint in every frame is at
+#: the same place: far below any real bone (a phalanx is 2 cm), far above float rounding.
+COINCIDENT_M = 1e-3
 _LEGS = (
     ("LeftUpperLeg", "LeftLowerLeg", "LeftFoot"),
     ("RightUpperLeg", "RightLowerLeg", "RightFoot"),
@@ -72,7 +84,8 @@ class SourceMotion:
     the recorded segment frames (in the recording's own segment axes, unless
     ``frames_match_model``: then they are the model's link frames already). ``rest_positions``
     and ``rest_orientations`` ``(L, 3)``, ``(L, 3, 3)``: the same in the skeleton's rest pose,
-    where the format has one (BVH: every channel zero).
+    where the format has one (BVH: every channel zero). ``joints``: the recording's own name
+    of each link's joint, for messages (default: the link names).
     """
 
     links: tuple[str, ...]
@@ -83,6 +96,7 @@ class SourceMotion:
     source: str = "recording"
     rest_positions: np.ndarray | None = None
     rest_orientations: np.ndarray | None = None
+    joints: tuple[str, ...] | None = None
 
     def point(self, link: str) -> np.ndarray:
         return self.positions[:, self.links.index(link)]
@@ -100,6 +114,12 @@ class SourceMotion:
         """Standing height (metres) from the leg length in the model's proportions."""
         return self.leg_length() / LEG_PER_HEIGHT
 
+    def joint(self, link: str) -> str:
+        """``link`` with the recording's name of its joint: ``LeftShoulder (LeftCollar)``."""
+        if self.joints is None:
+            return link
+        return f"{link} ({self.joints[self.links.index(link)]})"
+
 
 @dataclass(frozen=True)
 class Retargeted:
@@ -108,7 +128,7 @@ class Retargeted:
 
     s: np.ndarray
     base_pose: np.ndarray
-    position_residual: np.ndarray  # (T, L) metres
+    position_residual: np.ndarray  # (T, L) metres; NaN for merged links (no position target)
     orientation_residual: np.ndarray | None  # (T, L) radians; None without frame targets
     links: tuple[str, ...]
 
@@ -216,13 +236,63 @@ def _mapped_parent(link: str, mapped: Sequence[str]) -> str:
     return parent
 
 
+@dataclass(frozen=True)
+class Placement:
+    """Where each mapped link's joint is (step 0): ``parent[link]`` is the nearest mapped
+    ancestor whose joint has a place of its own (the link the target is built from) and
+    ``merged`` the links whose joint sits at their mapped parent's place in every frame."""
+
+    parent: Mapping[str, str]
+    merged: frozenset[str]
+
+
+def placement(motion: SourceMotion) -> Placement:
+    """Step 0: which mapped joints coincide with their mapped parent's (closer than
+    :data:`COINCIDENT_M` in every frame, or in the rest pose for a recording without frames).
+
+    Raises :class:`~pinkp.errors.RecordingError` naming the required segments
+    (:data:`~pinkp.mocap.skeletons.REQUIRED_LINKS`) that coincide with their parent, which
+    cannot be placed, and how to pass a joint map instead.
+    """
+    links = motion.links
+    points = motion.positions if len(motion.positions) else motion.rest_positions
+    anchor = {links[0]: links[0]}
+    parent, merged = {}, set()
+    for i, link in enumerate(links[1:], start=1):
+        mapped = _mapped_parent(link, links)
+        place = anchor[mapped]
+        if points is not None and len(points):
+            gap = np.linalg.norm(points[..., i, :] - points[..., links.index(place), :], axis=-1)
+            if np.max(gap) < COINCIDENT_M:
+                merged.add(link)
+                anchor[link] = place
+                parent[link] = place
+                continue
+        anchor[link] = link
+        parent[link] = place
+    stuck = [link for link in REQUIRED_LINKS if link in merged]
+    if stuck:
+        pairs = "; ".join(
+            f"{motion.joint(link)} is at the place of {motion.joint(parent[link])}"
+            for link in stuck
+        )
+        raise RecordingError(
+            f"{motion.source}: cannot place the model segments {', '.join(stuck)}: {pairs} "
+            f"in every frame; {joint_map_hint()}"
+        )
+    return Placement(parent=parent, merged=frozenset(merged))
+
+
 def scaled_targets(
     model: KinematicModel, motion: SourceMotion, raise_toes: Mapping[str, float] | None = None
 ) -> np.ndarray:
     """Step 1: ``(T, L, 3)`` targets with the model's segment lengths and the recording's
     segment directions (links ordered parents first, as :class:`SourceMotion` holds them),
-    the toes' raised by ``raise_toes`` (``{side: radians}``, from :func:`toe_raise`)."""
+    the toes' raised by ``raise_toes`` (``{side: radians}``, from :func:`toe_raise`), the
+    pelvis and hips the model's own (:func:`_pelvis_targets`). A merged link
+    (:func:`placement`) gets its place's target, which the IK weighs by 0."""
     raise_toes = raise_toes or {}
+    places = placement(motion)
     rest = model.forward_kinematics(list(motion.links), np.eye(4), np.zeros(model.dofs))[..., :3, 3]
     model_legs = np.mean(
         [
@@ -232,14 +302,25 @@ def scaled_targets(
         ]
     )
     targets = np.empty_like(motion.positions)
-    targets[:, 0] = motion.positions[:, 0] * (model_legs / motion.leg_length())
+    ratio = model_legs / motion.leg_length()
+    hips = [motion.links.index(f"{side}UpperLeg") for side in SIDES]
+    targets[:, [0, *hips]] = _pelvis_targets(rest, motion, places, ratio)
     for i, link in enumerate(motion.links[1:], start=1):
-        j = motion.links.index(_mapped_parent(link, motion.links))
+        j = motion.links.index(places.parent[link])
+        if i in hips:
+            continue
+        if link in places.merged:
+            # No position target (weight 0 in the IK); a finite value all the same.
+            targets[:, i] = targets[:, j]
+            continue
         direction = motion.positions[:, i] - motion.positions[:, j]
         norm = np.linalg.norm(direction, axis=-1, keepdims=True)
         if np.any(norm < 1e-9):
+            frame = int(np.argmax(norm[:, 0] < 1e-9))
             raise RecordingError(
-                f"{motion.source}: the joints of {link} and {motion.links[j]} coincide"
+                f"{motion.source}: the joints of {motion.joint(link)} and "
+                f"{motion.joint(motion.links[j])} coincide in frame {frame} (not in every "
+                f"frame), so {link} has no direction there; {joint_map_hint()}"
             )
         direction = direction / norm
         side = link.removesuffix("Toe")
@@ -249,9 +330,46 @@ def scaled_targets(
     return targets
 
 
-def _initial_base(targets: np.ndarray, links: Sequence[str]) -> np.ndarray:
-    """A base pose for the first frame from the hips and the trunk, so IK starts close."""
-    p = {link: targets[0, i] for i, link in enumerate(links)}
+def _pelvis_targets(
+    rest: np.ndarray, motion: SourceMotion, places: Placement, ratio: float
+) -> np.ndarray:
+    """``(T, 3, 3)``: the targets of the pelvis and of the left and right hips (step 1).
+
+    Where a skeleton puts its pelvis joint is a convention (CMU's ``Hips`` is 10 cm above the
+    midpoint of its hip joints, GAMES-105's 5, Bandai's 2, Xsens' 0.1), and the model's hips
+    cannot reach hip targets hung from it along the recorded directions: the IK's compromise
+    straightens CMU's knees by 5 degrees. So the recorded hip joints' midpoint, scaled like
+    the root, carries the model's own pelvis (its hips and origin about their midpoint),
+    turned with the recorded pelvis: the hip axis, and the trunk (the first placed spine
+    joint) for up.
+    """
+    links = motion.links
+    left, right = (motion.point(f"{side}UpperLeg") for side in SIDES)
+    y = left - right
+    width = np.linalg.norm(y, axis=-1, keepdims=True)
+    if np.any(width < 1e-9):
+        raise RecordingError(
+            f"{motion.source}: the hip joints {motion.joint('LeftUpperLeg')} and "
+            f"{motion.joint('RightUpperLeg')} coincide in frame {int(np.argmin(width))}"
+        )
+    y = y / width
+    spine = ("L5", "L3", "T12", "T8", "Neck", "Head")
+    trunk = next((k for k in spine if k in links and k not in places.merged), None)
+    up = motion.point(trunk) - motion.positions[:, 0] if trunk else np.array([0.0, 0.0, 1.0])
+    z = up - y * np.sum(up * y, -1, keepdims=True)
+    z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+    pelvis = np.stack([np.cross(y, z), y, z], axis=-1)
+    own = rest[[0, links.index("LeftUpperLeg"), links.index("RightUpperLeg")]]
+    middle = 0.5 * (left + right) * ratio
+    return middle[:, None] + np.einsum("tij,kj->tki", pelvis, own - 0.5 * (own[1] + own[2]))
+
+
+def _initial_base(
+    targets: np.ndarray, links: Sequence[str], merged: frozenset[str] = frozenset()
+) -> np.ndarray:
+    """A base pose for the first frame from the hips and the trunk (placed links only), so
+    IK starts close."""
+    p = {link: targets[0, i] for i, link in enumerate(links) if link not in merged}
     left = p["LeftUpperLeg"] - p["RightUpperLeg"]
     up = next((p[k] for k in ("T8", "Neck", "Head", "L3") if k in p), p["Pelvis"] + [0, 0, 1])
     y = left / np.linalg.norm(left)
@@ -284,11 +402,15 @@ def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.
     model's T-pose segment swung, without twist, onto its rest-pose bone direction (``Q``,
     the identity for a T-pose; a rotation about the forward axis for A-pose arms), so
     ``R_model = R_recorded @ offset`` with ``offset = R_restᵀ Q Rz(ψ)``. A segment with no
-    mapped bone of its own (hand, toe, head) swings with the bone that carries it.
+    mapped bone of its own (hand, toe, head) swings with the bone that carries it. Bones run
+    between placed joints (:func:`placement`): a merged segment's bone is the one from its
+    place to its first placed child (CMU's collar: ``Chest2`` to the shoulder joint), a merged
+    segment without one swings with the segment whose place it shares.
     """
     if motion.rest_positions is None or motion.rest_orientations is None:
         return {}
     links, rest = motion.links, motion.rest_positions
+    places = placement(motion)
     left = rest[links.index("LeftUpperLeg")] - rest[links.index("RightUpperLeg")]
     if np.hypot(left[0], left[1]) < 0.9 * np.linalg.norm(left):
         return {}  # hips not side by side: not a standing rest pose
@@ -299,20 +421,32 @@ def _rest_offsets(model_rest: np.ndarray, motion: SourceMotion) -> dict[int, np.
     own, carried, standing = {}, {0: np.eye(3)}, True
     # Children in map order: a trunk link's spine child comes before its sided children.
     for j, link in enumerate(links[1:], start=1):
-        i = links.index(_mapped_parent(link, links))
+        if link in places.merged:
+            continue
+        i = links.index(places.parent[link])
         recorded, expected = rest[j] - rest[i], Rz @ (model_rest[j] - model_rest[i])
         if min(np.linalg.norm(recorded), np.linalg.norm(expected)) < 1e-9:
             return {}
         swing = _swing(expected, recorded)
         if links[i].endswith(legs) or (links[i] == "Pelvis" and not link.endswith(legs)):
             standing &= rotation_angle(swing) <= np.radians(REST_TOLERANCE_DEG)
+        between = _mapped_parent(link, links)
+        while between in places.merged:
+            own.setdefault(links.index(between), swing)
+            between = _mapped_parent(between, links)
         own.setdefault(i, swing)
         carried[j] = swing
     if not standing:
         return {}
-    return {
-        i: motion.rest_orientations[i].T @ own.get(i, carried[i]) @ Rz for i in range(len(links))
-    }
+
+    def segment(i: int) -> np.ndarray:
+        if i in own:
+            return own[i]
+        if i in carried:
+            return carried[i]
+        return segment(links.index(places.parent[links[i]]))  # merged, with no bone
+
+    return {i: motion.rest_orientations[i].T @ segment(i) @ Rz for i in range(len(links))}
 
 
 def retarget(
@@ -329,9 +463,12 @@ def retarget(
     if raise_toes is None:
         raise_toes = toe_raise(model, [motion])
     links = list(motion.links)
+    places = placement(motion)
     targets = scaled_targets(model, motion, raise_toes)
-    weights = np.array([POSITION_WEIGHTS.get(link, 1.0) for link in links])
-    base0 = _initial_base(targets, links)
+    weights = np.array(
+        [0.0 if link in places.merged else POSITION_WEIGHTS.get(link, 1.0) for link in links]
+    )
+    base0 = _initial_base(targets, links, places.merged)
     common = dict(
         position_weights=weights,
         initial_base_pose=base0,
@@ -366,10 +503,12 @@ def retarget(
         orientation_weights=ORIENTATION_WEIGHT,
         **common,
     )
+    position_residual = np.array(result.position_residual, dtype=np.float64)
+    position_residual[:, [links.index(link) for link in places.merged]] = np.nan
     return Retargeted(
         s=result.s,
         base_pose=result.base_pose,
-        position_residual=result.position_residual,
+        position_residual=position_residual,
         orientation_residual=result.orientation_residual,
         links=motion.links,
     )

@@ -7,17 +7,25 @@ joints than the model) are left out; retargeting then spans the gap with the mod
 segments.
 
 The maps cover the families of the real recordings the project is tested on (Bandai Namco,
-GAMES-105, Xsens MVN BVH export, older and newer naming) and the two most common public namings
-(CMU, as in the widely
-used BVH conversions of the CMU database, and Mixamo). :func:`detect` picks the family from the
-joint names alone.
+GAMES-105, Xsens MVN BVH export, older and newer naming, the CMU database in its "3dsMax-friendly"
+BVH conversion) and the other common public namings (the CMU conversion with ``LeftUpLeg``,
+``LeftLeg``, ... names, and Mixamo). :func:`detect` picks the family from the joint names alone;
+a joint map (:func:`read_joint_map`, ``--joint-map FILE.toml``) overrides or extends it, or
+completes the closest family for a skeleton no family fits (:func:`choose`).
+
+A map may name a joint that sits at the same place as its mapped parent's (zero-length bones are
+common in BVH files: CMU's ``LeftCollar`` at ``Chest2``, ``lowerback`` at ``Hips``); retargeting
+merges such a segment into its parent's place and keeps only its frame
+(pinkp.mocap.retarget.placement).
 """
 
 from __future__ import annotations
 
 import re
+import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 from pinkp.errors import InputError, RecordingError
 
@@ -150,6 +158,28 @@ FAMILIES: tuple[SkeletonMap, ...] = (
             }
         ),
     ),
+    # The CMU database in its "3dsMax-friendly" conversion (cgspeed): Xsens-like limb names,
+    # zero-length LHipJoint/RHipJoint, lowerback, lowerneck and collars. The collars and the
+    # neck hang from Chest2, as the model's shoulders and neck hang from T8; lowerback, at the
+    # Hips, turns the lumbar bone as the model's L5 does.
+    SkeletonMap(
+        "cmu_3dsmax",
+        {"Pelvis": "Hips", "L5": "lowerback", "L3": "Chest", "T8": "Chest2"}
+        | {"Neck": "Neck", "Head": "Head"}
+        | _sided(
+            {
+                "Shoulder": "{side}Collar",
+                "UpperArm": "{side}Shoulder",
+                "ForeArm": "{side}Elbow",
+                "Hand": "{side}Wrist",
+                "UpperLeg": "{side}Hip",
+                "LowerLeg": "{side}Knee",
+                "Foot": "{side}Ankle",
+                "Toe": "{side}Toe",
+            }
+        ),
+        markers=("LHipJoint", "RHipJoint", "lowerback"),
+    ),
     SkeletonMap(
         "xsens",
         {"Pelvis": "Hips", "L5": "Chest", "L3": "Chest2", "T12": "Chest3", "T8": "Chest4"}
@@ -201,47 +231,183 @@ def family(name: str) -> SkeletonMap:
     raise InputError(f"unknown skeleton {name!r}; known: {known}")
 
 
-def _coverage(skeleton: SkeletonMap, names: set[str]) -> tuple[bool, int]:
+def joint_map_hint() -> str:
+    """How to pass a joint mapping, for the messages that refuse a skeleton."""
+    return (
+        "pass --joint-map FILE.toml with one line per model segment naming the recorded joint "
+        'at that segment\'s joint centre (Pelvis = "Hips", LeftUpperLeg = "LeftUpLeg", ...; '
+        "docs/data.md, 'Importing real recordings')"
+    )
+
+
+def read_joint_map(path: str | Path) -> dict[str, str]:
+    """``{model segment: recorded joint name}`` from a TOML file of ``Segment = "joint"`` lines
+    (segment names as in :data:`MODEL_PARENT`, any case; ``""`` leaves a segment unmapped).
+
+    Raises :class:`~pinkp.errors.InputError` naming the file for a missing or malformed file,
+    a key that is no model segment, or a value that is not a string.
+    """
+    path = Path(path)
+    try:
+        table = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"--joint-map {path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"--joint-map {path}: cannot read the file ({err})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"--joint-map {path}: not valid TOML ({err})") from None
+    canonical = {link.lower(): link for link in _MODEL_ORDER}
+    out: dict[str, str] = {}
+    for key, value in table.items():
+        segment = canonical.get(key.lower())
+        if segment is None:
+            raise InputError(
+                f"--joint-map {path}: {key!r} is no model segment; the segments are "
+                f"{', '.join(_MODEL_ORDER)}"
+            )
+        if not isinstance(value, str):
+            raise InputError(
+                f"--joint-map {path}: {key} must name a recorded joint as a string "
+                f'({key} = "JointName"), not {value!r}'
+            )
+        if segment in out:
+            raise InputError(f"--joint-map {path}: {segment} is mapped twice")
+        out[segment] = value.strip()
+    return out
+
+
+def with_joint_map(skeleton: SkeletonMap | None, joint_map: Mapping[str, str]) -> SkeletonMap:
+    """``skeleton``'s map (or none) overridden and extended by ``joint_map`` (an empty joint
+    name removes a segment), named ``<family>+map`` (or ``joint-map``)."""
+    joints = dict(skeleton.joints) if skeleton else {}
+    for segment, joint in joint_map.items():
+        if joint:
+            joints[segment] = joint
+        else:
+            joints.pop(segment, None)
+    name = f"{skeleton.name}+map" if skeleton else "joint-map"
+    return SkeletonMap(name, joints)
+
+
+def _coverage(skeleton: SkeletonMap, names: set[str]) -> tuple[bool, tuple[int, int]]:
+    """Whether the family's required and marker joints are all in ``names``, and its score:
+    the number of its joints found, then its number of markers (a family told apart by
+    markers is the more specific one when both map as many joints)."""
     required = [skeleton.joints[link] for link in REQUIRED_LINKS] + list(skeleton.markers)
     complete = all(plain(n) in names for n in required)
-    return complete, sum(plain(n) in names for n in skeleton.joints.values())
+    found = sum(plain(n) in names for n in skeleton.joints.values())
+    return complete, (found, len(skeleton.markers))
+
+
+def _closest(names: set[str]) -> SkeletonMap:
+    """The family that finds the most of its joints in ``names``."""
+    return max(FAMILIES, key=lambda s: _coverage(s, names)[1][0])
+
+
+def _unplaced(skeleton: SkeletonMap, names: set[str]) -> list[str]:
+    """The required segments whose joint ``skeleton`` names but ``names`` lacks."""
+    return [
+        link
+        for link in REQUIRED_LINKS
+        if link not in skeleton.joints or plain(skeleton.joints[link]) not in names
+    ]
 
 
 def detect(joint_names: Iterable[str], source: str = "recording") -> SkeletonMap:
     """The family whose required joints are all present and that maps the most joints.
 
-    Raises :class:`~pinkp.errors.RecordingError` naming the closest family and what it lacks
-    when none fits (pass ``--skeleton`` to force one, after checking the names).
+    Raises :class:`~pinkp.errors.RecordingError` naming the closest family, the joints it
+    lacks and the model segments it therefore cannot place, and how to pass a joint map
+    (``--joint-map``; or ``--skeleton`` to force a family, after checking the names).
     """
     names = {plain(n) for n in joint_names}
     scored = [(_coverage(s, names), s) for s in FAMILIES]
-    complete = [(count, s) for (ok, count), s in scored if ok]
+    complete = [(score, s) for (ok, score), s in scored if ok]
     if complete:
         return max(complete, key=lambda item: item[0])[1]
-    (_, _), best = max(scored, key=lambda item: item[0][1])
-    missing = [
-        best.joints[link] for link in REQUIRED_LINKS if plain(best.joints[link]) not in names
-    ] + [m for m in best.markers if plain(m) not in names]
+    best = _closest(names)
+    unplaced = _unplaced(best, names)
+    missing = [best.joints[link] for link in unplaced] + [
+        m for m in best.markers if plain(m) not in names
+    ]
+    segments = (
+        f"so it cannot place the model segments {', '.join(unplaced)}"
+        if unplaced
+        else "which tell that family apart"
+    )
     raise RecordingError(
         f"{source}: no known skeleton fits its joint names; closest is {best.name!r}, which "
-        f"lacks {', '.join(missing)}"
+        f"lacks {', '.join(missing)}, {segments}; {joint_map_hint()}"
     )
 
 
-def resolve(skeleton: SkeletonMap, joint_names: Iterable[str], source: str) -> dict[str, str]:
+def choose(
+    joint_names: Iterable[str],
+    source: str = "recording",
+    skeleton: str | None = None,
+    joint_map: Mapping[str, str] | None = None,
+) -> SkeletonMap:
+    """The map for a recording: the family ``skeleton`` or else the detected one
+    (:func:`detect`), overridden and extended by ``joint_map`` (:func:`read_joint_map`).
+    With a joint map and no family that fits, the map extends the closest family, so that it
+    need only name the segments :func:`detect` reported unplaced.
+
+    Raises :class:`~pinkp.errors.RecordingError` as :func:`detect` does without a joint map,
+    and, with one, naming the required segments that still have no joint in the file.
+    """
+    names = list(joint_names)
+    if skeleton:
+        base = family(skeleton)
+    elif joint_map:
+        try:
+            base = detect(names, source)
+        except RecordingError:
+            base = _closest({plain(n) for n in names})
+    else:
+        return detect(names, source)
+    if not joint_map:
+        return base
+    chosen = with_joint_map(base, joint_map)
+    unplaced = [link for link in REQUIRED_LINKS if link not in chosen.joints]
+    if unplaced:
+        raise RecordingError(
+            f"{source}: the joint map leaves the model segments {', '.join(unplaced)} "
+            f"without a joint; {joint_map_hint()}"
+        )
+    return chosen
+
+
+def resolve(
+    skeleton: SkeletonMap,
+    joint_names: Iterable[str],
+    source: str,
+    joint_map: Mapping[str, str] | None = None,
+) -> dict[str, str]:
     """``{model link: the recording's own joint name}`` for the links present in the file.
 
-    Raises :class:`~pinkp.errors.RecordingError` when a required link's joint is missing.
+    Raises :class:`~pinkp.errors.RecordingError` naming every required segment whose joint
+    the file does not have (and how to pass a joint map), or a joint of ``joint_map`` (the
+    entries a user gave) that the file does not have.
     """
-    by_plain = {plain(n): n for n in joint_names}
+    names = list(joint_names)
+    by_plain = {plain(n): n for n in names}
+    for segment, joint in (joint_map or {}).items():
+        if joint and plain(joint) not in by_plain:
+            raise RecordingError(
+                f"{source}: the joint map names {joint!r} for {segment}, which the file does "
+                f"not have (its joints: {', '.join(names)})"
+            )
     out = {}
     for link in skeleton.links():
         actual = by_plain.get(plain(skeleton.joints[link]))
         if actual is not None:
             out[link] = actual
-        elif link in REQUIRED_LINKS:
-            raise RecordingError(
-                f"{source}: skeleton {skeleton.name!r} needs joint {skeleton.joints[link]!r} "
-                f"(for {link}), which the file does not have"
-            )
+    unplaced = [link for link in REQUIRED_LINKS if link not in out]
+    if unplaced:
+        lacking = ", ".join(f"{skeleton.joints[link]!r} (for {link})" for link in unplaced)
+        raise RecordingError(
+            f"{source}: skeleton {skeleton.name!r} needs joint(s) {lacking}, which the file "
+            f"does not have, so it cannot place the model segments {', '.join(unplaced)}; "
+            f"{joint_map_hint()}"
+        )
     return out
