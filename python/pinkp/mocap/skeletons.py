@@ -89,6 +89,19 @@ def _sided(pattern: Mapping[str, str]) -> dict[str, str]:
     return out
 
 
+#: The limb joints of the Xsens MVN BVH export, which the CMU 3dsMax conversion shares.
+_XSENS_LIMBS = {
+    "Shoulder": "{side}Collar",
+    "UpperArm": "{side}Shoulder",
+    "ForeArm": "{side}Elbow",
+    "Hand": "{side}Wrist",
+    "UpperLeg": "{side}Hip",
+    "LowerLeg": "{side}Knee",
+    "Foot": "{side}Ankle",
+    "Toe": "{side}Toe",
+}
+
+
 _MODEL_ORDER: tuple[str, ...] = (
     "Pelvis",
     "L5",
@@ -166,36 +179,14 @@ FAMILIES: tuple[SkeletonMap, ...] = (
         "cmu_3dsmax",
         {"Pelvis": "Hips", "L5": "lowerback", "L3": "Chest", "T8": "Chest2"}
         | {"Neck": "Neck", "Head": "Head"}
-        | _sided(
-            {
-                "Shoulder": "{side}Collar",
-                "UpperArm": "{side}Shoulder",
-                "ForeArm": "{side}Elbow",
-                "Hand": "{side}Wrist",
-                "UpperLeg": "{side}Hip",
-                "LowerLeg": "{side}Knee",
-                "Foot": "{side}Ankle",
-                "Toe": "{side}Toe",
-            }
-        ),
+        | _sided(_XSENS_LIMBS),
         markers=("LHipJoint", "RHipJoint", "lowerback"),
     ),
     SkeletonMap(
         "xsens",
         {"Pelvis": "Hips", "L5": "Chest", "L3": "Chest2", "T12": "Chest3", "T8": "Chest4"}
         | {"Neck": "Neck", "Head": "Head"}
-        | _sided(
-            {
-                "Shoulder": "{side}Collar",
-                "UpperArm": "{side}Shoulder",
-                "ForeArm": "{side}Elbow",
-                "Hand": "{side}Wrist",
-                "UpperLeg": "{side}Hip",
-                "LowerLeg": "{side}Knee",
-                "Foot": "{side}Ankle",
-                "Toe": "{side}Toe",
-            }
-        ),
+        | _sided(_XSENS_LIMBS),
     ),
     # Newer Xsens MVN exports (and MVNX-derived files) name joints by their segments.
     SkeletonMap("xsens_segments", {link: link for link in _MODEL_ORDER}, markers=("T8",)),
