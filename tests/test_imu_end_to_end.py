@@ -138,3 +138,26 @@ def test_calibrate_and_run_from_dot_files(tmp_path, sequence, checkpoint, layout
     joints = [f"s+{AHEAD}/{j}" for j in PAPER_JOINTS]
     files_pmae = _pmae(table.select(joints).to_numpy(), frames["s"])
     assert files_pmae == pytest.approx(clean_pmae, rel=0.10), (files_pmae, clean_pmae)
+
+
+def test_calibrate_refuses_the_real_dot_sensors_where_they_moved(tmp_path, capsys):
+    """The real Xsens DOT export (tests/fixtures/imu/xsens/dot: thighs, shanks and pelvis, no
+    forearms; still for its first 1.6 s, then moving, and never held in a box): a stage over
+    the motion is refused, naming a sensor that moved, and a still stage whose sensors are not
+    in the reference orientation too; nothing is written."""
+    from conftest import FIXTURES
+
+    sensors = tmp_path / "sensors.toml"
+    sensors.write_text(
+        '[sensors]\nPelvis = "Pelvis"\nLTibia = "LeftLowerLeg"\nRTibia = "RightLowerLeg"\n'
+        'LFemur = "LeftUpperLeg"\nRFemur = "RightUpperLeg"\n'
+    )
+    out = tmp_path / "calibration.json"
+    dot = str(FIXTURES / "imu" / "xsens" / "dot")
+    common = ["calibrate", dot, "--sensor-map", str(sensors), "--out", str(out)]
+    assert main([*common, "--heading", "2:4", "--pose", "0:1"]) == 2
+    error = capsys.readouterr().err
+    assert "reference_orientation: sensor" in error and "moved during the calibration" in error
+    assert main([*common, "--heading", "0:1", "--pose", "0.5:1.5"]) == 2
+    assert "'Pelvis' is tilted" in capsys.readouterr().err
+    assert not out.exists() and not list(tmp_path.glob("*.partial"))
