@@ -40,13 +40,14 @@ def _pmae(s: np.ndarray, truth: np.ndarray) -> float:
     return math.degrees(float(np.abs(s[:count] - truth[AHEAD - 1 :]).mean()))
 
 
-def compare(checkpoint: Path, folder: Path, record: dict, seconds: float, tmp: Path) -> dict:
+def compare(
+    checkpoint: Path, folder: Path, record: dict, urdf: Path, seconds: float, tmp: Path
+) -> dict:
     """pMAE at t = 30 of the clean stream and of the files, refined and not, on one sequence."""
     stream = Stream.from_checkpoint(checkpoint)
     frames = read_replay(folder / record["file"], stream.imu_links, stream.joint_names)
     count = min(len(frames["t"]), round(seconds * 60))
     frames = {k: v[:count] for k, v in frames.items()}
-    urdf = folder / record["urdf"]
     model = KinematicModel.from_urdf(urdf)
     out = {}
     for layout, refine in (("acc_gyro", "clarabel"), ("free_acc", "none")):
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     folder = ensure_default_dataset()
     manifest = schema.read_manifest(folder)
+    urdfs = {subject["name"]: folder / subject["urdf"] for subject in manifest["subjects"]}
     records, seen = [], set()
     for record in schema.sequences(manifest, "test"):
         if record["task"] not in seen:
@@ -106,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{record['task']} ...", file=sys.stderr)
             work = Path(tmp) / record["task"]
             work.mkdir()
-            results[record["task"]] = compare(args.checkpoint, folder, record, args.seconds, work)
+            urdf = urdfs[record["subject"]]
+            results[record["task"]] = compare(
+                args.checkpoint, folder, record, urdf, args.seconds, work
+            )
     rows = [
         f"Sensor files against clean inputs, pMAE (deg) at t = {AHEAD} on the first "
         f"{args.seconds:g} s of one synthetic test sequence per task, IMU-only closed loop from "

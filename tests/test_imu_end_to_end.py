@@ -116,9 +116,9 @@ def test_calibrate_and_run_from_dot_files(tmp_path, sequence, checkpoint, layout
     )
     motion = recording.span(*session.motion)
     angle = np.degrees(rotation_angle(np.swapaxes(x.ori[motion], -1, -2) @ frames["ori"]))
-    assert np.median(angle) < 0.5 and angle.max() < 2.0, angle.max()
+    assert np.median(angle) < 1.0 and angle.max() < 3.0, angle.max()  # 0.3 deg noise per axis
     acc_error = np.linalg.norm(x.acc[motion] - frames["acc"], axis=-1)
-    assert np.median(acc_error) < 0.15, np.median(acc_error)
+    assert np.median(acc_error) < 0.25, np.median(acc_error)
     if layout == "acc_gyro":
         gyro_error = np.linalg.norm(x.gyro[motion] - frames["gyro"], axis=-1)
         assert np.median(gyro_error) < 0.05, np.median(gyro_error)

@@ -13,7 +13,7 @@ Smooth half-second turns join them. Each sensor gets a random mounting ``R_{US}`
 the URDF sensor frame) and a random heading of its own reference frame ``I'`` (a rotation about
 z: ``R_{I'I}``), so what the file says is ``R_{I'S} = R_{I'I} R_{IU} R_{US}``, the specific force
 ``f_S = R_{IS}ᵀ (a - g)`` (``Acc_*``, gravity in it) or the free acceleration in ``I'``
-(``FreeAcc_*``), and the gyro ``ω_S = R_{US}ᵀ ω_U`` in deg/s (``Gyr_*``), each with white noise.
+(``FreeAcc_*``), and the gyro ``ω_S = R_{US}ᵀ ω_U`` in deg/s (``Gyr_*``), each with noise.
 The device clock (``SampleTimeFine``, µs, 32 bits) starts near its wrap, as real ones do.
 """
 
@@ -73,13 +73,14 @@ def write_dot_session(
     seed: int = 0,
     still_seconds: float = 3.0,
     turn_seconds: float = 0.5,
-    noise: tuple[float, float, float] = (0.02, 0.005, math.radians(0.1)),
+    noise: tuple[float, float, float] = (0.05, 0.01, math.radians(0.3)),
 ) -> DotSession:
     """Writes one ``<link>_<device>.csv`` per link into ``out`` for a motion given as the
     network's clean inputs on ``links`` (``orientation (T, N, 3, 3)`` of the URDF sensor
     frames, ``free_acceleration (T, N, 3)``, ``gyro (T, N, 3)``, at :data:`~pinkp.body.FPS`).
-    ``noise``: white noise of the specific force (m/s²), the gyro (rad/s) and the orientation
-    (rad, a random rotation vector per sample)."""
+    ``noise``: white noise of the specific force (m/s²) and the gyro (rad/s), and the
+    orientation's error (rad per axis, drifting over half a second); the defaults are of the
+    order of an Xsens DOT's data sheet (0.3 deg of roll and pitch error)."""
     if layout not in LAYOUTS:
         raise InputError(f"layout must be one of {LAYOUTS}, got {layout!r}")
     out = Path(out)
@@ -107,8 +108,7 @@ def write_dot_session(
     omega_s = np.zeros((count, n, 3))
     omega_s[1:] = Rotation.from_matrix(step.reshape(-1, 3, 3)).as_rotvec().reshape(-1, n, 3) * FPS
     omega_s[count - len(moving) :] = np.einsum("nji,tnj->tni", mounting, gyro)
-    jitter = Rotation.from_rotvec(rng.normal(scale=noise[2], size=(count * n, 3))).as_matrix()
-    reported = heading @ world @ jitter.reshape(count, n, 3, 3)  # R_{I'S}
+    reported = heading @ world @ _orientation_error(rng, count, n, noise[2])  # R_{I'S}
     specific = np.einsum("tnji,tnj->tni", world, acc - GRAVITY) + rng.normal(
         scale=noise[0], size=acc.shape
     )
@@ -144,6 +144,18 @@ def write_dot_session(
         pose=(pose_start + margin, pose_start + still / FPS - margin),
         motion=(motion_start, count / FPS),
     )
+
+
+def _orientation_error(rng: np.random.Generator, count: int, n: int, scale: float) -> np.ndarray:
+    """``(count, n, 3, 3)`` small rotations whose rotation vectors wander smoothly with a
+    standard deviation ``scale`` per axis: a sensor-fusion filter's error drifts over a second
+    or so, it does not jump from sample to sample (white noise would give the orientation a rate
+    of its own that the gyro does not see)."""
+    width = FPS // 2
+    white = rng.normal(size=(count + width - 1, n, 3))
+    kernel = np.ones(width) / np.sqrt(width)  # a moving sum with the white noise's variance
+    smooth = np.apply_along_axis(lambda x: np.convolve(x, kernel, mode="valid"), 0, white)
+    return Rotation.from_rotvec(scale * smooth.reshape(-1, 3)).as_matrix().reshape(count, n, 3, 3)
 
 
 def _write_dot_csv(path: Path, columns: dict, tag: str, quaternion_only: bool) -> None:
