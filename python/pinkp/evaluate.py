@@ -446,6 +446,9 @@ def main(argv: list[str] | None = None) -> int:
         "steps ahead at 1 s intervals, for the first test sequence of --filmstrip-task",
     )
     parser.add_argument(
+        "--filmstrip-panels", type=int, default=12, help="the filmstrip's seconds (1-12)"
+    )
+    parser.add_argument(
         "--filmstrip-task",
         default=None,
         metavar="TASK",
@@ -500,7 +503,13 @@ def main(argv: list[str] | None = None) -> int:
             from pinkp.view import evaluation_filmstrip
 
             path = evaluation_filmstrip(
-                net, dataset, state, args.filmstrip, device, task=args.filmstrip_task
+                net,
+                dataset,
+                state,
+                args.filmstrip,
+                device,
+                task=args.filmstrip_task,
+                panels=args.filmstrip_panels,
             )
             print(f"wrote {path}")
     except (PinkpError, FileNotFoundError, ValueError) as e:

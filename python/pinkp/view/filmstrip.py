@@ -173,13 +173,14 @@ def evaluation_filmstrip(
     device="cpu",
     task: str | None = None,
     ahead: int = 30,
+    panels: int = MAX_PANELS,
 ) -> Path:
     """The filmstrip of the first test sequence of ``task`` (default :data:`DEFAULT_TASK` if
     ``dataset`` has it, else its first task) in the folders of ``dataset`` (a
     :class:`~pinkp.dataset.windows.WindowDataset` of :func:`pinkp.evaluate.evaluation_windows`),
     with ``net``'s predictions from the true buffer, as in evaluate's main table, at step
-    ``ahead``; the bodies are the test subject's model at the true base pose. Returns the path
-    written."""
+    ``ahead``, one panel a second for at most ``panels``; the bodies are the test subject's
+    model at the true base pose. Returns the path written."""
     import torch
 
     from pinkp.dataset.windows import NETWORK_INPUTS
@@ -198,7 +199,9 @@ def evaluation_filmstrip(
     count = min(len(windows), max(0, frames - windows.horizon - windows.window + 2))
     if count == 0:
         raise InputError(f"the first test sequence of {task} is too short for one window")
-    rows = torch.arange(0, count, FPS)[:MAX_PANELS]  # one window a second
+    if not 1 <= panels <= MAX_PANELS:
+        raise InputError(f"panels must be in 1..{MAX_PANELS}, got {panels}")
+    rows = torch.arange(0, count, FPS)[:panels]  # one window a second
     w = windows[rows]
     with torch.no_grad():
         s, _ = net(*(w[k].to(device) for k in NETWORK_INPUTS))
