@@ -181,3 +181,31 @@ def clean_dataset(tmp_path_factory):
         eval_minutes_per_task=0.2,
         progress=False,
     )
+
+
+def tiny_checkpoint(path: Path) -> Path:
+    """A checkpoint of a small PINKP (hidden 32, trunk 64) normalised with the shipped sample's
+    statistics, its weights untrained (seeded): for tests of the paths from inputs to
+    predictions, where what matters is that two paths give the network the same inputs."""
+    import json
+
+    import torch
+
+    from pinkp.checkpoint import FORMAT, save_checkpoint
+    from pinkp.config import Config
+    from pinkp.nets import build_network
+    from pinkp.normalization import Normalization
+    from pinkp.resources import sample_dataset
+
+    config = Config.load("quick")
+    config.model.hidden, config.model.trunk = 32, 64
+    stats = json.loads((sample_dataset() / "normalization.json").read_text())
+    normalization = Normalization.from_statistics(stats, PAPER_JOINTS, IMU_LINKS)
+    torch.manual_seed(0)
+    net = build_network(config, PAPER_JOINTS, normalization, len(IMU_LINKS))
+    save_checkpoint(path, {
+        "format": FORMAT, "config": config.as_dict(), "joints": list(PAPER_JOINTS),
+        "imu_links": list(IMU_LINKS), "links": [], "weights": net.state_dict(),
+        "normalization": normalization.as_dict(), "urdf_sha256": {}, "datasets": [],
+    })  # fmt: skip
+    return path

@@ -14,14 +14,9 @@ import math
 import numpy as np
 import polars as pl
 import pytest
-import torch
-from conftest import IMU_LINKS, PAPER_JOINTS
+from conftest import IMU_LINKS, PAPER_JOINTS, tiny_checkpoint
 
-from pinkp.checkpoint import FORMAT, save_checkpoint
-from pinkp.config import Config
 from pinkp.kinematics import KinematicModel
-from pinkp.nets import build_network
-from pinkp.normalization import Normalization
 from pinkp.resources import sample_dataset
 from pinkp.rotations import rotation_angle
 from pinkp.runtime import Stream
@@ -44,21 +39,7 @@ def sequence():
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    """A small PINKP normalised with the sample's statistics (its weights untrained: what is
-    tested is that the files give the network the inputs the clean sequence gives it)."""
-    config = Config.load("quick")
-    config.model.hidden, config.model.trunk = 32, 64
-    stats = json.loads((sample_dataset() / "normalization.json").read_text())
-    normalization = Normalization.from_statistics(stats, PAPER_JOINTS, IMU_LINKS)
-    torch.manual_seed(0)
-    net = build_network(config, PAPER_JOINTS, normalization, len(IMU_LINKS))
-    path = tmp_path_factory.mktemp("checkpoint") / "net.pt"
-    save_checkpoint(path, {
-        "format": FORMAT, "config": config.as_dict(), "joints": list(PAPER_JOINTS),
-        "imu_links": list(IMU_LINKS), "links": [], "weights": net.state_dict(),
-        "normalization": normalization.as_dict(), "urdf_sha256": {}, "datasets": [],
-    })  # fmt: skip
-    return path
+    return tiny_checkpoint(tmp_path_factory.mktemp("checkpoint") / "net.pt")
 
 
 def _pmae(s: np.ndarray, truth: np.ndarray, ahead: int = AHEAD) -> float:

@@ -1,6 +1,7 @@
 """The live loop over a real zenoh session on localhost (two peers, no router, no scouting): its
-predictions equal ``run``'s on the same frames, a lost frame is bridged and reported, and
-malformed or late frames are dropped and reported without stopping the loop."""
+predictions equal ``run``'s on the same frames and, from published DOT files, those of the
+``run`` command on the same files; a lost frame is bridged and reported, and malformed or late
+frames are dropped and reported without stopping the loop."""
 
 from __future__ import annotations
 
@@ -149,3 +150,77 @@ def test_live_predictions_equal_run_and_report_lost_frames(net, calibration, fra
         assert message.bridged == (1 if message.seq == LOST + 1 else 0)
     assert received[0].status.kind is RefineKind.SOLVED
     assert received[LOST].status.notes[0] == "bridged 1 missing frame"
+
+
+def test_live_on_published_dot_files_equals_run_on_the_same_files(tmp_path, capsys):
+    """The user's path: DOT files calibrated and run from the command line, and the same files
+    published frame by frame (``publish``'s code) into ``live``'s loop: the same predictions."""
+    import json
+
+    import polars as pl
+    from conftest import tiny_checkpoint
+
+    from pinkp.imu import read_recording
+    from pinkp.runtime.__main__ import main
+    from pinkp.runtime.live import recording_frames
+    from pinkp.synth.dot_files import write_dot_session
+
+    folder = sample_dataset()
+    urdf = folder / "urdf" / "S02.urdf"
+    f = read_replay(folder / SAMPLE, IMU_LINKS, PAPER_JOINTS)
+    model = KinematicModel.from_urdf(urdf)
+    session = write_dot_session(tmp_path / "dot", model, IMU_LINKS, f["ori"], f["acc"], f["gyro"])
+    sensors = tmp_path / "sensors.toml"
+    sensors.write_text(
+        "[sensors]\n" + "".join(f'"{k}" = "{v}"\n' for k, v in session.sensor_map.items())
+    )
+    checkpoint = tiny_checkpoint(tmp_path / "net.pt")
+    calibration, table = tmp_path / "calibration.json", tmp_path / "run.parquet"
+    files = [str(tmp_path / "dot"), "--sensor-map", str(sensors)]
+    span = "{}:{}".format(*session.motion)
+    assert main([
+        "calibrate", *files, "--urdf", str(urdf), "--out", str(calibration),
+        "--heading", "{}:{}".format(*session.heading), "--pose", "{}:{}".format(*session.pose),
+    ]) == 0  # fmt: skip
+    assert main([
+        "run", *files, "--calibration", str(calibration), "--checkpoint", str(checkpoint),
+        "--urdf", str(urdf), "--span", span, "--out", str(table), "--no-progress",
+    ]) == 0  # fmt: skip
+    capsys.readouterr()
+    ran = pl.read_parquet(table)
+
+    calib = ImuCalibration.from_dict(json.loads(calibration.read_text()))
+    recording = read_recording(tmp_path / "dot", session.sensor_map, calib.links)
+    start, stop = session.motion
+    frames = [fr for fr in recording_frames(recording) if start <= fr.t < stop]
+    assert len(frames) == len(ran)
+    stream = CalibratedStream(Stream.from_checkpoint(checkpoint, urdf=urdf), calib)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    server = open_session(listen=[endpoint], scout=False)
+    client = open_session(connect=[endpoint], scout=False)
+    received: list[PredictionMessage] = []
+    try:
+        loop = LiveLoop(stream, server, log=lambda line: None)
+        answers = client.declare_subscriber(
+            "pinkp/prediction",
+            lambda sample: received.append(PredictionMessage.decode(sample.payload.to_bytes())),
+        )
+        worker = threading.Thread(target=loop.run, kwargs={"max_frames": len(frames)})
+        worker.start()
+        time.sleep(1.0)
+        publish_frames(client, frames, speed=0)
+        worker.join(timeout=60)
+        deadline = time.time() + 10
+        while len(received) < len(frames) and time.time() < deadline:
+            time.sleep(0.05)
+        answers.undeclare()
+    finally:
+        client.close()
+        server.close()
+    assert len(received) == len(frames) and loop.report.dropped == []
+    for h_index, h in enumerate(received[0].horizons):
+        columns = [f"s+{h}/{j}" for j in PAPER_JOINTS]
+        expected = ran.select(columns).to_numpy()
+        live = np.array([m.s[h_index] for m in received])
+        np.testing.assert_allclose(live, expected, rtol=0, atol=1e-12)
+    assert [str(m.status) for m in received] == ran["status"].to_list()
