@@ -224,3 +224,31 @@ def test_live_on_published_dot_files_equals_run_on_the_same_files(tmp_path, caps
         live = np.array([m.s[h_index] for m in received])
         np.testing.assert_allclose(live, expected, rtol=0, atol=1e-12)
     assert [str(m.status) for m in received] == ran["status"].to_list()
+
+
+def test_live_stops_cleanly_on_ctrl_c(tmp_path, calibration):
+    """``python -m pinkp.runtime live`` under SIGINT: exit status 0 and its summary, no
+    traceback."""
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import tiny_checkpoint
+
+    checkpoint = tiny_checkpoint(tmp_path / "net.pt")
+    (tmp_path / "calibration.json").write_text(json.dumps(calibration.as_dict()))
+    command = [
+        sys.executable, "-m", "pinkp.runtime", "live", "--checkpoint", str(checkpoint),
+        "--calibration", str(tmp_path / "calibration.json"), "--no-scout",
+        "--listen", f"tcp/127.0.0.1:{_free_port()}",
+    ]  # fmt: skip
+    live = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    started = ""
+    while "Ctrl-C stops" not in started and time.time() < deadline:
+        started += live.stderr.readline()
+    live.send_signal(signal.SIGINT)
+    out, err = live.communicate(timeout=30)
+    assert live.returncode == 0, err
+    assert "live: received 0, published 0" in out and "Traceback" not in err
