@@ -12,6 +12,23 @@ from pinkp.errors import InputError
 from pinkp.resources import resource
 
 
+def read_toml(path: str | Path, what: str, label: str | None = None) -> dict:
+    """The TOML file ``path`` as a dict; :class:`~pinkp.errors.InputError` naming the file
+    (``label``, default the path) and ``what`` it is when it is missing, unreadable or not
+    valid TOML. Every TOML input of the project (run configurations, IMU mappings, sensor maps,
+    joint maps) is read through it."""
+    path = Path(path)
+    label = label or str(path)
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{label}: no such file (the {what})") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{label}: cannot read the {what} ({err})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{label}: not valid TOML, the {what} ({err})") from None
+
+
 @dataclass
 class DataConfig:
     """``folder`` or ``folders`` (several datasets in one run; not both); both empty: the
@@ -166,10 +183,7 @@ class Config:
         if not path.is_file():
             names = ", ".join(sorted(p.stem for p in configs.glob("*.toml")))
             raise InputError(f"no config file {path} (shipped configurations: {names})")
-        try:
-            return Config.from_dict(tomllib.loads(path.read_text()))
-        except tomllib.TOMLDecodeError as e:
-            raise InputError(f"{path}: {e}") from None
+        return Config.from_dict(read_toml(path, "run configuration"))
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -31,13 +31,13 @@ giving each sensor its ``file``, ``id`` and any section overrides (column names 
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pinkp.config import read_toml
 from pinkp.errors import InputError, RecordingError
 from pinkp.imu.samples import REFERENCE_FRAMES, RawSensor, SensorSamples, Signal, build
 from pinkp.imu.text import parse_table, read_lines
@@ -114,12 +114,7 @@ def load_mapping(path: str | Path) -> ImuMapping:
     """Read and validate a mapping TOML. Raises :class:`~pinkp.errors.InputError` naming the
     file and the key."""
     source = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"{source}: cannot read the mapping ({exc.strerror or exc})") from exc
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{source}: not a TOML file ({exc})") from exc
+    data = read_toml(path, "IMU mapping")
     _unknown(source, "the mapping", data, _TOP_KEYS)
     fmt = _optional(source, data, "format", str)
     if fmt is not None and fmt not in ("csv", "parquet"):

@@ -17,11 +17,11 @@ does not name is an error (so no file is dropped by a typo).
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from pinkp.config import read_toml
 from pinkp.errors import InputError, RecordingError
 from pinkp.imu.samples import SensorSamples
 
@@ -123,12 +123,7 @@ def read_sensor_map(path: str | Path) -> SensorMap:
     (module docstring); a file of top-level ``name = "Link"`` pairs is read too. Raises
     :class:`~pinkp.errors.InputError` naming the file and the bad entry."""
     source = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"{source}: cannot read the sensor map ({exc.strerror or exc})") from exc
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{source}: not a TOML file ({exc})") from exc
+    data = read_toml(path, "sensor map")
     table = data.get("sensors", data)
     if not isinstance(table, dict) or not table:
         raise InputError(f'{source}: a sensor map needs a [sensors] table of name = "Link"')

@@ -22,11 +22,11 @@ merges such a segment into its parent's place and keeps only its frame
 from __future__ import annotations
 
 import re
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from pinkp.config import read_toml
 from pinkp.errors import InputError, RecordingError
 
 SIDES = ("Left", "Right")
@@ -239,14 +239,7 @@ def read_joint_map(path: str | Path) -> dict[str, str]:
     a key that is no model segment, or a value that is not a string.
     """
     path = Path(path)
-    try:
-        table = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"--joint-map {path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"--joint-map {path}: cannot read the file ({err})") from None
-    except tomllib.TOMLDecodeError as err:
-        raise InputError(f"--joint-map {path}: not valid TOML ({err})") from None
+    table = read_toml(path, "joint map", label=f"--joint-map {path}")
     canonical = {link.lower(): link for link in _MODEL_ORDER}
     out: dict[str, str] = {}
     for key, value in table.items():
