@@ -1,5 +1,5 @@
 """Real recordings -> a pinkp dataset:
-``python -m pinkp.mocap.importer {bvh,mvnx} FILES... --out DIR``.
+``python -m pinkp.mocap {bvh,mvnx} FILES... --out DIR``.
 
 The output folder is the same kind as the synthetic one (docs/design.md §4 parquet per sequence,
 ``manifest.json`` with the subjects' URDFs, ``normalization.json``), so ``python -m pinkp.train``
@@ -556,7 +556,7 @@ def _table(reports: Sequence[FileReport]) -> str:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m pinkp.mocap.importer",
+        prog="python -m pinkp.mocap",
         description="Import BVH or Xsens MVNX recordings as a pinkp dataset folder.",
     )
     p.add_argument("kind", choices=("bvh", "mvnx"), help="file format")

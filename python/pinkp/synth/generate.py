@@ -1,4 +1,4 @@
-"""The synthetic dataset: ``python -m pinkp.synth.generate [--out DIR] [--subjects N]
+"""The synthetic dataset: ``python -m pinkp.synth [--out DIR] [--subjects N]
 [--minutes-per-task X] [--seed S] [--clean]``.
 
 Subjects of varied height, mass and gait perform the seven tasks of the paper; each sequence is
@@ -363,7 +363,7 @@ def ensure_default_dataset(progress: bool = True) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m pinkp.synth.generate",
+        prog="python -m pinkp.synth",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
