@@ -65,9 +65,7 @@ def compare(
             files, model, IMU_LINKS, frames["ori"], frames["acc"], frames["gyro"], layout=layout
         )
         sensors = tmp / f"{layout}.toml"
-        sensors.write_text(
-            "[sensors]\n" + "".join(f'"{k}" = "{v}"\n' for k, v in session.sensor_map.items())
-        )
+        session.write_sensor_map(sensors)
         calibration, table = tmp / f"{layout}.json", tmp / f"{layout}.parquet"
         code = runtime([
             "calibrate", str(files), "--sensor-map", str(sensors), "--urdf", str(urdf),

@@ -28,6 +28,7 @@ from pinkp.body import GRAVITY, IMU_LINKS
 from pinkp.checkpoint import read_checkpoint
 from pinkp.markdown import publish
 from pinkp.resources import sample_dataset
+from pinkp.runtime.calibration import ImuCalibration
 from pinkp.runtime.live import open_session, publish_frames
 from pinkp.runtime.messages import ImuFrame, PredictionMessage
 from pinkp.runtime.replay import read_replay
@@ -66,14 +67,11 @@ def main(argv: list[str] | None = None) -> int:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
-    eye = np.eye(3).ravel().tolist()
-    calibration = {
-        "format": "pinkp.imu_calibration", "version": 1, "links": list(IMU_LINKS),
-        **{k: [eye] * len(IMU_LINKS) for k in ("heading", "mounting", "sensor_offset")},
-    }  # fmt: skip
+    eye = np.broadcast_to(np.eye(3), (len(IMU_LINKS), 3, 3))
+    calibration = ImuCalibration(IMU_LINKS, heading=eye, mounting=eye, sensor_offset=eye)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "calibration.json"
-        path.write_text(json.dumps(calibration))
+        path.write_text(json.dumps(calibration.as_dict()))
         command = [
             sys.executable, "-m", "pinkp.runtime", "live", "--checkpoint", str(args.checkpoint),
             "--calibration", str(path), "--listen", endpoint, "--no-scout",
@@ -88,7 +86,12 @@ def main(argv: list[str] | None = None) -> int:
                 (time.time(), PredictionMessage.decode(sample.payload.to_bytes()))
             ),
         )
-        time.sleep(3.0)  # the live process loads the checkpoint and the peers connect
+        # The live process says when it listens (checkpoint loaded, subscriber declared): a
+        # fixed wait loses the first frames when it starts slowly on a busy machine.
+        started, deadline = "", time.time() + 120
+        while "Ctrl-C stops" not in started and live.poll() is None and time.time() < deadline:
+            started += live.stderr.readline()
+        time.sleep(1.0)  # the peers connect and learn each other's declarations
         publish_frames(session, frames, speed=1.0)
         deadline = time.time() + 10
         while len(arrivals) < len(frames) and time.time() < deadline:

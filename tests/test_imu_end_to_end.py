@@ -56,9 +56,7 @@ def test_calibrate_and_run_from_dot_files(tmp_path, sequence, checkpoint, layout
         layout=layout, seed=3,
     )  # fmt: skip
     sensor_map = tmp_path / "sensors.toml"
-    sensor_map.write_text(
-        "[sensors]\n" + "".join(f'"{k}" = "{v}"\n' for k, v in session.sensor_map.items())
-    )
+    session.write_sensor_map(sensor_map)
     calibration = tmp_path / "calibration.json"
     span = lambda a, b: f"{a}:{b}"  # noqa: E731
     assert main([

@@ -171,9 +171,7 @@ def test_live_on_published_dot_files_equals_run_on_the_same_files(tmp_path, caps
     model = KinematicModel.from_urdf(urdf)
     session = write_dot_session(tmp_path / "dot", model, IMU_LINKS, f["ori"], f["acc"], f["gyro"])
     sensors = tmp_path / "sensors.toml"
-    sensors.write_text(
-        "[sensors]\n" + "".join(f'"{k}" = "{v}"\n' for k, v in session.sensor_map.items())
-    )
+    session.write_sensor_map(sensors)
     checkpoint = tiny_checkpoint(tmp_path / "net.pt")
     calibration, table = tmp_path / "calibration.json", tmp_path / "run.parquet"
     files = [str(tmp_path / "dot"), "--sensor-map", str(sensors)]

@@ -23,6 +23,7 @@ import numpy as np
 
 from pinkp.body import IMU_LINKS
 from pinkp.errors import PinkpError
+from pinkp.nets import OOD_WINDOW
 from pinkp.runtime.stream import Stream
 
 STEPS = (1, 30, 60)
@@ -42,7 +43,7 @@ def replay_report(stream: Stream, path: Path) -> dict:
         "pMAE": {},
         "vMAE": {},
         "status": dict(Counter(p.status.headline for p in preds)),
-        "ood_windows": float(np.mean([p.ood > 0.05 for p in preds])) if preds else 0.0,
+        "ood_windows": float(np.mean([p.ood > OOD_WINDOW for p in preds])) if preds else 0.0,
     }
     for step in STEPS:
         k = min(step, stream.horizon) - 1

@@ -49,6 +49,13 @@ class DotSession:
     pose: tuple[float, float]
     motion: tuple[float, float]
 
+    def write_sensor_map(self, path: str | Path) -> Path:
+        """Writes :attr:`sensor_map` as the sensor-map TOML the run-time commands read."""
+        path = Path(path)
+        lines = "".join(f'"{stem}" = "{link}"\n' for stem, link in self.sensor_map.items())
+        path.write_text("[sensors]\n" + lines)
+        return path
+
 
 def _turn(a: np.ndarray, b: np.ndarray, count: int) -> np.ndarray:
     """``count`` rotations ``(count, N, 3, 3)`` from ``a`` to ``b`` (each ``(N, 3, 3)``),
