@@ -213,3 +213,58 @@ def test_bad_inputs(model):
     b = fresh.refine(bp, bt, s, sdot, measured, ANGULAR)
     np.testing.assert_array_equal(a[0], b[0])
     assert IMU_LINKS[0] == model.root_link
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_measured_rotations_match_clarabel_python(model, full):
+    """Link rotations measured off the predicted ones (up to 15 deg per axis) beside the
+    twists: the same step as clarabel-python's solve of the program with rotation cones whose
+    residuals come from scipy and Jacobians from central differences of the forward
+    kinematics (pinkp.runtime.peers.rotation_terms), to 1e-6."""
+    from pinkp.rotations import exp_so3
+    from pinkp.runtime.peers import rotation_terms
+
+    rng = np.random.default_rng(21)
+    mask = np.ones((4, 6)) if full else ANGULAR
+    eps, eps_rot = [0.01, 0.02, 0.01, 0.05], [0.002, 0.003, 0.002, 0.004]
+    # At the default tolerance (1e-10) the two solves differ by up to 1.5e-6 (their gaps'
+    # square roots); at 1e-12 by at most 8.5e-7 over these problems.
+    refiner = Refiner(model, LOSS_LINKS, eps, rotation_epsilon=eps_rot, tolerance=1e-12)
+    compared, moved = 0, 0
+    for _ in range(8):
+        bp, bt, s, sdot, measured = random_problem(model, rng, spread=0.1 if full else 0.5)
+        rot = model.forward_kinematics(LOSS_LINKS, bp, s)[:, :3, :3]
+        turn = exp_so3(rng.uniform(-0.25, 0.25, size=(4, 3)))
+        measured_rot = turn @ rot
+        rs, rv, status = refiner.refine(
+            bp, bt, s, sdot, measured, mask, link_rotation=measured_rot, rotation_mask=np.ones(4)
+        )
+        assert status.kind is RefineKind.SOLVED
+        lin = linearize(model, LOSS_LINKS, bp, bt, s, sdot)
+        terms = rotation_terms(model, LOSS_LINKS, bp, s, measured_rot)
+        x, peer = solve_clarabel_python(
+            lin, eps, measured, mask, tolerance=1e-10, rotation=terms, rotation_epsilon=eps_rot
+        )
+        if peer == "Solved":
+            np.testing.assert_allclose(np.r_[rs - s, rv - sdot], x, atol=1e-6)
+            compared += 1
+        # The rotation cones are active: the positions moved.
+        moved += np.abs(rs - s).max() > 0.01
+    assert compared >= 3 and moved == 8
+
+
+def test_rotation_inputs_are_checked(model):
+    rng = np.random.default_rng(22)
+    refiner = Refiner(model, LOSS_LINKS, 0.01)
+    bp, bt, s, sdot, measured = random_problem(model, rng)
+    rot = model.forward_kinematics(LOSS_LINKS, bp, s)[:, :3, :3]
+    with pytest.raises(InputError, match="go together"):
+        refiner.refine(bp, bt, s, sdot, measured, ANGULAR, link_rotation=rot)
+    with pytest.raises(InputError, match="orthonormal"):
+        refiner.refine(
+            bp, bt, s, sdot, measured, ANGULAR, link_rotation=2 * rot, rotation_mask=np.ones(4)
+        )
+    with pytest.raises(InputError, match="rotation_mask"):
+        refiner.refine(
+            bp, bt, s, sdot, measured, ANGULAR, link_rotation=rot, rotation_mask=np.ones(3)
+        )

@@ -353,7 +353,7 @@ def test_any_real_array_converts_once_at_the_boundary(net, model):
         stream = Stream(net, IMU_LINKS, model, refine_links=links)
         predictions[name] = [stream.step(**inputs(k, convert)) for k in range(12)]
     reference = predictions.pop("contiguous")
-    assert all(p.refined for p in reference)
+    assert all(p.refined for p in reference), [str(p.status) for p in reference]
     for name, preds in predictions.items():
         for a, b in zip(reference, preds, strict=True):
             if name == "float32":

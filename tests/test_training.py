@@ -18,8 +18,9 @@ from conftest import ROOT
 
 from pinkp.body import LOSS_LINKS, PAPER_JOINTS, body_part
 from pinkp.checkpoint import load_checkpoint
+from pinkp.closed_loop import closed_loop_predictions
 from pinkp.config import Config
-from pinkp.dataset.windows import WindowDataset
+from pinkp.dataset.windows import NETWORK_INPUTS, WindowDataset
 from pinkp.errors import InputError
 from pinkp.evaluate import BUFFERS, evaluate
 from pinkp.kinematics import KinematicModel, link_poses, link_twists, physics_loss
@@ -295,7 +296,28 @@ def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
     # hold means hold: its velocity error is the true velocity itself.
     speed = np.degrees(w["sdot"][:, 29, lower].abs().mean().item())
     assert side["hold"]["vMAE"]["30"] == pytest.approx(speed, rel=1e-5)
-    assert {"pinkp_predicted", "pinkp_refined"} <= set(side) and full["fallbacks"] == 0
+    assert {"pinkp_predicted", "pinkp_refined", "pinkp_refined_paper"} <= set(side)
+    assert set(full["fallbacks"]) == {"refined", "refined_paper"}
+    assert all(count == 0 for count in full["fallbacks"].values())
+    # The loop's own estimate, held: its current state is the loop's, its velocity zero (so
+    # its velocity error is the true speed), and its error 30 steps on is that of the loop's
+    # first step against the truth there, from the loop's predictions.
+    own = side["pinkp_refined_own_hold"]
+    assert own["pMAE"]["1"] == pytest.approx(side["pinkp_refined"]["pMAE"]["1"], rel=1e-6)
+    assert own["vMAE"]["30"] == pytest.approx(speed, rel=1e-5)
+    loop_s, _, _ = closed_loop_predictions(net, test, "refined", (1, 30, 60))
+    held = np.degrees((loop_s[:, 0, lower] - w["s"][:, 29, lower]).abs().mean().item())
+    assert own["pMAE"]["30"] == pytest.approx(held, rel=1e-5)
+    with pytest.raises(InputError, match="use_buffer = false"):
+        evaluate(net, test, torch.device("cpu"), no_buffer=net)
+    # The no-buffer reference: its own predictions on the same windows.
+    blind = PINKP(test.joints, test.normalization, use_buffer=False).eval()
+    with_blind = evaluate(net, test, torch.device("cpu"), no_buffer=blind)
+    with torch.no_grad():
+        s_blind, _ = blind(*(w[k] for k in NETWORK_INPUTS))
+    expected = np.degrees((s_blind[:, 29, lower] - w["s"][:, 29, lower]).abs().mean().item())
+    got = with_blind["tasks"]["side_stepping"]["no_buffer"]["pMAE"]["30"]
+    assert got == pytest.approx(expected, rel=1e-5)
     assert all(math.isfinite(v) for m in side.values() for v in m["pMAE"].values())
     # The guards: hold's worst window is the largest per-window change, from the raw windows.
     steps = [0, 29, 59]

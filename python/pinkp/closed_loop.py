@@ -1,7 +1,9 @@
 """Closed-loop evaluation (the paper's protocol): each test sequence runs through the run-time
 stream from its start, the joint-state buffer fed with the network's own first steps
-(``"predicted"``) or with the refined ones (``"refined"``), after starting from the ground
-truth of the first ``M-1`` frames. The sequences go through the Rust stream core in parallel
+(``"predicted"``) or with the refined ones, after starting from the ground truth of the first
+``M-1`` frames: ``"refined"`` against the IMUs' angular velocities and orientations (the
+run time's default, :class:`pinkp.runtime.Stream`), ``"refined_paper"`` against the angular
+velocities alone (the paper's refinement). The sequences go through the Rust stream core in parallel
 (``pinkp._pinkp_kin.closed_loop_sequences``), the same code as :class:`pinkp.runtime.Stream`,
 and the predictions are returned for the windows of a
 :class:`~pinkp.dataset.windows.WindowDataset`, in
@@ -34,7 +36,10 @@ from pinkp.runtime.refine import RefineKind, refine_options, refine_status
 from pinkp.runtime.replay import read_replay
 from pinkp.runtime.stream import DEFAULT_EPSILON
 
-MODES = ("predicted", "refined")
+MODES = ("predicted", "refined", "refined_paper")
+#: The modes that refine, and whether they measure the links' orientations.
+REFINED = {"refined": True, "refined_paper": False}
+ROTATION_KEYS = ("link_rotation", "rotation_mask")
 
 
 def closed_loop_predictions(
@@ -122,7 +127,7 @@ def _run(
             urdf = dataset.subject_urdfs[dataset.subjects.index(key)]
             models[key] = KinematicModel.from_urdf(urdf, joints=dataset.joints)
         model = models[key]
-        measure = Measurer(model, dataset.imu_links, links)
+        measure = Measurer(model, dataset.imu_links, links, orientation=REFINED.get(mode, False))
         running, sequences, starts = [], [], []
         for index in indices:
             folder, _, record = dataset.records[index]
@@ -133,15 +138,17 @@ def _run(
             running.append(index)
             starts.append((f["s"][: m - 1], f["sdot"][: m - 1]))
             arrays = [f["acc"], f["ori"], *starts[-1]]
-            if mode == "refined":
+            if mode in REFINED:
                 x = measure(f["ori"], f["gyro"])
                 arrays += [x.base_pose, x.base_twist, x.link_velocity, x.mask]
+                rotation = x.rotation_arrays()
+                arrays += [rotation.get(k, np.zeros(0)) for k in ROTATION_KEYS]
             else:
-                arrays += [np.zeros(0)] * 4
+                arrays += [np.zeros(0)] * 6
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
         if not running:
             continue
-        spec = refine_options(links, epsilon) if mode == "refined" else None
+        spec = refine_options(links, epsilon) if mode in REFINED else None
         if packed is not None:
             runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
         else:
@@ -191,12 +198,15 @@ def _torch_closed_loop(
         for row, i in enumerate(running):
             measured = {}
             if spec:
-                pose, twist, link, mask = sequences[i][4:]
+                pose, twist, link, mask, rotation, rotation_mask = sequences[i][4:]
                 measured = dict(
                     base_pose=pose[16 * t : 16 * (t + 1)], base_twist=twist[6 * t : 6 * (t + 1)],
                     link_velocity=link[6 * d * t : 6 * d * (t + 1)],
                     mask=mask[6 * d * t : 6 * d * (t + 1)],
                 )  # fmt: skip
+                if len(rotation):
+                    measured["link_rotation"] = rotation[9 * d * t : 9 * d * (t + 1)]
+                    measured["rotation_mask"] = rotation_mask[d * t : d * (t + 1)]
             prediction = (s[row].ravel(), sdot[row].ravel())
             out_s, out_sdot, status, _ = cores[i].advance(prediction=prediction, **measured)
             fallbacks[i] += refine_status(status).kind is RefineKind.FALLBACK

@@ -43,7 +43,9 @@ class DataConfig:
 
     ``closed_loop_fraction``: from epoch ``closed_loop_from`` (1-based) on, before each epoch
     the network runs every training sequence in closed loop (``closed_loop_mode``:
-    ``refined`` as :class:`pinkp.runtime.Stream` runs, or ``predicted``;
+    ``refined`` as :class:`pinkp.runtime.Stream` runs, against the IMUs' angular velocities
+    and orientations, ``refined_paper`` against the angular velocities alone, or
+    ``predicted``;
     :func:`pinkp.closed_loop.closed_loop_states`), and this fraction of the windows
     reads its buffer from that loop instead of the ground truth, the targets staying true: the
     network is trained on the states its own loop feeds it (DAgger-style), not only on
@@ -162,10 +164,10 @@ class Config:
             raise InputError(
                 f"[data] still_posture_spread must be >= 0, got {d.still_posture_spread}"
             )
-        if d.closed_loop_mode not in ("predicted", "refined"):
+        modes = ("predicted", "refined", "refined_paper")  # pinkp.closed_loop.MODES
+        if d.closed_loop_mode not in modes:
             raise InputError(
-                "[data] closed_loop_mode must be 'predicted' or 'refined', got "
-                f"{d.closed_loop_mode!r}"
+                f"[data] closed_loop_mode must be one of {modes}, got {d.closed_loop_mode!r}"
             )
         if d.closed_loop_from < 1:
             raise InputError(f"[data] closed_loop_from must be >= 1, got {d.closed_loop_from}")

@@ -24,10 +24,18 @@ values, as in the physics losses (:mod:`pinkp.losses`); the true ones are the da
 
 ``--buffer`` chooses what feeds PINKP's joint-state buffer: ``truth`` (teacher forcing, method
 ``pinkp``), ``predicted`` (closed loop on its own first steps, ``pinkp_predicted``),
-``refined`` (closed loop on the first steps refined against the IMUs' angular velocities,
-``pinkp_refined``; :mod:`pinkp.closed_loop`) or ``all``. The baselines always hold or
-extrapolate the true last state. A baseline's checkpoint (``[model] kind`` lstm, tcn or tip)
-names its methods by its kind (``tcn``, ``tcn_predicted``, ...).
+``refined`` (closed loop on the first steps refined against the IMUs' angular velocities and
+orientations, as the run time does, ``pinkp_refined``), ``refined_paper`` (refined against the
+angular velocities alone, the paper's refinement; :mod:`pinkp.closed_loop`) or ``all``. A
+baseline's checkpoint (``[model] kind`` lstm, tcn or tip) names its methods by its kind
+(``tcn``, ``tcn_predicted``, ...).
+
+References. ``hold`` and ``constant_velocity`` hold or extrapolate the *true* last state: they
+need a motion-capture system a user of the IMUs does not have. Two need no truth: each closed
+loop's ``*_own_hold`` holds the loop's own current estimate (its refined first step) for the
+whole horizon, and ``--no-buffer CHECKPOINT`` evaluates the same configuration trained
+without a buffer (``configs/quick_no_buffer.toml``; method ``no_buffer``), the network reading
+the IMUs alone, which a closed loop must beat to justify its buffer.
 """
 
 from __future__ import annotations
@@ -48,7 +56,7 @@ from pinkp.closed_loop import closed_loop_predictions
 from pinkp.config import Config
 from pinkp.dataset.windows import NETWORK_INPUTS, WindowDataset
 from pinkp.device import pick_device
-from pinkp.errors import DatasetError, PinkpError
+from pinkp.errors import DatasetError, InputError, PinkpError
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
@@ -56,7 +64,7 @@ from pinkp.rotations import rotation_angle
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
-BUFFERS = ("truth", "predicted", "refined")
+BUFFERS = ("truth", "predicted", "refined", "refined_paper")
 #: The link-space metrics (:func:`link_metrics`) and their units.
 LINK_METRICS = {"pRMSE": "m", "oRMSE": "deg", "vRMSE_lin": "m/s", "vRMSE_ang": "deg/s"}
 
@@ -217,6 +225,7 @@ def evaluate(
     device,
     buffers: Sequence[str] = ("truth",),
     name: str = "pinkp",
+    no_buffer=None,
 ) -> dict:
     """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}, "pRMSE": {...},
     "oRMSE": {...}, "vRMSE_lin": {...}, "vRMSE_ang": {...}}}}, "ood": {task: {"windows":
@@ -236,18 +245,31 @@ def evaluate(
     steps, and ``nonfinite_windows``, the windows with a non-finite prediction.
 
     ``buffers``: any of :data:`BUFFERS`. ``name``: the network's method key, ``name`` with
-    the true buffer and ``f"{name}_predicted"`` / ``f"{name}_refined"`` in closed loop; the
-    baselines are ``hold`` and ``constant_velocity``."""
+    the true buffer and ``f"{name}_{mode}"`` in closed loop, each with ``f"{name}_{mode}_own_hold"``
+    (the loop's own current estimate, held); the baselines are ``hold`` and
+    ``constant_velocity``; ``no_buffer``: a network trained without a buffer, method
+    ``no_buffer``."""
     predictions, ood = predict(net, dataset, device, name=name)
     if "truth" not in buffers:
         del predictions[name]
+    if no_buffer is not None:
+        if no_buffer.use_buffer:
+            raise InputError("the no-buffer reference must be trained with use_buffer = false")
+        if (list(no_buffer.joints), no_buffer.horizon) != (list(net.joints), net.horizon):
+            raise InputError("the no-buffer reference must predict the same joints and horizon")
+        predictions["no_buffer"] = predict(no_buffer, dataset, device, name="no_buffer")[0][
+            "no_buffer"
+        ]
     extra = {}
-    for mode in ("predicted", "refined"):
+    for mode in BUFFERS[1:]:
         if mode in buffers:
             s, sdot, fallbacks = closed_loop_predictions(net, dataset, mode, STEPS)
             predictions[f"{name}_{mode}"] = (s, sdot)
-            if mode == "refined":
-                extra["fallbacks"] = fallbacks
+            predictions[f"{name}_{mode}_own_hold"] = (
+                s[:, :1].expand_as(s), torch.zeros_like(sdot)
+            )
+            if mode != "predicted":
+                extra.setdefault("fallbacks", {})[mode] = fallbacks
     ood_result = {}
     truth = dataset[torch.arange(len(dataset))]
     models = dataset.loss_models()
@@ -334,36 +356,41 @@ def format_table(result: dict) -> str:
 
 
 def network_methods(name: str = "pinkp") -> dict[str, str]:
-    """The methods of network ``name``, by buffer, with their table headings."""
+    """The methods of network ``name`` and the references, in the order the tables show them
+    (the closed loop first: it is what a user runs), with their table headings."""
     label = "PINKP" if name == "pinkp" else name.upper()
     return {
-        name: label,
-        f"{name}_predicted": f"{label} closed loop",
         f"{name}_refined": f"{label} closed loop, refined",
+        f"{name}_refined_own_hold": "own estimate held",
+        "no_buffer": "no buffer",
+        f"{name}_refined_paper": "closed loop, paper's refinement",
+        f"{name}_predicted": "closed loop, unrefined",
+        name: f"{label}, truth buffer",
+        "hold": "hold (true state)",
+        "constant_velocity": "const. vel. (true state)",
     }
 
 
 def markdown_table(result: dict, name: str = "pinkp") -> str:
-    """pMAE at t = 30 per task of every method of network ``name`` evaluated against the
-    baselines (the ratios are of its first method), as a Markdown table."""
+    """pMAE at t = 30 per task of every method of network ``name`` and every reference
+    evaluated, as a Markdown table, with the first method's ratio to the no-buffer network
+    (when evaluated) and to holding the true last state."""
     first = next(iter(result["tasks"].values()))
     headings = network_methods(name)
-    ours = [m for m in headings if m in first]
-    head = [headings[m] for m in ours] + ["hold", "constant velocity", "vs hold"]
+    shown = [m for m in headings if m in first]
+    ours = shown[0]
+    ratios = [m for m in ("no_buffer", "hold") if m in first and m != ours]
+    head = [headings[m] for m in shown] + [f"vs {headings[m]}" for m in ratios]
     lines = [
-        "| task | " + " | ".join(head) + " | vs const. vel. | OOD windows |",
-        "|---|" + "---|" * (len(head) + 2),
+        "| task | " + " | ".join(head) + " | OOD windows |",
+        "|---|" + "---|" * (len(head) + 1),
     ]
     for task, methods in result["tasks"].items():
-        values = [methods[m]["pMAE"]["30"] for m in ours]
-        hold, const = (methods[m]["pMAE"]["30"] for m in ("hold", "constant_velocity"))
+        values = {m: methods[m]["pMAE"]["30"] for m in shown}
         ood = result.get("ood", {}).get(task, {}).get("windows", 0.0)
-        cells = " | ".join(f"{v:.2f}" for v in values)
-        lines.append(
-            f"| {task.replace('_', ' ')} | {cells} | {hold:.2f} | {const:.2f} | "
-            f"{100 * (values[0] / hold - 1):+.0f} % | {100 * (values[0] / const - 1):+.0f} % | "
-            f"{ood:.0%} |"
-        )
+        cells = [f"{values[m]:.2f}" for m in shown]
+        cells += [f"{100 * (values[ours] / values[m] - 1):+.0f} %" for m in ratios]
+        lines.append(f"| {task.replace('_', ' ')} | " + " | ".join(cells) + f" | {ood:.0%} |")
     return "\n".join(lines)
 
 
@@ -460,6 +487,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--device", default="auto")
     parser.add_argument(
+        "--no-buffer",
+        type=Path,
+        default=None,
+        metavar="CHECKPOINT",
+        help="also evaluate this checkpoint trained without a buffer (use_buffer = false, e.g. "
+        "configs/quick_no_buffer.toml) as the IMU-only reference, method no_buffer",
+    )
+    parser.add_argument(
         "--buffer",
         choices=(*BUFFERS, "all"),
         default="truth",
@@ -487,7 +522,8 @@ def main(argv: list[str] | None = None) -> int:
         dataset = evaluation_windows(state, folders, stride=args.stride)
         buffers = BUFFERS if args.buffer == "all" else (args.buffer,)
         name = config.model.kind  # the method key: pinkp, lstm, tcn or tip
-        result = evaluate(net, dataset, device, buffers, name=name)
+        reference = load_checkpoint(args.no_buffer, device)[0] if args.no_buffer else None
+        result = evaluate(net, dataset, device, buffers, name=name, no_buffer=reference)
         result["checkpoint"], result["datasets"] = str(args.checkpoint), list(map(str, folders))
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
         print(format_table(result))

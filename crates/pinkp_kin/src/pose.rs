@@ -99,15 +99,66 @@ pub fn check_homogeneous(m: &[f64]) -> Result<(), String> {
             &m[12..16]
         ));
     }
-    let rot = Pose::from_homogeneous(m).rot;
+    check_rotation(&Pose::from_homogeneous(m).rot).map_err(|e| format!("rotation block is {e}"))
+}
+
+/// `θ = |log R|` in `[0, π]`, from `sin θ = |vee(R - Rᵀ)|/2` and `cos θ = (tr R - 1)/2`, which is
+/// accurate at every angle (unlike `acos` near 0 or `asin` near π). NaN in, NaN out.
+pub fn rotation_angle(r: &Matrix3<f64>) -> f64 {
+    let (sin, cos) = sin_cos_parts(r);
+    sin.norm().atan2(cos)
+}
+
+/// `(sin θ · axis, cos θ)` of a rotation matrix.
+fn sin_cos_parts(r: &Matrix3<f64>) -> (Vector3<f64>, f64) {
+    let sin = 0.5
+        * Vector3::new(
+            r[(2, 1)] - r[(1, 2)],
+            r[(0, 2)] - r[(2, 0)],
+            r[(1, 0)] - r[(0, 1)],
+        );
+    let cos = (0.5 * (r.trace() - 1.0)).clamp(-1.0, 1.0);
+    (sin, cos)
+}
+
+/// The rotation vector `log R` (axis times angle in `[0, π]`). Near π the axis is read from the
+/// symmetric part `(R + Rᵀ)/2 - cos θ I = (1 - cos θ) n nᵀ`, where the skew part vanishes.
+pub fn log_so3(r: &Matrix3<f64>) -> Vector3<f64> {
+    let (sin, cos) = sin_cos_parts(r);
+    let s = sin.norm();
+    let theta = s.atan2(cos);
+    if cos > -0.5 {
+        // θ < 120°: the skew part is well conditioned.
+        return if s < 1e-15 { sin } else { sin * (theta / s) };
+    }
+    let sym = 0.5 * (r + r.transpose()) - Matrix3::from_diagonal_element(cos);
+    let mut j = 0;
+    for k in 1..3 {
+        if sym[(k, k)] > sym[(j, j)] {
+            j = k;
+        }
+    }
+    let column: Vector3<f64> = sym.column(j).into();
+    let norm = column.norm();
+    // Zero (or NaN) only for degenerate input: fall back to the skew part.
+    if norm.is_nan() || norm <= 0.0 {
+        return sin * (theta / s.max(f64::MIN_POSITIVE));
+    }
+    let axis = column / norm;
+    let sign = if axis.dot(&sin) < 0.0 { -1.0 } else { 1.0 };
+    axis * (sign * theta)
+}
+
+/// Checks that a row-major 3x3 matrix is a rotation, to a tolerance loose enough for float32
+/// inputs: anything else would make every downstream number silently wrong.
+pub fn check_rotation(rot: &Matrix3<f64>) -> Result<(), String> {
+    const TOL: f64 = 1e-5;
     let err = (rot.transpose() * rot - Matrix3::identity()).abs().max();
     if err > TOL {
-        return Err(format!(
-            "rotation block is not orthonormal (max |R^T R - I| = {err:.2e})"
-        ));
+        return Err(format!("not orthonormal (max |R^T R - I| = {err:.2e})"));
     }
     if rot.determinant() < 0.0 {
-        return Err("rotation block is a reflection (determinant -1)".into());
+        return Err("a reflection (determinant -1)".into());
     }
     Ok(())
 }

@@ -5,14 +5,26 @@
 //! refinement frame `i` a measured MIXED twist `v_i` with per-component weights `M_i` (1 where
 //! the component was measured, 0 where not), it solves
 //!
-//! `min |W_s (s - s̃)|² + |W_v (ṡ - ṡ̃)|²`
+//! `min |W_s (s - s̃)|² + |W_v (ṡ - ṡ̃)|² + w Σ σ_i²`
 //! `s.t. |M_i (G_i(s, ṡ) - v_i)|² <= ε_i` for every frame `i`, and `lower <= s <= upper`,
+//! `|m_i log(R_i(s) R̂_iᵀ)| <= √ε_R,i + σ_i`, `σ_i >= 0` for every frame with a measured
+//! world rotation `R̂_i` (weight `m_i > 0`),
 //!
 //! with the frame twists `G_i` linearised at a point `(s_l, ṡ_l)`: `G_i(s_l, ṡ_l) + ∂v/∂s Δs +
 //! ∂v/∂ṡ Δṡ` (the twist is linear in `ṡ`, so only the `s` dependence is approximate). The first
 //! linearisation is at the prediction; each of `relinearizations` further solves linearises at
 //! the previous solution, which removes most of the linearisation error when the correction of
 //! `s` is large.
+//!
+//! A rotation residual is linearised as `log(R_i(s_l) R̂_iᵀ) + J_ω,i Δs`, the world angular
+//! Jacobian `∂ω/∂ṡ` being the derivative of the orientation in the world frame. Its cone is
+//! soft: the slack `σ_i` lets it give where the joints cannot reach the measured orientation
+//! (the refined joints are a subset of the body's, the others held at zero; a sensor sits
+//! askew on its segment), at the price [`ROTATION_SLACK_WEIGHT`] in the objective, so that a
+//! measured orientation never makes the program infeasible. Orientations relative to the base
+//! (whose own orientation comes from the pelvis sensor) pin the positions of the joints
+//! between, which angular velocities alone leave free: the closed loop otherwise drifts in
+//! those directions.
 //!
 //! In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` the unknowns are steps from the
 //! linearisation point, `P = 2 diag(W²)`, `q = P (x_l - x̃)`, one non-negative row per
@@ -86,18 +98,45 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
+use nalgebra::Matrix3;
 use rayon::prelude::*;
 
 use crate::batch::expect_len;
 use crate::data::Data;
 use crate::derivatives::frame_twist_derivatives;
 use crate::error::{KinError, Result};
-use crate::kinematics::{forward_kinematics, forward_velocity, frame_twist};
+use crate::kinematics::{forward_kinematics, forward_velocity, frame_pose, frame_twist};
 use crate::model::Model;
-use crate::pose::{check_homogeneous, Pose};
+use crate::pose::{check_homogeneous, check_rotation, log_so3, Pose};
 
 /// The duality-gap and feasibility tolerance (module docs: why not Clarabel's 1e-8).
 pub const DEFAULT_TOLERANCE: f64 = 1e-10;
+
+/// The default `ε_R` of a measured orientation: (3 deg)², the orientation error of an
+/// Xsens-class IMU relative to the pelvis sensor over minutes (`pinkp.synth.imu.ImuNoise`:
+/// 0.6 deg at the start, random-walking, heading three times faster), with room for the
+/// sensor's misalignment on its segment.
+pub const DEFAULT_ROTATION_EPSILON: f64 = 0.05235987755982988 * 0.05235987755982988;
+
+/// `w` of a rotation cone's slack `σ` in the objective, `w σ²` (module docs): a residual
+/// beyond `√ε_R` costs ten times what a joint turned by as much does, so the measured
+/// orientation wins where the joints can follow it, and an orientation they cannot reach (a
+/// sensor misplaced on its segment, joints the model holds fixed) bends the solution instead
+/// of making the program infeasible.
+pub const ROTATION_SLACK_WEIGHT: f64 = 10.0;
+
+/// What one step's refinement frames are measured against (flat, row-major, frame-major).
+#[derive(Debug, Clone, Copy)]
+pub struct LinkMeasurement<'a> {
+    /// MIXED twists, frames x 6.
+    pub twist: &'a [f64],
+    /// Weight of each twist component, frames x 6 (`>= 0`: 1 measured, 0 not).
+    pub mask: &'a [f64],
+    /// World rotations of the frames, frames x 9 (row-major), or empty: none measured.
+    pub rotation: &'a [f64],
+    /// Weight of each frame's rotation, frames (`>= 0`), or empty with `rotation`.
+    pub rotation_mask: &'a [f64],
+}
 
 /// Patterns whose programs a [`Refiner`] keeps (built on first use): enough for every
 /// combination of solved and closed-form parts of a few mask patterns.
@@ -112,6 +151,9 @@ pub struct RefineOptions {
     pub velocity_weight: Vec<f64>,
     /// `ε_i`, one squared-twist tolerance per refinement frame (`> 0`; (rad/s)² and (m/s)²).
     pub epsilon: Vec<f64>,
+    /// `ε_R,i`, one squared-angle tolerance per refinement frame for its measured orientation
+    /// (`> 0`; rad²).
+    pub rotation_epsilon: Vec<f64>,
     /// Further solves, each linearised at the previous solution (0..=3).
     pub relinearizations: usize,
     /// Clarabel's duality-gap and feasibility tolerances (`> 0`; [`DEFAULT_TOLERANCE`]).
@@ -119,12 +161,14 @@ pub struct RefineOptions {
 }
 
 impl RefineOptions {
-    /// Unit weights (docs/design.md §5) and one tolerance for all `frames` frames.
+    /// Unit weights (docs/design.md §5), one twist tolerance for all `frames` frames and
+    /// [`DEFAULT_ROTATION_EPSILON`] for their orientations.
     pub fn uniform(dofs: usize, frames: usize, epsilon: f64) -> RefineOptions {
         RefineOptions {
             position_weight: vec![1.0; dofs],
             velocity_weight: vec![1.0; dofs],
             epsilon: vec![epsilon; frames],
+            rotation_epsilon: vec![DEFAULT_ROTATION_EPSILON; frames],
             relinearizations: 0,
             tolerance: DEFAULT_TOLERANCE,
         }
@@ -153,12 +197,22 @@ enum Entry {
         dof: usize,
         by_velocity: bool,
     },
+    /// `-M_R ∂θ/∂s` of rotation axis `axis` of frame `frame` for joint `dof`: the world
+    /// angular Jacobian, `∂ω/∂ṡ`.
+    Rotation {
+        frame: usize,
+        axis: usize,
+        dof: usize,
+    },
+    /// `-1` of a rotation cone's slack in the cone's bound row.
+    Slack,
 }
 
 /// The cone program of one mask pattern (which twist components are measured) and its
 /// solver, built once and updated in place.
 struct Program {
-    /// `6 x frames`: the component has a nonzero weight.
+    /// `6 x frames` twist components, then one rotation per frame: the component has a
+    /// nonzero weight.
     pattern: Vec<bool>,
     /// The joints whose position (velocity) enters a measured component, ascending: the
     /// columns of `Δs` (then of `Δṡ`).
@@ -171,7 +225,8 @@ struct Program {
     sign: Vec<f64>,
     /// The same of the other joints (clipped in closed form).
     clipped: Vec<(usize, f64, f64)>,
-    /// `(row, frame, component)` of every measured twist component.
+    /// `(row, frame, component)` of every measured twist component (0..6) and rotation axis
+    /// (6..9).
     residual_rows: Vec<(usize, usize, usize)>,
     entries: Vec<Entry>,
     a_values: Vec<f64>,
@@ -192,15 +247,17 @@ impl Program {
         two_sided: bool,
     ) -> Result<Program> {
         let n = model.dofs();
-        let measured = |i: usize| pattern[6 * i..6 * i + 6].iter().any(|&m| m);
+        let d = frames.len();
+        let rotated = |i: usize| pattern[6 * d + i];
         // Per joint, the (frame, component) rows its position and its velocity enter: the
         // measured components of the frames it supports, less the structural zeros of the
         // angular rows (a prismatic joint turns nothing; turning a joint rotates only the
         // axes below it, so the angular velocity is independent of the position of a joint
-        // with no revolute joint between it and the frame).
+        // with no revolute joint between it and the frame). A measured rotation (components
+        // 6..9) depends on the position of every revolute joint that supports the frame.
         let mut by_s = vec![Vec::new(); n];
         let mut by_sdot = vec![Vec::new(); n];
-        for (i, &f) in frames.iter().enumerate().filter(|&(i, _)| measured(i)) {
+        for (i, &f) in frames.iter().enumerate() {
             let mut turned_below = false;
             for k in model.support(f) {
                 let node = &model.nodes[k];
@@ -214,6 +271,9 @@ impl Program {
                         by_sdot[node.dof].push((i, c));
                     }
                 }
+                if rotated(i) && revolute {
+                    by_s[node.dof].extend((6..9).map(|c| (i, c)));
+                }
                 turned_below |= revolute;
             }
         }
@@ -226,21 +286,45 @@ impl Program {
             .filter(|(_, (lo, hi))| lo.is_finite() && hi.is_finite())
             .map(|(dof, &(lo, hi))| (dof, lo, hi))
             .partition(|&(dof, _, _)| !by_s[dof].is_empty());
-        // Cone rows: per measured frame its bound `√ε`, then its measured components.
+        // Cone rows: per measured frame its twist cone (the bound `√ε`, then its measured
+        // components), then its rotation cone (`√ε_R`, three axes).
         let mut residual_rows = Vec::new();
         let mut bounds = Vec::new();
-        let mut row_of = vec![usize::MAX; 6 * frames.len()];
+        let mut slack_rows = Vec::new();
+        let mut row_of = vec![usize::MAX; 9 * d];
         let sides = if two_sided { 2 } else { 1 };
         let mut rows = sides * limits.len();
-        for i in (0..frames.len()).filter(|&i| measured(i)) {
-            let first = rows;
-            rows += 1;
-            for c in (0..6).filter(|&c| pattern[6 * i + c]) {
-                row_of[6 * i + c] = rows;
-                residual_rows.push((rows, i, c));
+        for i in 0..d {
+            for (rotation, components) in [(false, 0..6), (true, 6..9)] {
+                let wanted: Vec<usize> = components
+                    .filter(|&c| {
+                        if rotation {
+                            rotated(i)
+                        } else {
+                            pattern[6 * i + c]
+                        }
+                    })
+                    .collect();
+                if wanted.is_empty() {
+                    continue;
+                }
+                let first = rows;
                 rows += 1;
+                for c in wanted {
+                    row_of[9 * i + c] = rows;
+                    residual_rows.push((rows, i, c));
+                    rows += 1;
+                }
+                let bound = if rotation {
+                    options.rotation_epsilon[i]
+                } else {
+                    options.epsilon[i]
+                };
+                bounds.push((first, bound.sqrt(), rows - first));
+                if rotation {
+                    slack_rows.push(first);
+                }
             }
-            bounds.push((first, i, rows - first));
         }
         let mut entries = Vec::new();
         let (mut colptr, mut rowval) = (vec![0], Vec::new());
@@ -261,18 +345,32 @@ impl Program {
                 }
                 // Frames are visited in order, so each column's rows come out sorted.
                 for &(frame, row) in &enters[dof] {
-                    rowval.push(row_of[6 * frame + row]);
-                    entries.push(Entry::Twist {
-                        frame,
-                        row,
-                        dof,
-                        by_velocity,
+                    rowval.push(row_of[9 * frame + row]);
+                    entries.push(if row >= 6 {
+                        Entry::Rotation {
+                            frame,
+                            axis: row - 6,
+                            dof,
+                        }
+                    } else {
+                        Entry::Twist {
+                            frame,
+                            row,
+                            dof,
+                            by_velocity,
+                        }
                     });
                 }
                 colptr.push(rowval.len());
             }
         }
-        let columns = positions.len() + velocities.len();
+        // One slack per rotation cone, after the positions and velocities (module docs).
+        for &row in &slack_rows {
+            rowval.push(row);
+            entries.push(Entry::Slack);
+            colptr.push(rowval.len());
+        }
+        let columns = positions.len() + velocities.len() + slack_rows.len();
         let p_values: Vec<f64> = positions
             .iter()
             .map(|&j| 2.0 * options.position_weight[j].powi(2))
@@ -281,10 +379,11 @@ impl Program {
                     .iter()
                     .map(|&j| 2.0 * options.velocity_weight[j].powi(2)),
             )
+            .chain(slack_rows.iter().map(|_| 2.0 * ROTATION_SLACK_WEIGHT))
             .collect();
         let mut b = vec![0.0; rows];
-        for &(row, i, _) in &bounds {
-            b[row] = options.epsilon[i].sqrt();
+        for &(row, bound, _) in &bounds {
+            b[row] = bound;
         }
         let q = vec![0.0; columns];
         let solver = if rows == 0 {
@@ -308,7 +407,7 @@ impl Program {
                     .map(|&(_, _, dim)| SupportedConeT::SecondOrderConeT(dim)),
             );
             // Linear twist components need Clarabel's iterative refinement (module docs).
-            let linear = (0..frames.len()).any(|i| pattern[6 * i..6 * i + 3].iter().any(|&m| m));
+            let linear = (0..d).any(|i| pattern[6 * i..6 * i + 3].iter().any(|&m| m));
             let mut settings = settings.clone();
             settings.iterative_refinement_enable = linear;
             let solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
@@ -376,12 +475,14 @@ fn components(model: &Model, frames: &[usize]) -> Vec<Component> {
 }
 
 /// The refiner's buffers for one linearisation: kinematics and, per frame, `∂v/∂s` and
-/// `∂v/∂ṡ` (each 6 x n row-major) and the twist, and the linearisation point.
+/// `∂v/∂ṡ` (each 6 x n row-major), the twist, the world rotation and its error from the
+/// measured one (`log(R Rₘᵀ)`, world frame), and the linearisation point.
 struct Workspace {
     data: Data,
     dv_ds: Vec<f64>,
     dv_dsdot: Vec<f64>,
     twist: Vec<f64>,
+    rotation_error: Vec<f64>,
     s: Vec<f64>,
     sdot: Vec<f64>,
 }
@@ -465,7 +566,14 @@ impl Refiner {
         )?;
         check_positive("position_weight", &options.position_weight)?;
         check_positive("velocity_weight", &options.velocity_weight)?;
+        expect_len(
+            "rotation_epsilon",
+            options.rotation_epsilon.len(),
+            frames.len(),
+            "one per frame",
+        )?;
         check_positive("epsilon", &options.epsilon)?;
+        check_positive("rotation_epsilon", &options.rotation_epsilon)?;
         check_positive("tolerance", &[options.tolerance])?;
         if options.relinearizations > 3 {
             return Err(invalid(
@@ -475,14 +583,13 @@ impl Refiner {
         }
         let settings = solver_settings(&options)?;
         let d = frames.len();
-        // Every component measured: the motion-capture case, built now so that the
-        // construction's errors surface here.
+        // Every component measured, built now so that the construction's errors surface here.
         let full = Program::new(
             model,
             frames,
             &options,
             &settings,
-            &vec![true; 6 * d],
+            &vec![true; 7 * d],
             false,
         )?;
         Ok(Refiner {
@@ -492,14 +599,15 @@ impl Refiner {
             programs: vec![full],
             current: 0,
             components: components(model, frames),
-            pattern: vec![false; 6 * d],
-            reduced: vec![false; 6 * d],
+            pattern: vec![false; 7 * d],
+            reduced: vec![false; 7 * d],
             iterations: 0,
             work: Workspace {
                 data: Data::new(model),
                 dv_ds: vec![0.0; d * 6 * n],
                 dv_dsdot: vec![0.0; d * 6 * n],
                 twist: vec![0.0; d * 6],
+                rotation_error: vec![0.0; d * 3],
                 s: vec![0.0; n],
                 sdot: vec![0.0; n],
             },
@@ -556,10 +664,9 @@ impl Refiner {
     }
 
     /// Refines the predicted `s`, `sdot` (each n, overwritten with the solution) against the
-    /// measured twists `measured` (frames x 6, MIXED) weighted per component by `mask`
-    /// (frames x 6, `>= 0`: 1 measured, 0 not). `model` must be the one the refiner was built
-    /// for.
-    #[allow(clippy::too_many_arguments)]
+    /// measurement `m`: the frames' MIXED twists weighted per component, and optionally their
+    /// world rotations weighted per frame (see [`LinkMeasurement`]). `model` must be the one
+    /// the refiner was built for.
     pub fn refine(
         &mut self,
         model: &Model,
@@ -567,31 +674,25 @@ impl Refiner {
         base_twist: &[f64],
         s: &mut [f64],
         sdot: &mut [f64],
-        measured: &[f64],
-        mask: &[f64],
+        m: &LinkMeasurement<'_>,
     ) -> Result<RefineStatus> {
         let n = model.dofs();
         let d = self.frames.len();
         expect_len("s", s.len(), n, "one per joint")?;
         expect_len("sdot", sdot.len(), n, "one per joint")?;
         expect_len("base_twist", base_twist.len(), 6, "MIXED (v, w)")?;
-        expect_len("link_velocity", measured.len(), 6 * d, "6 per frame")?;
-        expect_len("mask", mask.len(), 6 * d, "6 per frame")?;
-        for (name, v) in [
-            ("s", &*s),
-            ("sdot", &*sdot),
-            ("base_twist", base_twist),
-            ("link_velocity", measured),
-        ] {
+        check_link_measurement(m, d)?;
+        for (name, v) in [("s", &*s), ("sdot", &*sdot), ("base_twist", base_twist)] {
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(KinError::NonFinite { name, state: 0 });
             }
         }
-        if mask.iter().any(|m| !(m.is_finite() && *m >= 0.0)) {
-            return Err(invalid("mask", "must be finite and >= 0"));
+        let (twist_pattern, rotation_pattern) = self.pattern.split_at_mut(6 * d);
+        for (p, &w) in twist_pattern.iter_mut().zip(m.mask) {
+            *p = w > 0.0;
         }
-        for (p, &m) in self.pattern.iter_mut().zip(mask) {
-            *p = m > 0.0;
+        for (i, p) in rotation_pattern.iter_mut().enumerate() {
+            *p = m.rotation_mask.get(i).is_some_and(|&w| w > 0.0);
         }
         self.iterations = 0;
         let k = self.program(model, false, false)?;
@@ -599,16 +700,23 @@ impl Refiner {
         work.start_at(s, sdot, &self.programs[k].clipped);
         let mut reduced = false;
         if self.programs[k].solver.is_some() {
-            work.linearize(model, &self.frames, &self.pattern, base_pose, base_twist);
+            work.linearize(model, &self.frames, &self.pattern, base_pose, base_twist, m);
             // A component whose cones hold at the prediction, within its limits, is at its
             // own optimum there: it leaves the program for this step.
             self.reduced.copy_from_slice(&self.pattern);
             for component in &self.components {
                 let holds = component.frames.iter().all(|&i| {
                     let residual: f64 = (6 * i..6 * i + 6)
-                        .map(|c| (mask[c] * (work.twist[c] - measured[c])).powi(2))
+                        .map(|c| (m.mask[c] * (work.twist[c] - m.twist[c])).powi(2))
                         .sum();
+                    let turned: f64 = match m.rotation_mask.get(i) {
+                        Some(&w) => (3 * i..3 * i + 3)
+                            .map(|c| (w * work.rotation_error[c]).powi(2))
+                            .sum(),
+                        None => 0.0,
+                    };
                     residual <= self.options.epsilon[i]
+                        && turned <= self.options.rotation_epsilon[i]
                 });
                 let limits = model.joint_limits();
                 let inside = component.dofs.iter().all(|&j| {
@@ -618,6 +726,7 @@ impl Refiner {
                 if holds && inside {
                     for &i in &component.frames {
                         self.reduced[6 * i..6 * i + 6].fill(false);
+                        self.reduced[6 * d + i] = false;
                     }
                     reduced = true;
                 }
@@ -628,14 +737,21 @@ impl Refiner {
         } else {
             k
         };
-        let mut outcome = self.solve(k, model, base_pose, base_twist, s, sdot, measured, mask)?;
+        let mut outcome = self.solve(k, model, base_pose, base_twist, s, sdot, m)?;
         if outcome == Outcome::FarLimit {
             // Start again from the prediction, both limits of every joint in the program.
             let k = self.program(model, reduced, true)?;
             let (program, work) = (&self.programs[k], &mut self.work);
             work.start_at(s, sdot, &program.clipped);
-            work.linearize(model, &self.frames, &program.pattern, base_pose, base_twist);
-            outcome = self.solve(k, model, base_pose, base_twist, s, sdot, measured, mask)?;
+            work.linearize(
+                model,
+                &self.frames,
+                &program.pattern,
+                base_pose,
+                base_twist,
+                m,
+            );
+            outcome = self.solve(k, model, base_pose, base_twist, s, sdot, m)?;
         }
         match outcome {
             Outcome::Fallback(status) => Ok(RefineStatus::Fallback(status)),
@@ -658,8 +774,7 @@ impl Refiner {
         base_twist: &[f64],
         s_pred: &[f64],
         sdot_pred: &[f64],
-        measured: &[f64],
-        mask: &[f64],
+        m: &LinkMeasurement<'_>,
     ) -> Result<Outcome> {
         let (program, work) = (&mut self.programs[k], &mut self.work);
         if program.solver.is_none() {
@@ -667,9 +782,16 @@ impl Refiner {
         }
         for linearization in 0..=self.options.relinearizations {
             if linearization > 0 {
-                work.linearize(model, &self.frames, &program.pattern, base_pose, base_twist);
+                work.linearize(
+                    model,
+                    &self.frames,
+                    &program.pattern,
+                    base_pose,
+                    base_twist,
+                    m,
+                );
             }
-            program.update(work, s_pred, sdot_pred, measured, mask);
+            program.update(work, s_pred, sdot_pred, m);
             let solver = program.solver.as_mut().expect("checked");
             // `P` (the weights) is the program's own and never changes.
             let updated = solver
@@ -717,7 +839,8 @@ impl Workspace {
         }
     }
 
-    /// Kinematics, twists and twist derivatives of the measured frames at `(s, sdot)`.
+    /// Kinematics, twists, twist derivatives and rotation errors of the measured frames at
+    /// `(s, sdot)`.
     fn linearize(
         &mut self,
         model: &Model,
@@ -725,13 +848,21 @@ impl Workspace {
         pattern: &[bool],
         base_pose: &Pose,
         base_twist: &[f64],
+        m: &LinkMeasurement<'_>,
     ) {
         let n = model.dofs();
+        let d = frames.len();
         forward_kinematics(model, &mut self.data, base_pose, &self.s);
         forward_velocity(model, &mut self.data, base_twist, &self.sdot);
         for (i, &f) in frames.iter().enumerate() {
-            if !pattern[6 * i..6 * i + 6].iter().any(|&m| m) {
+            if !pattern[6 * i..6 * i + 6].iter().any(|&m| m) && !pattern[6 * d + i] {
                 continue;
+            }
+            if pattern[6 * d + i] {
+                let rot = frame_pose(model, &self.data, f).rot;
+                let measured = Matrix3::from_row_slice(&m.rotation[9 * i..9 * i + 9]);
+                let error = log_so3(&(rot * measured.transpose()));
+                self.rotation_error[3 * i..3 * i + 3].copy_from_slice(error.as_slice());
             }
             let block = 6 * n * i..6 * n * (i + 1);
             frame_twist_derivatives(
@@ -772,9 +903,9 @@ impl Program {
         work: &Workspace,
         s_pred: &[f64],
         sdot_pred: &[f64],
-        measured: &[f64],
-        mask: &[f64],
+        m: &LinkMeasurement<'_>,
     ) {
+        let (measured, mask) = (m.twist, m.mask);
         let n = s_pred.len();
         let (qs, qv) = self.q.split_at_mut(self.positions.len());
         let (ps, pv) = self.p_values.split_at(self.positions.len());
@@ -795,9 +926,15 @@ impl Program {
                 (self.sign[l], self.b[l]) = (-1.0, down);
             }
         }
+        // A rotation's residual after a step `Δs` is `log(R Rₘᵀ) + J_ω Δs` to first order
+        // (turning joint j by δ turns the frame by `δ ∂ω/∂ṡⱼ` in the world frame).
         for &(row, frame, c) in &self.residual_rows {
-            let k = 6 * frame + c;
-            self.b[row] = mask[k] * (work.twist[k] - measured[k]);
+            self.b[row] = if c >= 6 {
+                m.rotation_mask[frame] * work.rotation_error[3 * frame + c - 6]
+            } else {
+                let k = 6 * frame + c;
+                mask[k] * (work.twist[k] - measured[k])
+            };
         }
         for (value, entry) in self.a_values.iter_mut().zip(&self.entries) {
             *value = match *entry {
@@ -821,19 +958,60 @@ impl Program {
                     };
                     -mask[6 * frame + row] * derivative[6 * n * frame + row * n + dof]
                 }
+                Entry::Rotation { frame, axis, dof } => {
+                    -m.rotation_mask[frame] * work.dv_dsdot[6 * n * frame + (3 + axis) * n + dof]
+                }
+                Entry::Slack => -1.0,
             };
         }
     }
 }
 
+/// Checks a step's [`LinkMeasurement`] for `d` frames: lengths, finite values, weights
+/// `>= 0`, rotations that are rotations.
+fn check_link_measurement(m: &LinkMeasurement<'_>, d: usize) -> Result<()> {
+    expect_len("link_velocity", m.twist.len(), 6 * d, "6 per frame")?;
+    expect_len("mask", m.mask.len(), 6 * d, "6 per frame")?;
+    if m.rotation.is_empty() != m.rotation_mask.is_empty() {
+        return Err(KinError::InvalidArguments {
+            message: "link_rotation and rotation_mask go together".into(),
+        });
+    }
+    if !m.rotation.is_empty() {
+        expect_len("link_rotation", m.rotation.len(), 9 * d, "3 x 3 per frame")?;
+        expect_len("rotation_mask", m.rotation_mask.len(), d, "one per frame")?;
+    }
+    for (name, v) in [("link_velocity", m.twist), ("link_rotation", m.rotation)] {
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(KinError::NonFinite { name, state: 0 });
+        }
+    }
+    for (name, w) in [("mask", m.mask), ("rotation_mask", m.rotation_mask)] {
+        if w.iter().any(|w| !(w.is_finite() && *w >= 0.0)) {
+            return Err(invalid(name, "must be finite and >= 0"));
+        }
+    }
+    for (i, r) in m.rotation.chunks_exact(9).enumerate() {
+        check_rotation(&Matrix3::from_row_slice(r)).map_err(|reason| KinError::InvalidValue {
+            name: "link_rotation",
+            at: format!("frame {i}"),
+            reason,
+        })?;
+    }
+    Ok(())
+}
+
 /// The inputs of a batch of independent refinement problems (flat, row-major, state-major):
-/// `base_pose` N x 16, `base_twist` N x 6, `measured` and `mask` N x frames x 6.
+/// `base_pose` N x 16, `base_twist` N x 6, `measured` and `mask` N x frames x 6, `rotation`
+/// N x frames x 9 and `rotation_mask` N x frames (both empty: no rotation measured).
 #[derive(Debug, Clone, Copy)]
 pub struct RefineBatch<'a> {
     pub base_pose: &'a [f64],
     pub base_twist: &'a [f64],
     pub measured: &'a [f64],
     pub mask: &'a [f64],
+    pub rotation: &'a [f64],
+    pub rotation_mask: &'a [f64],
 }
 
 /// State `i`'s row of a flat array of rows of `width` numbers.
@@ -869,6 +1047,20 @@ pub fn refine_batch(
         "N x frames x 6",
     )?;
     expect_len("mask", batch.mask.len(), 6 * d * count, "N x frames x 6")?;
+    if !(batch.rotation.is_empty() && batch.rotation_mask.is_empty()) {
+        expect_len(
+            "link_rotation",
+            batch.rotation.len(),
+            9 * d * count,
+            "N x frames x 3 x 3",
+        )?;
+        expect_len(
+            "rotation_mask",
+            batch.rotation_mask.len(),
+            d * count,
+            "N x frames",
+        )?;
+    }
     for (state, h) in batch.base_pose.chunks_exact(16).enumerate() {
         check_homogeneous(h).map_err(|reason| KinError::InvalidBasePose { state, reason })?;
     }
@@ -887,16 +1079,23 @@ pub fn refine_batch(
                 .map(|(k, (s, sdot))| {
                     let i = first + k;
                     let pose = Pose::from_homogeneous(at(batch.base_pose, 16, i));
+                    let rotated = !batch.rotation.is_empty();
+                    let m = LinkMeasurement {
+                        twist: at(batch.measured, 6 * d, i),
+                        mask: at(batch.mask, 6 * d, i),
+                        rotation: if rotated {
+                            at(batch.rotation, 9 * d, i)
+                        } else {
+                            &[]
+                        },
+                        rotation_mask: if rotated {
+                            at(batch.rotation_mask, d, i)
+                        } else {
+                            &[]
+                        },
+                    };
                     refiner
-                        .refine(
-                            model,
-                            &pose,
-                            at(batch.base_twist, 6, i),
-                            s,
-                            sdot,
-                            at(batch.measured, 6 * d, i),
-                            at(batch.mask, 6 * d, i),
-                        )
+                        .refine(model, &pose, at(batch.base_twist, 6, i), s, sdot, &m)
                         .map_err(|e| match e {
                             KinError::NonFinite { name, .. } => {
                                 KinError::NonFinite { name, state: i }

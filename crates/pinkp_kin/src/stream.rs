@@ -17,16 +17,16 @@ use crate::error::{KinError, Result};
 use crate::model::Model;
 use crate::network::{Network, Workspace};
 use crate::pose::Pose;
-use crate::refine::{RefineOptions, RefineStatus, Refiner};
+use crate::refine::{LinkMeasurement, RefineOptions, RefineStatus, Refiner};
 
 /// What the refinement of a step is measured against: the base state and the refinement
-/// frames' measured twists with per-component weights (see [`Refiner::refine`]).
+/// frames' measured twists with per-component weights, and optionally their rotations with
+/// per-frame weights (see [`Refiner::refine`]).
 #[derive(Debug, Clone, Copy)]
 pub struct Measurement<'a> {
     pub base_pose: Pose,
     pub base_twist: &'a [f64],
-    pub twist: &'a [f64],
-    pub mask: &'a [f64],
+    pub links: LinkMeasurement<'a>,
 }
 
 /// How a step ended.
@@ -241,7 +241,8 @@ impl Stream {
         let n = self.joints;
         let mut status = StepStatus::Predicted;
         if let (Some(refiner), Some(m)) = (&mut self.refiner, measurement) {
-            if m.mask.iter().any(|&w| w > 0.0) {
+            let l = &m.links;
+            if l.mask.iter().chain(l.rotation_mask).any(|&w| w > 0.0) {
                 self.first_s.copy_from_slice(&self.s[..n]);
                 self.first_sdot.copy_from_slice(&self.sdot[..n]);
                 let outcome = refiner.refine(
@@ -250,8 +251,7 @@ impl Stream {
                     m.base_twist,
                     &mut self.first_s,
                     &mut self.first_sdot,
-                    m.twist,
-                    m.mask,
+                    l,
                 )?;
                 self.s[..n].copy_from_slice(&self.first_s);
                 self.sdot[..n].copy_from_slice(&self.first_sdot);
@@ -293,7 +293,8 @@ impl Stream {
 
 /// One recorded sequence for [`closed_loop`] (flat, row-major, T frames): IMU frames, the
 /// ground-truth states of its first `window - 1` frames (the starting buffer), and per frame
-/// the refinement's measurement (empty slices: no refinement).
+/// the refinement's measurement (empty slices: no refinement; `rotation` and `rotation_mask`
+/// empty: no rotation measured).
 #[derive(Debug, Clone, Copy)]
 pub struct Sequence<'a> {
     pub acc: &'a [f64],
@@ -304,6 +305,8 @@ pub struct Sequence<'a> {
     pub base_twist: &'a [f64],
     pub twist: &'a [f64],
     pub mask: &'a [f64],
+    pub rotation: &'a [f64],
+    pub rotation_mask: &'a [f64],
 }
 
 /// The kept predictions of one sequence's closed-loop run.
@@ -371,7 +374,18 @@ pub fn closed_loop(
                     "T x D x 6",
                 )?;
                 expect_len("mask", seq.mask.len(), frames * d * 6, "T x D x 6")?;
+                if !(seq.rotation.is_empty() && seq.rotation_mask.is_empty()) {
+                    let rotation = seq.rotation.len();
+                    expect_len("link_rotation", rotation, frames * d * 9, "T x D x 3 x 3")?;
+                    expect_len(
+                        "rotation_mask",
+                        seq.rotation_mask.len(),
+                        frames * d,
+                        "T x D",
+                    )?;
+                }
             }
+            let rotated = !seq.rotation.is_empty();
             let mut stream = Stream::new(Some(network.clone()), refiner, m, imus, n, k)?;
             stream.reset(seq.s_start, seq.sdot_start)?;
             let steps = frames - m + 1;
@@ -391,8 +405,20 @@ pub fn closed_loop(
                 let measurement = stream.refiner.as_ref().map(|_| Measurement {
                     base_pose: Pose::from_homogeneous(&seq.base_pose[16 * t..16 * (t + 1)]),
                     base_twist: &seq.base_twist[6 * t..6 * (t + 1)],
-                    twist: &seq.twist[6 * d * t..6 * d * (t + 1)],
-                    mask: &seq.mask[6 * d * t..6 * d * (t + 1)],
+                    links: LinkMeasurement {
+                        twist: &seq.twist[6 * d * t..6 * d * (t + 1)],
+                        mask: &seq.mask[6 * d * t..6 * d * (t + 1)],
+                        rotation: if rotated {
+                            &seq.rotation[9 * d * t..9 * d * (t + 1)]
+                        } else {
+                            &[]
+                        },
+                        rotation_mask: if rotated {
+                            &seq.rotation_mask[d * t..d * (t + 1)]
+                        } else {
+                            &[]
+                        },
+                    },
                 });
                 let status = stream.advance(model, None, measurement.as_ref())?;
                 if matches!(status, StepStatus::Refined(RefineStatus::Fallback(_))) {

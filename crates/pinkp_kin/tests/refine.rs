@@ -5,7 +5,7 @@
 mod common;
 
 use common::{random_base, rng, strings, FIXTURE_66, JOINTS_31};
-use pinkp_kin::refine::{RefineOptions, RefineStatus, Refiner};
+use pinkp_kin::refine::{LinkMeasurement, RefineOptions, RefineStatus, Refiner};
 use pinkp_kin::{forward_kinematics, forward_velocity, frame_twist, Data, Model, Pose};
 use rand::Rng;
 
@@ -76,8 +76,12 @@ fn solve(refiner: &mut Refiner, model: &Model, p: &Problem, mask: &[f64]) -> (Ve
             &p.twist,
             &mut s,
             &mut sdot,
-            &p.measured,
-            mask,
+            &LinkMeasurement {
+                twist: &p.measured,
+                mask,
+                rotation: &[],
+                rotation_mask: &[],
+            },
         )
         .unwrap();
     assert_eq!(status, RefineStatus::Solved);

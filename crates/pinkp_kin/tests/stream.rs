@@ -1,7 +1,9 @@
 //! The run-time stream's window and buffer bookkeeping, with predictions given from outside
 //! (so the expected buffer contents are known exactly), and the refiner's fallback.
 
-use pinkp_kin::refine::{RefineOptions, RefineStatus, Refiner};
+use pinkp_kin::refine::{
+    LinkMeasurement, RefineOptions, RefineStatus, Refiner, ROTATION_SLACK_WEIGHT,
+};
 use pinkp_kin::stream::{Measurement, StepStatus, Stream};
 use pinkp_kin::{KinError, Model, Pose};
 
@@ -81,8 +83,12 @@ fn refined_step_enters_the_buffer_and_fallback_keeps_the_prediction() {
     let m = Measurement {
         base_pose: Pose::IDENTITY,
         base_twist: &[0.0; 6],
-        twist: &twist,
-        mask: &mask,
+        links: LinkMeasurement {
+            twist: &twist,
+            mask: &mask,
+            rotation: &[],
+            rotation_mask: &[],
+        },
     };
     let status = stream.advance(&model, Some((&s, &sdot)), Some(&m)).unwrap();
     assert_eq!(status, StepStatus::Refined(RefineStatus::Solved));
@@ -95,8 +101,11 @@ fn refined_step_enters_the_buffer_and_fallback_keeps_the_prediction() {
     let far = [5.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     let x_only = [1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
     let m = Measurement {
-        twist: &far,
-        mask: &x_only,
+        links: LinkMeasurement {
+            twist: &far,
+            mask: &x_only,
+            ..m.links
+        },
         ..m
     };
     let status = stream.advance(&model, Some((&s, &sdot)), Some(&m)).unwrap();
@@ -105,4 +114,50 @@ fn refined_step_enters_the_buffer_and_fallback_keeps_the_prediction() {
         StepStatus::Refined(RefineStatus::Fallback(_))
     ));
     assert_eq!(stream.prediction().1[0], 1.0);
+}
+
+#[test]
+fn a_measured_rotation_moves_the_positions_by_the_least_change() {
+    // lower's world rotation is Rz(s1) Ry(s2). Measured Rz(a) from the prediction s = 0, the
+    // cone |log(R(s) Rmᵀ)| <= √ε_R + σ with √ε_R = 0.05 and w σ² in the objective: along z
+    // the least Δ² + w σ² is Δ = (a - 0.05) w / (1 + w), s2 stays (exact here: the error and
+    // the j1 column are both along z). Beyond j1's limit (0.5) the solution stops on it, the
+    // slack taking the rest: a rotation the joints cannot reach is solved, not infeasible.
+    let model = Model::from_urdf_str(ARM, None).unwrap();
+    let frames = model.frame_indices(&["lower"]).unwrap();
+    let mut options = RefineOptions::uniform(2, 1, 0.01);
+    options.rotation_epsilon = vec![0.05 * 0.05];
+    let mut refiner = Refiner::new(&model, &frames, options).unwrap();
+    let rz = |a: f64| [a.cos(), -a.sin(), 0.0, a.sin(), a.cos(), 0.0, 0.0, 0.0, 1.0];
+    let w = ROTATION_SLACK_WEIGHT;
+    for (angle, expected) in [(0.3, 0.25 * w / (1.0 + w)), (0.04, 0.0), (0.9, 0.5)] {
+        let (mut s, mut sdot) = (vec![0.0, 0.0], vec![0.0, 0.0]);
+        let rotation = rz(angle);
+        let m = LinkMeasurement {
+            twist: &[0.0; 6],
+            mask: &[0.0; 6],
+            rotation: &rotation,
+            rotation_mask: &[1.0],
+        };
+        let status = refiner
+            .refine(&model, &Pose::IDENTITY, &[0.0; 6], &mut s, &mut sdot, &m)
+            .unwrap();
+        assert_eq!(status, RefineStatus::Solved);
+        assert!(
+            (s[0] - expected).abs() < 1e-6 && s[1].abs() < 1e-6,
+            "{angle}: {s:?}"
+        );
+        assert_eq!(sdot, [0.0, 0.0]);
+    }
+    // Not a rotation: an error, not a solve.
+    let bad = [2.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+    let m = LinkMeasurement {
+        twist: &[0.0; 6],
+        mask: &[0.0; 6],
+        rotation: &bad,
+        rotation_mask: &[1.0],
+    };
+    let (mut s, mut sdot) = (vec![0.0, 0.0], vec![0.0, 0.0]);
+    let result = refiner.refine(&model, &Pose::IDENTITY, &[0.0; 6], &mut s, &mut sdot, &m);
+    assert!(matches!(result, Err(KinError::InvalidValue { .. })));
 }

@@ -39,7 +39,13 @@ from pinkp.nets import OOD_K, OOD_WINDOW, PINKP, WindowNet
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
-from pinkp.runtime.refine import RefineKind, RefineStatus, refine_options, refine_status
+from pinkp.runtime.refine import (
+    DEFAULT_ROTATION_EPSILON,
+    RefineKind,
+    RefineStatus,
+    refine_options,
+    refine_status,
+)
 from pinkp.runtime.validate import real_array, rigid_transform, rotations
 
 #: Default ``ε`` of every refinement link: squared norm of the twist residual allowed,
@@ -88,6 +94,8 @@ class Stream:
         refine_links: Sequence[str] = LOSS_LINKS,
         epsilon: float | Sequence[float] = DEFAULT_EPSILON,
         relinearizations: int = 0,
+        orientation: bool = True,
+        rotation_epsilon: float | Sequence[float] = DEFAULT_ROTATION_EPSILON,
         backend: str | None = None,
         device: str | torch.device = "cpu",
         fps: float = FPS,
@@ -109,11 +117,13 @@ class Stream:
         self.horizon, self.window, self.fps = net.horizon, net.window, float(fps)
         self.model, self.refine, self.backend = model, refine, backend
         self.refine_links = tuple(refine_links) if refine else ()
-        self._measure = Measurer(model, self.imu_links, self.refine_links)
+        self._measure = Measurer(model, self.imu_links, self.refine_links, orientation)
         self._net = net.to(device).eval()
         self._device = torch.device(device)
         n = len(self.joint_names)
-        spec = refine_options(self.refine_links, epsilon, relinearizations=relinearizations)
+        spec = refine_options(
+            self.refine_links, epsilon, rotation_epsilon, relinearizations=relinearizations
+        )
         self._core = _pinkp_kin.StreamCore(
             model._rust, pack(net, precision) if backend == "rust" else None,
             self.window, len(self.imu_links), n, self.horizon, spec if refine else None,
@@ -213,6 +223,7 @@ class Stream:
             kwargs = dict(
                 base_pose=m.base_pose.ravel(), base_twist=m.base_twist,
                 link_velocity=m.link_velocity.ravel(), mask=m.mask.ravel(),
+                **m.rotation_arrays(),
             )  # fmt: skip
         imu = (acc.ravel(), ori.ravel())
         if self.backend == "torch":

@@ -209,7 +209,7 @@ def evaluation_filmstrip(
     truth, base = w["s"].double().numpy(), w["base_pose"].numpy()
     subject = int(w["subject"][0])
     kind = Config.from_dict(state["config"]).model.kind
-    label = network_methods(kind)[kind]
+    label = network_methods(kind)[kind].split(",")[0]  # the network, not its buffer
     title = (
         f"{task.replace('_', ' ')}, test subject {windows.subjects[subject]}: now, truth and "
         f"{label} at step {ahead} (+{(ahead - 1) / FPS:.2f} s)"

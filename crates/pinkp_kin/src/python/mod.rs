@@ -11,7 +11,7 @@ mod runtime;
 
 use pyo3::prelude::*;
 
-use crate::refine::DEFAULT_TOLERANCE;
+use crate::refine::{DEFAULT_ROTATION_EPSILON, DEFAULT_TOLERANCE, ROTATION_SLACK_WEIGHT};
 
 #[pymodule]
 #[pyo3(name = "_pinkp_kin")]
@@ -19,6 +19,8 @@ fn pinkp_kin_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<kinematics::PyModel>()?;
     m.add_function(wrap_pyfunction!(kinematics::physics_loss, m)?)?;
     m.add("DEFAULT_TOLERANCE", DEFAULT_TOLERANCE)?;
+    m.add("DEFAULT_ROTATION_EPSILON", DEFAULT_ROTATION_EPSILON)?;
+    m.add("ROTATION_SLACK_WEIGHT", ROTATION_SLACK_WEIGHT)?;
     m.add_class::<runtime::PyStepKind>()?;
     m.add_class::<runtime::PyRefiner>()?;
     m.add_class::<runtime::PyNetwork>()?;

@@ -10,7 +10,9 @@ use super::kinematics::PyModel;
 use crate::error::KinError;
 use crate::model::Model;
 use crate::network::{Dense, Network, Part, Precision, Standardize};
-use crate::refine::{refine_batch, RefineBatch, RefineOptions, RefineStatus, Refiner};
+use crate::refine::{
+    refine_batch, LinkMeasurement, RefineBatch, RefineOptions, RefineStatus, Refiner,
+};
 use crate::stream::{closed_loop, Measurement, Sequence, StepStatus, Stream};
 
 /// A dense layer as torch stores it: `(weight (outputs x inputs), bias (outputs))`.
@@ -58,6 +60,7 @@ fn step_status(status: StepStatus) -> Status {
 pub(super) struct RefineSpec {
     frames: Vec<String>,
     epsilon: Vec<f64>,
+    rotation_epsilon: Vec<f64>,
     position_weight: Option<Vec<f64>>,
     velocity_weight: Option<Vec<f64>>,
     relinearizations: usize,
@@ -73,6 +76,7 @@ impl RefineSpec {
             position_weight: self.position_weight.unwrap_or_else(|| vec![1.0; n]),
             velocity_weight: self.velocity_weight.unwrap_or_else(|| vec![1.0; n]),
             epsilon: self.epsilon,
+            rotation_epsilon: self.rotation_epsilon,
             relinearizations: self.relinearizations,
             tolerance: self.tolerance,
         };
@@ -104,8 +108,10 @@ impl PyRefiner {
     }
 
     /// `(s, sdot, (kind, reason))`: the refined state (the prediction on a fallback), kind
-    /// `Solved` or `Fallback` (reason: Clarabel's status).
+    /// `Solved` or `Fallback` (reason: Clarabel's status). `link_rotation` and
+    /// `rotation_mask` (both or neither) add the frames' measured rotations.
     #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (base_pose_, base_twist, s, sdot, link_velocity, mask, link_rotation=None, rotation_mask=None))]
     fn refine<'py>(
         &mut self,
         py: Python<'py>,
@@ -115,17 +121,22 @@ impl PyRefiner {
         sdot: Array<'py>,
         link_velocity: Array<'py>,
         mask: Array<'py>,
+        link_rotation: Option<Array<'py>>,
+        rotation_mask: Option<Array<'py>>,
     ) -> Refined<'py> {
         let pose = parse_base_pose(slice("base_pose", &base_pose_)?)?;
         let (mut s, mut sdot) = (slice("s", &s)?.to_vec(), slice("sdot", &sdot)?.to_vec());
-        let (twist, measured, mask) = (
-            slice("base_twist", &base_twist)?,
-            slice("link_velocity", &link_velocity)?,
-            slice("mask", &mask)?,
-        );
+        let twist = slice("base_twist", &base_twist)?;
+        let (rotation, rotation_mask) = optional_rotation(&link_rotation, &rotation_mask)?;
+        let m = LinkMeasurement {
+            twist: slice("link_velocity", &link_velocity)?,
+            mask: slice("mask", &mask)?,
+            rotation,
+            rotation_mask,
+        };
         let (model, inner) = (&self.model, &mut self.inner);
         let status = py
-            .detach(|| inner.refine(model, &pose, twist, &mut s, &mut sdot, measured, mask))
+            .detach(|| inner.refine(model, &pose, twist, &mut s, &mut sdot, &m))
             .py_err()?;
         Ok((
             out(py, s),
@@ -139,7 +150,7 @@ impl PyRefiner {
 /// reason)` per state.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
-#[pyo3(signature = (model, refine, base_pose, base_twist, s, sdot, link_velocity, mask))]
+#[pyo3(signature = (model, refine, base_pose, base_twist, s, sdot, link_velocity, mask, link_rotation=None, rotation_mask=None))]
 pub(super) fn refine_states<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
@@ -150,14 +161,19 @@ pub(super) fn refine_states<'py>(
     sdot: Array<'py>,
     link_velocity: Array<'py>,
     mask: Array<'py>,
+    link_rotation: Option<Array<'py>>,
+    rotation_mask: Option<Array<'py>>,
 ) -> PyResult<(Vector<'py>, Vector<'py>, Vec<Status>)> {
     let model = &model.inner;
     let (frames, options) = refine.resolve(model)?;
+    let (rotation, rotation_mask) = optional_rotation(&link_rotation, &rotation_mask)?;
     let batch = RefineBatch {
         base_pose: slice("base_pose", &base_pose)?,
         base_twist: slice("base_twist", &base_twist)?,
         measured: slice("link_velocity", &link_velocity)?,
         mask: slice("mask", &mask)?,
+        rotation,
+        rotation_mask,
     };
     let (mut s, mut sdot) = (slice("s", &s)?.to_vec(), slice("sdot", &sdot)?.to_vec());
     let statuses = py
@@ -168,6 +184,21 @@ pub(super) fn refine_states<'py>(
         .map(|st| step_status(StepStatus::Refined(st)))
         .collect();
     Ok((out(py, s), out(py, sdot), statuses))
+}
+
+/// The measured rotations and their weights, both given or both absent (empty slices).
+fn optional_rotation<'a>(
+    rotation: &'a Option<Array<'_>>,
+    mask: &'a Option<Array<'_>>,
+) -> PyResult<(&'a [f64], &'a [f64])> {
+    match (rotation, mask) {
+        (Some(r), Some(m)) => Ok((slice("link_rotation", r)?, slice("rotation_mask", m)?)),
+        (None, None) => Ok((&[], &[])),
+        _ => Err(KinError::InvalidArguments {
+            message: "link_rotation and rotation_mask go together".into(),
+        })
+        .py_err(),
+    }
 }
 
 fn dense(
@@ -395,7 +426,7 @@ impl PyStream {
     /// `Solved` or `Fallback` (reason: Clarabel's status), ood as `Stream::ood`. The measurement (all four arrays)
     /// is optional; `imu` (acc, ori) is pushed first when given.
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (prediction=None, base_pose=None, base_twist=None, link_velocity=None, mask=None, imu=None))]
+    #[pyo3(signature = (prediction=None, base_pose=None, base_twist=None, link_velocity=None, mask=None, imu=None, link_rotation=None, rotation_mask=None))]
     fn advance<'py>(
         &mut self,
         py: Python<'py>,
@@ -405,17 +436,24 @@ impl PyStream {
         link_velocity: Option<Array<'py>>,
         mask: Option<Array<'py>>,
         imu: Option<(Array<'py>, Array<'py>)>,
+        link_rotation: Option<Array<'py>>,
+        rotation_mask: Option<Array<'py>>,
     ) -> Step<'py> {
         let prediction = match &prediction {
             Some((s, sdot)) => Some((slice("prediction s", s)?, slice("prediction sdot", sdot)?)),
             None => None,
         };
+        let (rotation, rotation_mask) = optional_rotation(&link_rotation, &rotation_mask)?;
         let measurement = match (&base_pose, &base_twist, &link_velocity, &mask) {
             (Some(p), Some(v), Some(t), Some(m)) => Some(Measurement {
                 base_pose: parse_base_pose(slice("base_pose", p)?)?,
                 base_twist: slice("base_twist", v)?,
-                twist: slice("link_velocity", t)?,
-                mask: slice("mask", m)?,
+                links: LinkMeasurement {
+                    twist: slice("link_velocity", t)?,
+                    mask: slice("mask", m)?,
+                    rotation,
+                    rotation_mask,
+                },
             }),
             (None, None, None, None) => None,
             _ => {
@@ -450,21 +488,22 @@ impl PyStream {
 
 /// Closed-loop runs of whole sequences (see `pinkp_kin::stream::closed_loop`): per sequence
 /// `(s, sdot, fallbacks)` at the kept 0-based steps, flat `(T - M + 1) x keep x n`. Each
-/// sequence is `(acc, ori, s_start, sdot_start, base_pose, base_twist, link_velocity, mask)`
-/// (the last four empty without refinement).
+/// sequence is `(acc, ori, s_start, sdot_start, base_pose, base_twist, link_velocity, mask,
+/// link_rotation, rotation_mask)` (the last six empty without refinement, the last two
+/// without measured rotations).
 #[pyfunction]
 #[pyo3(signature = (model, network, sequences, keep, refine=None))]
 pub(super) fn closed_loop_sequences<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
     network: PyRef<'py, PyNetwork>,
-    sequences: Vec<[Array<'py>; 8]>,
+    sequences: Vec<[Array<'py>; 10]>,
     keep: Vec<usize>,
     refine: Option<RefineSpec>,
 ) -> PyResult<Vec<(Vector<'py>, Vector<'py>, usize)>> {
     let model = &model.inner;
     let setup = refine.map(|spec| spec.resolve(model)).transpose()?;
-    const NAMES: [&str; 8] = [
+    const NAMES: [&str; 10] = [
         "acc",
         "ori",
         "s_start",
@@ -473,11 +512,13 @@ pub(super) fn closed_loop_sequences<'py>(
         "base_twist",
         "link_velocity",
         "mask",
+        "link_rotation",
+        "rotation_mask",
     ];
     let views = sequences
         .iter()
         .map(|arrays| {
-            let mut v = [&[][..]; 8];
+            let mut v = [&[][..]; 10];
             for (k, a) in arrays.iter().enumerate() {
                 v[k] = slice(NAMES[k], a)?;
             }
@@ -490,6 +531,8 @@ pub(super) fn closed_loop_sequences<'py>(
                 base_twist: v[5],
                 twist: v[6],
                 mask: v[7],
+                rotation: v[8],
+                rotation_mask: v[9],
             })
         })
         .collect::<PyResult<Vec<_>>>()?;
