@@ -1,10 +1,13 @@
 """Run-time latency, one thread: ``python benchmarks/runtime.py [--checkpoint PATH] [--steps N]
-[--json OUT] [--markdown docs/benchmarks.md]``.
+[--recording PARQUET ...] [--json OUT] [--markdown docs/benchmarks.md]``.
 
 A checkpoint (default ``runs/quick/best.pt``, the README's main command) replays the shipped
 sample recording (``data/sample``, forward walking, cycled) through ``pinkp.runtime.Stream``
 with the Clarabel refinement on the 4 refinement links (lower legs and forearms, angular
-velocities from the IMUs) and the paper's 31 joints. After ``--warmup`` steps, ``--steps``
+velocities and orientations from the IMUs) and the paper's 31 joints. Each ``--recording``
+(a dataset parquet file: e.g. an imported real recording, ``python -m pinkp.mocap``) is
+replayed the same way and its ``Stream.step`` timed beside the sample's: real motion is where
+every step solves a program. After ``--warmup`` steps, ``--steps``
 steps are timed (``time.perf_counter``): the whole ``Stream.step``, frame after frame as an
 application calls it; then, each in its own loop over the windows and refinement problems
 those steps met (the same warm-up first), the network's forward pass (the packed Rust network,
@@ -16,8 +19,10 @@ two calls.
 Peers, same process, same refinement problems (the first ``--peer-steps`` of the timed steps,
 after the same warm-up count): the same cone program assembled per step from the public
 kinematics API with numpy/scipy and solved by clarabel-python, and as a nonlinear program
-built per step for CasADi + IPOPT (the paper's refiner) — ``pinkp.runtime.peers``. ``agree``
-is the largest difference between pinkp's refined state and either peer's over those problems;
+built per step for CasADi + IPOPT (the paper's refiner; it has no orientation terms, so it
+solves the paper's program, the angular velocities alone, and is compared with pinkp's
+refinement of that program) — ``pinkp.runtime.peers``. ``agree`` is the largest difference
+between pinkp's refined state and either peer's over those problems;
 ``refine_iterations`` counts Clarabel's interior-point iterations per timed refinement; a step whose
 prediction already holds every cone within the joint limits takes none (no program is solved),
 so the peers, which solve every step, are compared with the steps that solve one.
@@ -45,8 +50,13 @@ from pinkp.markdown import publish
 from pinkp.resources import sample_dataset
 from pinkp.runtime import Stream
 from pinkp.runtime.network import DEFAULT_PRECISION, PRECISIONS, pack
-from pinkp.runtime.peers import linearize, solve_casadi_ipopt, solve_clarabel_python
-from pinkp.runtime.refine import Refiner
+from pinkp.runtime.peers import (
+    linearize,
+    rotation_terms,
+    solve_casadi_ipopt,
+    solve_clarabel_python,
+)
+from pinkp.runtime.refine import DEFAULT_ROTATION_EPSILON, Refiner
 from pinkp.runtime.replay import read_replay
 from pinkp.runtime.stream import DEFAULT_EPSILON
 
@@ -113,21 +123,18 @@ def precision_accuracy(
     return out
 
 
-def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
-    torch.set_num_threads(1)
-    stream = Stream.from_checkpoint(checkpoint)
-    state = torch.load(checkpoint, weights_only=True, map_location="cpu")
-    config = Config.from_dict(state["config"])
-    nets = {precision: pack(stream._net, precision) for precision in PRECISIONS}
-    accuracy = precision_accuracy(stream, nets, checkpoint_folders(state), config.data.eval_stride)
-    refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)
+def replay_steps(stream: Stream, path: Path, steps: int, warmup: int) -> tuple[list, list, list]:
+    """``Stream.step`` latencies (s) over ``path`` cycled, after ``warmup`` steps, and every
+    step's network window and refinement problem."""
     core = stream._core  # the step's window comes from the stream's own state
-    frames = read_replay(sample_dataset() / SAMPLE, stream.imu_links, stream.joint_names)
+    frames = read_replay(path, stream.imu_links, stream.joint_names)
     count = len(frames["t"])
     stream.reset(frames["s"][0], frames["sdot"][0])
     step_s, windows, problems = [], [], []
     for k in range(warmup + steps):
         i = k % count
+        if i == 0 and k:  # a new lap starts from the recording's state, as a new take would
+            stream.reset(frames["s"][0], frames["sdot"][0])
         acc, ori, gyro = frames["acc"][i], frames["ori"][i], frames["gyro"][i]
         pred = stream.step(acc, ori, gyro)
         if k >= warmup:
@@ -135,7 +142,33 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
         windows.append(tuple(np.copy(a) for a in core.window()))
         m = stream._measure(ori, gyro)
         x = (m.base_pose, m.base_twist, pred.s[0], pred.sdot[0], m.link_velocity, m.mask)
-        problems.append(tuple(np.copy(a) for a in x))
+        rotation = m.rotation_arrays()
+        problems.append(
+            (*(np.copy(a) for a in x), rotation["link_rotation"], rotation["rotation_mask"])
+        )
+    return step_s, windows, problems
+
+
+def run(
+    checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: list[Path]
+) -> dict:
+    torch.set_num_threads(1)
+    stream = Stream.from_checkpoint(checkpoint)
+    state = torch.load(checkpoint, weights_only=True, map_location="cpu")
+    config = Config.from_dict(state["config"])
+    nets = {precision: pack(stream._net, precision) for precision in PRECISIONS}
+    accuracy = precision_accuracy(stream, nets, checkpoint_folders(state), config.data.eval_stride)
+    refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)
+    paper = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)  # no rotations given
+    step_s, windows, problems = replay_steps(stream, sample_dataset() / SAMPLE, steps, warmup)
+    real = {}
+    for path in recordings:
+        latencies, _, recorded = replay_steps(stream, path, steps, warmup)
+        solved = 0
+        for x in recorded[warmup:]:
+            refiner.refine(*x[:6], link_rotation=x[6], rotation_mask=x[7])
+            solved += refiner.iterations > 0
+        real[path.stem] = {**percentiles(latencies), "solved_steps": solved}
 
     def loop(f, inputs) -> list[float]:
         return [timed(f, *args)[1] for args in inputs][warmup:]
@@ -143,27 +176,40 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
     net_s = {precision: loop(net.forward, windows) for precision, net in nets.items()}
     refine_s, iterations = [], []
     for k, x in enumerate(problems):
-        _, t = timed(refiner.refine, *x)
+        _, t = timed(lambda x=x: refiner.refine(*x[:6], link_rotation=x[6], rotation_mask=x[7]))
         if k >= warmup:
             refine_s.append(t)
             iterations.append(refiner.iterations)
     problems = problems[warmup : 2 * warmup + peer_steps]  # the peers' own warm-up first
     peers: dict[str, list[float]] = {"clarabel_python_us": [], "casadi_ipopt_us": []}
-    agree = 0.0
-    eps = [DEFAULT_EPSILON] * len(stream.refine_links)
-    for j, (bp, bt, s, sdot, measured, mask) in enumerate(problems):
-        ours = np.concatenate(refiner.refine(bp, bt, s, sdot, measured, mask)[:2]) - np.r_[s, sdot]
-        for name, solve in (
-            ("clarabel_python_us", solve_clarabel_python),
-            ("casadi_ipopt_us", solve_casadi_ipopt),
-        ):
+    agree = {"clarabel_python_us": 0.0, "casadi_ipopt_us": 0.0}
+    links, eps = stream.refine_links, [DEFAULT_EPSILON] * len(stream.refine_links)
+    rotation_eps = [DEFAULT_ROTATION_EPSILON] * len(links)
+    for j, (bp, bt, s, sdot, measured, mask, rotation, _) in enumerate(problems):
+        with_rotation = refiner.refine(
+            bp, bt, s, sdot, measured, mask, link_rotation=rotation,
+            rotation_mask=np.ones(len(links)),
+        )  # fmt: skip
+        without = paper.refine(bp, bt, s, sdot, measured, mask)
+        ours = {
+            "clarabel_python_us": np.concatenate(with_rotation[:2]) - np.r_[s, sdot],
+            "casadi_ipopt_us": np.concatenate(without[:2]) - np.r_[s, sdot],
+        }
+        rotation = rotation.reshape(-1, 3, 3)
+        for name in peers:
             start = time.perf_counter()
-            lin = linearize(stream.model, stream.refine_links, bp, bt, s, sdot)
-            x, _ = solve(lin, eps, measured, mask)
+            lin = linearize(stream.model, links, bp, bt, s, sdot)
+            if name == "clarabel_python_us":
+                terms = rotation_terms(stream.model, links, bp, s, rotation)
+                x, _ = solve_clarabel_python(
+                    lin, eps, measured, mask, rotation=terms, rotation_epsilon=rotation_eps
+                )
+            else:
+                x, _ = solve_casadi_ipopt(lin, eps, measured, mask)
             elapsed = time.perf_counter() - start
             if j >= warmup:
                 peers[name].append(elapsed)
-                agree = max(agree, float(np.abs(x - ours).max()))
+                agree[name] = max(agree[name], float(np.abs(x - ours[name]).max()))
     return {
         "step_us": percentiles(step_s),
         "net_us": percentiles(net_s[DEFAULT_PRECISION]),
@@ -183,6 +229,7 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int) -> dict:
         },
         "peers": {k: percentiles(v) for k, v in peers.items()},
         "agree": agree,
+        "recordings": real,
         "machine_jitter_us": machine_jitter(steps, warmup),
         "precision": {"used": DEFAULT_PRECISION, **accuracy},
         "steps": steps,
@@ -200,8 +247,13 @@ def markdown(r: dict) -> str:
     rows = [
         "| one thread | p50 (µs) | p99 (µs) | p50 ratio to pinkp's solved refinements |",
         "|---|---|---|---|",
-        f"| `Stream.step` (network + refinement + buffer) | {r['step_us']['p50']:.0f} | "
-        f"{r['step_us']['p99']:.0f} | |",
+        f"| `Stream.step` (network + refinement + buffer), synthetic sample | "
+        f"{r['step_us']['p50']:.0f} | {r['step_us']['p99']:.0f} | |",
+        *(
+            f"| `Stream.step`, recording `{name}` ({x['solved_steps']} of {r['steps']} steps "
+            f"solve a program) | {x['p50']:.0f} | {x['p99']:.0f} | |"
+            for name, x in r.get("recordings", {}).items()
+        ),
         *(
             f"| network forward (packed, Rust, {_precision_label(p, r)}) | {t['p50']:.0f} | "
             f"{t['p99']:.0f} | |"
@@ -215,7 +267,10 @@ def markdown(r: dict) -> str:
     jitter = r["machine_jitter_us"]
     for key, label in (
         ("clarabel_python_us", "refinement, numpy/scipy + clarabel-python, built per step"),
-        ("casadi_ipopt_us", "refinement, CasADi + IPOPT, built per step"),
+        (
+            "casadi_ipopt_us",
+            "refinement, CasADi + IPOPT, built per step (the paper's program: no orientations)",
+        ),
     ):
         p = r["peers"][key]
         rows.append(
@@ -237,7 +292,8 @@ def markdown(r: dict) -> str:
     )
     rows.append(
         f"{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "
-        f"agree to {r['agree']:.1e}; pinkp's Clarabel takes {r['refine_iterations']['mean']:.1f} "
+        f"agree to {r['agree']['clarabel_python_us']:.1e} (clarabel-python, with orientations) "
+        f"and {r['agree']['casadi_ipopt_us']:.1e} (IPOPT, without); pinkp's Clarabel takes {r['refine_iterations']['mean']:.1f} "
         f"interior-point iterations per step (at most {r['refine_iterations']['max']}); the other "
         f"{r['steps'] - r['refine_solved_steps']} steps' predictions already hold every cone "
         "within the joint limits, and the refinement keeps them without a solve. Written by "
@@ -252,13 +308,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=100)
     parser.add_argument("--peer-steps", type=int, default=200)
+    parser.add_argument(
+        "--recording",
+        type=Path,
+        nargs="*",
+        default=[],
+        metavar="PARQUET",
+        help="recordings (dataset parquet files) whose Stream.step is timed beside the sample's",
+    )
     parser.add_argument("--json", type=Path)
     parser.add_argument("--markdown", type=Path)
     args = parser.parse_args(argv)
+    missing = [p for p in args.recording if not p.is_file()]
+    if missing:
+        print(f"no recording {missing[0]}", file=sys.stderr)
+        return 2
     if not args.checkpoint.is_file():
         print(f"no checkpoint {args.checkpoint}: run bash scripts/main.sh first", file=sys.stderr)
         return 2
-    result = run(args.checkpoint, args.steps, args.warmup, args.peer_steps)
+    result = run(args.checkpoint, args.steps, args.warmup, args.peer_steps, args.recording)
     publish(markdown(result), result, "runtime", args.json, args.markdown)
     return 0
 

@@ -116,7 +116,12 @@ def test_trainer_reduces_the_loss_and_the_checkpoint_round_trips(clean_dataset, 
         done = subprocess.run(list(map(str, cmd)), cwd=ROOT, capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
         methods = next(iter(json.loads(out.read_text())["tasks"].values()))
-        assert set(methods) == {"tcn_predicted", "hold", "constant_velocity"}
+        assert set(methods) == {
+            "tcn_predicted",
+            "tcn_predicted_own_hold",
+            "hold",
+            "constant_velocity",
+        }
 
 
 def test_a_baseline_streams_through_the_torch_backend(windows, tmp_path):

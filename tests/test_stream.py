@@ -146,7 +146,31 @@ def test_replay_equals_the_closed_loop_evaluation(net, refine):
     assert str(noted) == "; ".join([noted.headline, *noted.notes])
 
 
-@pytest.mark.parametrize("mode", ["predicted", "refined"])
+def test_packed_network_without_residual_predicts_from_the_mean(stats):
+    """``residual=False``: the packed copy gives torch's outputs, and neither starts from the
+    buffer: shifting the whole s buffer by a constant changes the prediction by far less than
+    the shift (a residual network's moves with it)."""
+    torch.manual_seed(5)
+    rng = np.random.default_rng(6)
+    x = [rng.normal(size=s) for s in ((10, 5, 3), (10, 5, 9), (9, 31), (9, 31))]
+    shifted = [*x[:2], x[2] + 1e-3, x[3]]
+    moved = {}
+    for residual in (True, False):
+        net = PINKP(PAPER_JOINTS, stats, hidden=32, trunk=64, residual=residual).eval()
+        packed = pack(net, "float32")
+        s, sdot, _ = packed.forward(*(a.ravel() for a in x))
+        with torch.no_grad():
+            ts, tv = net(*(torch.tensor(a, dtype=torch.float32)[None] for a in x))
+        np.testing.assert_allclose(s.reshape(60, 31), ts[0].numpy(), atol=1e-5)
+        np.testing.assert_allclose(sdot.reshape(60, 31), tv[0].numpy(), atol=1e-5)
+        s2, _, _ = packed.forward(*(a.ravel() for a in shifted))
+        moved[residual] = float(np.median(s2 - s))
+    assert moved[True] == pytest.approx(1e-3, rel=0.2) and abs(moved[False]) < 2e-4
+    with pytest.raises(InputError, match="motion_gate"):
+        PINKP(PAPER_JOINTS, stats, motion_gate=True, residual=False)
+
+
+@pytest.mark.parametrize("mode", ["predicted", "refined", "refined_paper", "clik"])
 def test_torch_closed_loop_equals_rust(net, mode):
     """The batched torch closed loop (the baselines' path) gives the Rust one's predictions
     (float32 weights: the same network up to summation order). Over a whole sequence the

@@ -3,7 +3,9 @@ stream from its start, the joint-state buffer fed with the network's own first s
 (``"predicted"``) or with the refined ones, after starting from the ground truth of the first
 ``M-1`` frames: ``"refined"`` against the IMUs' angular velocities and orientations (the
 run time's default, :class:`pinkp.runtime.Stream`), ``"refined_paper"`` against the angular
-velocities alone (the paper's refinement). The sequences go through the Rust stream core in parallel
+velocities alone (the paper's refinement). ``"clik"`` is the paper's CLIK buffer: closed-loop
+inverse kinematics on the IMUs (the last buffered state moved on by its velocity, then refined
+against the angular velocities and orientations), the network's predictions never fed back. The sequences go through the Rust stream core in parallel
 (``pinkp._pinkp_kin.closed_loop_sequences``), the same code as :class:`pinkp.runtime.Stream`,
 and the predictions are returned for the windows of a
 :class:`~pinkp.dataset.windows.WindowDataset`, in
@@ -25,7 +27,7 @@ import numpy as np
 import torch
 
 from pinkp import _pinkp_kin
-from pinkp.body import task_links
+from pinkp.body import FPS, task_links
 from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel
@@ -36,9 +38,9 @@ from pinkp.runtime.refine import RefineKind, refine_options, refine_status
 from pinkp.runtime.replay import read_replay
 from pinkp.runtime.stream import DEFAULT_EPSILON
 
-MODES = ("predicted", "refined", "refined_paper")
+MODES = ("predicted", "refined", "refined_paper", "clik")
 #: The modes that refine, and whether they measure the links' orientations.
-REFINED = {"refined": True, "refined_paper": False}
+REFINED = {"refined": True, "refined_paper": False, "clik": True}
 ROTATION_KEYS = ("link_rotation", "rotation_mask")
 
 
@@ -149,10 +151,15 @@ def _run(
         if not running:
             continue
         spec = refine_options(links, epsilon) if mode in REFINED else None
+        clik_dt = 1.0 / FPS if mode == "clik" else None
         if packed is not None:
-            runs = _pinkp_kin.closed_loop_sequences(model._rust, packed, sequences, keep, spec)
+            runs = _pinkp_kin.closed_loop_sequences(
+                model._rust, packed, sequences, keep, spec, clik_dt
+            )
         else:
-            runs = _torch_closed_loop(net, model, sequences, keep, spec, len(dataset.imu_links))
+            runs = _torch_closed_loop(
+                net, model, sequences, keep, spec, len(dataset.imu_links), clik_dt
+            )
         for index, (s, sdot, fell_back), start in zip(running, runs, starts, strict=True):
             results[index] = (s, sdot, start)
             fallbacks += fell_back
@@ -161,7 +168,13 @@ def _run(
 
 @torch.no_grad()
 def _torch_closed_loop(
-    net: WindowNet, model: KinematicModel, sequences: list, keep: list[int], spec, imus: int
+    net: WindowNet,
+    model: KinematicModel,
+    sequences: list,
+    keep: list[int],
+    spec,
+    imus: int,
+    clik_dt: float | None,
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """What ``closed_loop_sequences`` returns, with the network in torch: per frame, the
     windows of all running sequences in one batch; each sequence's stream core refines and
@@ -170,7 +183,7 @@ def _torch_closed_loop(
     device = next(net.parameters()).device
     cores, lengths = [], []
     for arrays in sequences:
-        core = _pinkp_kin.StreamCore(model._rust, None, m, imus, n, k, spec)
+        core = _pinkp_kin.StreamCore(model._rust, None, m, imus, n, k, spec, clik_dt)
         core.reset(arrays[2], arrays[3])
         cores.append(core)
         lengths.append(len(arrays[0]) // (3 * imus))

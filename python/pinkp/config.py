@@ -44,8 +44,8 @@ class DataConfig:
     ``closed_loop_fraction``: from epoch ``closed_loop_from`` (1-based) on, before each epoch
     the network runs every training sequence in closed loop (``closed_loop_mode``:
     ``refined`` as :class:`pinkp.runtime.Stream` runs, against the IMUs' angular velocities
-    and orientations, ``refined_paper`` against the angular velocities alone, or
-    ``predicted``;
+    and orientations, ``refined_paper`` against the angular velocities alone, ``predicted``,
+    or ``clik``, the buffer of closed-loop inverse kinematics on the IMUs;
     :func:`pinkp.closed_loop.closed_loop_states`), and this fraction of the windows
     reads its buffer from that loop instead of the ground truth, the targets staying true: the
     network is trained on the states its own loop feeds it (DAgger-style), not only on
@@ -84,7 +84,12 @@ class ModelConfig:
     buffer only, as ``hidden`` and ``trunk`` are): the network is told whether its buffer is
     ground truth or its own closed loop (:mod:`pinkp.nets.base`); the windows trained on a
     perturbed or closed-loop buffer count as the loop. ``motion_gate`` (``pinkp`` with the buffer
-    only): a per-joint gate scales the predicted offsets (:mod:`pinkp.nets.pinkp`)."""
+    only): a per-joint gate scales the predicted offsets (:mod:`pinkp.nets.pinkp`).
+    ``residual`` (``pinkp``): with the buffer, ``s`` is predicted as an offset from the last
+    buffered state (the paper's); ``false`` predicts it from the training mean, as without the
+    buffer, so that the buffer is one more input the network may weigh, not the origin every
+    prediction starts from (in the closed loop an origin carrying the loop's own error); no
+    motion gate then."""
 
     kind: str = "pinkp"
     hidden: int = 256
@@ -95,6 +100,7 @@ class ModelConfig:
     use_buffer: bool = True
     buffer_source: bool = True
     motion_gate: bool = True
+    residual: bool = True
 
 
 @dataclass
@@ -164,7 +170,7 @@ class Config:
             raise InputError(
                 f"[data] still_posture_spread must be >= 0, got {d.still_posture_spread}"
             )
-        modes = ("predicted", "refined", "refined_paper")  # pinkp.closed_loop.MODES
+        modes = ("predicted", "refined", "refined_paper", "clik")  # pinkp.closed_loop.MODES
         if d.closed_loop_mode not in modes:
             raise InputError(
                 f"[data] closed_loop_mode must be one of {modes}, got {d.closed_loop_mode!r}"

@@ -26,7 +26,8 @@ values, as in the physics losses (:mod:`pinkp.losses`); the true ones are the da
 ``pinkp``), ``predicted`` (closed loop on its own first steps, ``pinkp_predicted``),
 ``refined`` (closed loop on the first steps refined against the IMUs' angular velocities and
 orientations, as the run time does, ``pinkp_refined``), ``refined_paper`` (refined against the
-angular velocities alone, the paper's refinement; :mod:`pinkp.closed_loop`) or ``all``. A
+angular velocities alone, the paper's refinement), ``clik`` (the buffer of closed-loop inverse
+kinematics on the IMUs, the paper's CLIK buffer; :mod:`pinkp.closed_loop`) or ``all``. A
 baseline's checkpoint (``[model] kind`` lstm, tcn or tip) names its methods by its kind
 (``tcn``, ``tcn_predicted``, ...).
 
@@ -64,7 +65,7 @@ from pinkp.rotations import rotation_angle
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
-BUFFERS = ("truth", "predicted", "refined", "refined_paper")
+BUFFERS = ("truth", "predicted", "refined", "refined_paper", "clik")
 #: The link-space metrics (:func:`link_metrics`) and their units.
 LINK_METRICS = {"pRMSE": "m", "oRMSE": "deg", "vRMSE_lin": "m/s", "vRMSE_ang": "deg/s"}
 
@@ -365,6 +366,7 @@ def network_methods(name: str = "pinkp") -> dict[str, str]:
         "no_buffer": "no buffer",
         f"{name}_refined_paper": "closed loop, paper's refinement",
         f"{name}_predicted": "closed loop, unrefined",
+        f"{name}_clik": "CLIK buffer",
         name: f"{label}, truth buffer",
         "hold": "hold (true state)",
         "constant_velocity": "const. vel. (true state)",

@@ -26,7 +26,8 @@
 //! concatenated, the two-layer trunk, the upper- and lower-body blocks with their linear heads,
 //! scattered into `(K, 2, n)`; with the motion gate (a linear head on the trunk, one sigmoid
 //! per joint) each joint's `out_s` is scaled by its gate; `s = origin + out_s · s_std`
-//! (origin the last buffered state, or the training mean without the buffer) and
+//! (origin the last buffered state, or the training mean without the buffer or when the
+//! network is not `residual`) and
 //! `ṡ = ṡ_mean + out_ṡ · ṡ_std`. On the way it counts the standard scores beyond `ood_k`
 //! (`PINKP.ood_score`).
 
@@ -388,6 +389,8 @@ pub struct Network {
     pub joints: usize,
     pub horizon: usize,
     pub use_buffer: bool,
+    /// With the buffer: `s` is an offset from the last buffered state (else from the mean).
+    pub residual: bool,
     pub clip: f32,
     /// A standard score beyond this is out of distribution (counted by [`Network::forward`]).
     pub ood_k: f32,
@@ -625,7 +628,7 @@ impl Network {
             let count = part.joints.len();
             for k in 0..self.horizon {
                 for (c, &j) in part.joints.iter().enumerate() {
-                    let origin = if self.use_buffer {
+                    let origin = if self.use_buffer && self.residual {
                         s_buffer[s_buffer.len() - n + j]
                     } else {
                         f64::from(self.standardize[2].mean[j])

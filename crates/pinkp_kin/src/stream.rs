@@ -29,6 +29,18 @@ pub struct Measurement<'a> {
     pub links: LinkMeasurement<'a>,
 }
 
+/// What a stream pushes into its joint-state buffer after each step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BufferSource {
+    /// The prediction's first step, refined when a refiner exists and something was
+    /// measured: PINKP's loop.
+    Prediction,
+    /// Closed-loop inverse kinematics (the paper's CLIK buffer): the last buffered state
+    /// moved on by its velocity over `dt` seconds, then refined against the step's
+    /// measurement; the network's prediction is returned as it is and never fed back.
+    Clik { dt: f64 },
+}
+
 /// How a step ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StepStatus {
@@ -60,6 +72,7 @@ pub struct Stream {
     ood: f32,
     first_s: Vec<f64>,
     first_sdot: Vec<f64>,
+    source: BufferSource,
 }
 
 /// Drops the oldest `width` numbers of a window and appends `frame`.
@@ -121,7 +134,31 @@ impl Stream {
             ood: 0.0,
             first_s: vec![0.0; joints],
             first_sdot: vec![0.0; joints],
+            source: BufferSource::Prediction,
         })
+    }
+
+    /// Chooses what the buffer takes after each step ([`BufferSource::Prediction`] unless
+    /// set); CLIK needs a refiner and `dt > 0`.
+    pub fn set_buffer_source(&mut self, source: BufferSource) -> Result<()> {
+        if let BufferSource::Clik { dt } = source {
+            let reason = if self.refiner.is_none() {
+                "needs a refiner (the measurement it tracks)"
+            } else if !(dt.is_finite() && dt > 0.0) {
+                "needs a finite dt > 0"
+            } else {
+                ""
+            };
+            if !reason.is_empty() {
+                return Err(KinError::InvalidValue {
+                    name: "buffer source",
+                    at: "CLIK".into(),
+                    reason: reason.into(),
+                });
+            }
+        }
+        self.source = source;
+        Ok(())
     }
 
     pub fn horizon(&self) -> usize {
@@ -239,12 +276,26 @@ impl Stream {
             }
         }
         let n = self.joints;
+        // The state to refine and buffer: the prediction's first step, or for CLIK the last
+        // buffered state moved on by its velocity.
+        match self.source {
+            BufferSource::Prediction => {
+                self.first_s.copy_from_slice(&self.s[..n]);
+                self.first_sdot.copy_from_slice(&self.sdot[..n]);
+            }
+            BufferSource::Clik { dt } => {
+                let last = self.s_buffer.len() - n;
+                for j in 0..n {
+                    let v = self.sdot_buffer[last + j];
+                    self.first_s[j] = self.s_buffer[last + j] + dt * v;
+                    self.first_sdot[j] = v;
+                }
+            }
+        }
         let mut status = StepStatus::Predicted;
         if let (Some(refiner), Some(m)) = (&mut self.refiner, measurement) {
             let l = &m.links;
             if l.mask.iter().chain(l.rotation_mask).any(|&w| w > 0.0) {
-                self.first_s.copy_from_slice(&self.s[..n]);
-                self.first_sdot.copy_from_slice(&self.sdot[..n]);
                 let outcome = refiner.refine(
                     model,
                     &m.base_pose,
@@ -253,13 +304,15 @@ impl Stream {
                     &mut self.first_sdot,
                     l,
                 )?;
-                self.s[..n].copy_from_slice(&self.first_s);
-                self.sdot[..n].copy_from_slice(&self.first_sdot);
                 status = StepStatus::Refined(outcome);
             }
         }
-        shift_in(&mut self.s_buffer, &self.s[..n]);
-        shift_in(&mut self.sdot_buffer, &self.sdot[..n]);
+        if self.source == BufferSource::Prediction {
+            self.s[..n].copy_from_slice(&self.first_s);
+            self.sdot[..n].copy_from_slice(&self.first_sdot);
+        }
+        shift_in(&mut self.s_buffer, &self.first_s);
+        shift_in(&mut self.sdot_buffer, &self.first_sdot);
         self.has_prediction = true;
         Ok(status)
     }
@@ -320,13 +373,15 @@ pub struct ClosedLoopRun {
 }
 
 /// Runs each sequence through a fresh [`Stream`] from frame `window - 1` to its end, the
-/// buffer fed with the stream's own (refined) first steps, in parallel over sequences. Keeps
+/// buffer fed as `source` says (the stream's own refined first steps, or CLIK), in parallel
+/// over sequences. Keeps
 /// the predictions at the 0-based horizon steps `keep`: per sequence `(T - window + 1) x
 /// keep x n` for s and ṡ, and the number of steps whose refinement fell back.
 pub fn closed_loop(
     model: &Model,
     network: &Network,
     refine: Option<(&[usize], &RefineOptions)>,
+    source: BufferSource,
     sequences: &[Sequence<'_>],
     keep: &[usize],
 ) -> Result<Vec<ClosedLoopRun>> {
@@ -387,6 +442,7 @@ pub fn closed_loop(
             }
             let rotated = !seq.rotation.is_empty();
             let mut stream = Stream::new(Some(network.clone()), refiner, m, imus, n, k)?;
+            stream.set_buffer_source(source)?;
             stream.reset(seq.s_start, seq.sdot_start)?;
             let steps = frames - m + 1;
             let (mut s_out, mut sdot_out) = (

@@ -4,7 +4,7 @@
 use pinkp_kin::refine::{
     LinkMeasurement, RefineOptions, RefineStatus, Refiner, ROTATION_SLACK_WEIGHT,
 };
-use pinkp_kin::stream::{Measurement, StepStatus, Stream};
+use pinkp_kin::stream::{BufferSource, Measurement, StepStatus, Stream};
 use pinkp_kin::{KinError, Model, Pose};
 
 const ARM: &str = r#"<robot name="arm">
@@ -160,4 +160,64 @@ fn a_measured_rotation_moves_the_positions_by_the_least_change() {
     let (mut s, mut sdot) = (vec![0.0, 0.0], vec![0.0, 0.0]);
     let result = refiner.refine(&model, &Pose::IDENTITY, &[0.0; 6], &mut s, &mut sdot, &m);
     assert!(matches!(result, Err(KinError::InvalidValue { .. })));
+}
+
+#[test]
+fn a_clik_buffer_moves_the_last_state_on_and_tracks_the_measurement() {
+    // lower's angular velocity is ṡ1 z + ṡ2 Rz(s1) y: with ṡ = (1, 1) buffered and ω_z measured 2,
+    // CLIK buffers s + dt ṡ with ṡ1 refined to 1.9 (the cone's edge, as the refined-prediction
+    // test), whatever the network predicted; the prediction is returned as given.
+    let model = Model::from_urdf_str(ARM, None).unwrap();
+    let frames = model.frame_indices(&["lower"]).unwrap();
+    let refiner = Refiner::new(&model, &frames, RefineOptions::uniform(2, 1, 0.01)).unwrap();
+    let (window, n, horizon, dt) = (3, 2, 2, 0.1);
+    let mut stream = Stream::new(None, None, window, 1, n, horizon).unwrap();
+    assert!(stream.set_buffer_source(BufferSource::Clik { dt }).is_err());
+    let mut stream = Stream::new(None, Some(refiner), window, 1, n, horizon).unwrap();
+    assert!(stream
+        .set_buffer_source(BufferSource::Clik { dt: 0.0 })
+        .is_err());
+    stream.set_buffer_source(BufferSource::Clik { dt }).unwrap();
+    stream.reset(&[0.1, 0.2], &[1.0, 1.0]).unwrap();
+    stream
+        .push_imu(&[0.0; 3], &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0])
+        .unwrap();
+    let (s, sdot) = (vec![9.0; horizon * n], vec![9.0; horizon * n]);
+    // At s1 = 0.2 (the moved-on state) with ṡ2 = 1, as measured but for ω_z.
+    let twist = [0.0, 0.0, 0.0, -0.2f64.sin(), 0.2f64.cos(), 2.0];
+    let m = Measurement {
+        base_pose: Pose::IDENTITY,
+        base_twist: &[0.0; 6],
+        links: LinkMeasurement {
+            twist: &twist,
+            mask: &[0.0, 0.0, 0.0, 1.0, 1.0, 1.0],
+            rotation: &[],
+            rotation_mask: &[],
+        },
+    };
+    let status = stream.advance(&model, Some((&s, &sdot)), Some(&m)).unwrap();
+    assert_eq!(status, StepStatus::Refined(RefineStatus::Solved));
+    assert_eq!(stream.prediction().0, &s[..]);
+    let [_, _, s_buffer, sdot_buffer] = stream.window();
+    assert!(
+        (s_buffer[n] - 0.2).abs() < 1e-6 && (s_buffer[n + 1] - 0.3).abs() < 1e-6,
+        "{s_buffer:?}"
+    );
+    assert!((sdot_buffer[n] - 1.9).abs() < 1e-6 && (sdot_buffer[n + 1] - 1.0).abs() < 1e-6);
+    // Nothing measured: dead reckoning on the buffered velocity.
+    let none = Measurement {
+        links: LinkMeasurement {
+            mask: &[0.0; 6],
+            ..m.links
+        },
+        ..m
+    };
+    stream
+        .advance(&model, Some((&s, &sdot)), Some(&none))
+        .unwrap();
+    let [_, _, s_buffer, _] = stream.window();
+    assert!(
+        (s_buffer[n] - (0.2 + dt * 1.9)).abs() < 1e-6,
+        "{s_buffer:?}"
+    );
 }

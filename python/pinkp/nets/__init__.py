@@ -32,7 +32,8 @@ def build_network(
         return PINKP(
             joints, normalization, hidden=m.hidden, trunk=m.trunk,
             buffer_source=m.buffer_source and m.use_buffer,
-            motion_gate=m.motion_gate and m.use_buffer, **common,
+            motion_gate=m.motion_gate and m.use_buffer and m.residual, residual=m.residual,
+            **common,
         )  # fmt: skip
     sequence = {"lstm": LSTMNet, "tcn": TCNNet, "tip": TIPNet}.get(m.kind)
     if sequence is not None:

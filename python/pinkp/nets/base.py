@@ -57,10 +57,14 @@ class WindowNet(nn.Module):
         horizon: int,
         use_buffer: bool,
         buffer_source: bool = False,
+        residual: bool = True,
     ):
         super().__init__()
         if buffer_source and not use_buffer:
             raise InputError("buffer_source needs the joint-state buffer (use_buffer)")
+        #: With the buffer, ``s`` is predicted as an offset from the last buffered state
+        #: (``residual``) or, as without the buffer, from the training mean.
+        self.residual = bool(residual)
         self.joints, self.window, self.horizon, self.use_buffer = (
             tuple(joints),
             window,
@@ -101,10 +105,10 @@ class WindowNet(nn.Module):
             flag = flag.to(acc.dtype).expand(acc.shape[0])
             scores.append(flag[:, None])
         out = self.predict(scores)
-        origin = s_buffer[:, -1:] if self.use_buffer else self.s_mean
+        origin = s_buffer[:, -1:] if self.use_buffer and self.residual else self.s_mean
         s = origin + out[:, :, 0] * self.s_std
         sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
-        if self.buffer_source:
+        if self.buffer_source and self.residual:
             s = s - (1 - flag)[:, None, None] * (s[:, :1] - _extrapolated(s_buffer))
         return s, sdot
 

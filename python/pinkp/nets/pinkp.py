@@ -42,10 +42,15 @@ class PINKP(WindowNet):
         use_buffer: bool = True,
         buffer_source: bool = False,
         motion_gate: bool = False,
+        residual: bool = True,
     ):
-        super().__init__(joints, normalization, window, horizon, use_buffer, buffer_source)
-        if motion_gate and not use_buffer:
-            raise InputError("motion_gate gates offsets from the joint-state buffer (use_buffer)")
+        super().__init__(
+            joints, normalization, window, horizon, use_buffer, buffer_source, residual
+        )
+        if motion_gate and not (use_buffer and residual):
+            raise InputError(
+                "motion_gate gates offsets from the joint-state buffer (use_buffer, residual)"
+            )
         n = len(self.joints)
         parts = [body_part(j) for j in self.joints]
         self.register_buffer(

@@ -65,5 +65,5 @@ def pack(net: PINKP, precision: str = DEFAULT_PRECISION) -> _pinkp_kin.Network:
     return _pinkp_kin.Network(
         net.window, net.acc_mean.shape[0], len(net.joints), net.horizon, net.use_buffer,
         INPUT_CLIP, OOD_K, standardize, inputs, [_layer(b) for b in net.trunk],
-        parts, precision, None if net.gate_head is None else _layer(net.gate_head),
+        parts, precision, None if net.gate_head is None else _layer(net.gate_head), net.residual,
     )  # fmt: skip

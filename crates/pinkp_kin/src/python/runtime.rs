@@ -13,7 +13,7 @@ use crate::network::{Dense, Network, Part, Precision, Standardize};
 use crate::refine::{
     refine_batch, LinkMeasurement, RefineBatch, RefineOptions, RefineStatus, Refiner,
 };
-use crate::stream::{closed_loop, Measurement, Sequence, StepStatus, Stream};
+use crate::stream::{closed_loop, BufferSource, Measurement, Sequence, StepStatus, Stream};
 
 /// A dense layer as torch stores it: `(weight (outputs x inputs), bias (outputs))`.
 type Layer<'py> = (Array32<'py>, Array32<'py>);
@@ -186,6 +186,12 @@ pub(super) fn refine_states<'py>(
     Ok((out(py, s), out(py, sdot), statuses))
 }
 
+/// The buffer source of an optional CLIK time step (seconds per frame): CLIK with one,
+/// the (refined) prediction without.
+fn buffer_source(clik_dt: Option<f64>) -> BufferSource {
+    clik_dt.map_or(BufferSource::Prediction, |dt| BufferSource::Clik { dt })
+}
+
 /// The measured rotations and their weights, both given or both absent (empty slices).
 fn optional_rotation<'a>(
     rotation: &'a Option<Array<'_>>,
@@ -241,7 +247,7 @@ pub(super) struct PyNetwork {
 impl PyNetwork {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts, precision="float32", gate=None))]
+    #[pyo3(signature = (window, imus, joints, horizon, use_buffer, clip, ood_k, standardize, inputs, trunk, parts, precision="float32", gate=None, residual=true))]
     fn new(
         window: usize,
         imus: usize,
@@ -256,6 +262,7 @@ impl PyNetwork {
         parts: Vec<(Layer<'_>, Layer<'_>, Vec<usize>)>,
         precision: &str,
         gate: Option<Layer<'_>>,
+        residual: bool,
     ) -> PyResult<Self> {
         let precision = match precision {
             "float32" => Precision::F32,
@@ -330,6 +337,7 @@ impl PyNetwork {
             joints,
             horizon,
             use_buffer,
+            residual,
             clip,
             ood_k,
             standardize: stats,
@@ -378,7 +386,7 @@ pub(super) struct PyStream {
 impl PyStream {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (model, network, window, imus, joints, horizon, refine=None))]
+    #[pyo3(signature = (model, network, window, imus, joints, horizon, refine=None, clik_dt=None))]
     fn new(
         model: PyRef<'_, PyModel>,
         network: Option<PyRef<'_, PyNetwork>>,
@@ -387,6 +395,7 @@ impl PyStream {
         joints: usize,
         horizon: usize,
         refine: Option<RefineSpec>,
+        clik_dt: Option<f64>,
     ) -> PyResult<Self> {
         let model = model.inner.clone();
         let refiner = match refine {
@@ -397,7 +406,8 @@ impl PyStream {
             None => None,
         };
         let network = network.map(|n| n.inner.clone());
-        let inner = Stream::new(network, refiner, window, imus, joints, horizon).py_err()?;
+        let mut inner = Stream::new(network, refiner, window, imus, joints, horizon).py_err()?;
+        inner.set_buffer_source(buffer_source(clik_dt)).py_err()?;
         Ok(PyStream { model, inner })
     }
 
@@ -490,9 +500,9 @@ impl PyStream {
 /// `(s, sdot, fallbacks)` at the kept 0-based steps, flat `(T - M + 1) x keep x n`. Each
 /// sequence is `(acc, ori, s_start, sdot_start, base_pose, base_twist, link_velocity, mask,
 /// link_rotation, rotation_mask)` (the last six empty without refinement, the last two
-/// without measured rotations).
+/// without measured rotations). `clik_dt`: the buffer is CLIK's (see `BufferSource::Clik`).
 #[pyfunction]
-#[pyo3(signature = (model, network, sequences, keep, refine=None))]
+#[pyo3(signature = (model, network, sequences, keep, refine=None, clik_dt=None))]
 pub(super) fn closed_loop_sequences<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
@@ -500,6 +510,7 @@ pub(super) fn closed_loop_sequences<'py>(
     sequences: Vec<[Array<'py>; 10]>,
     keep: Vec<usize>,
     refine: Option<RefineSpec>,
+    clik_dt: Option<f64>,
 ) -> PyResult<Vec<(Vector<'py>, Vector<'py>, usize)>> {
     let model = &model.inner;
     let setup = refine.map(|spec| spec.resolve(model)).transpose()?;
@@ -539,7 +550,7 @@ pub(super) fn closed_loop_sequences<'py>(
     let net = &network.inner;
     let refine = setup.as_ref().map(|(f, o)| (f.as_slice(), o));
     let results = py
-        .detach(|| closed_loop(model, net, refine, &views, &keep))
+        .detach(|| closed_loop(model, net, refine, buffer_source(clik_dt), &views, &keep))
         .py_err()?;
     Ok(results
         .into_iter()
