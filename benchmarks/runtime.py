@@ -149,9 +149,7 @@ def replay_steps(stream: Stream, path: Path, steps: int, warmup: int) -> tuple[l
     return step_s, windows, problems
 
 
-def run(
-    checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: list[Path]
-) -> dict:
+def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: list[Path]) -> dict:
     torch.set_num_threads(1)
     stream = Stream.from_checkpoint(checkpoint)
     state = torch.load(checkpoint, weights_only=True, map_location="cpu")
@@ -293,7 +291,8 @@ def markdown(r: dict) -> str:
     rows.append(
         f"{r['steps']} timed steps ({r['peer_steps']} for the peers) after warm-up; solutions "
         f"agree to {r['agree']['clarabel_python_us']:.1e} (clarabel-python, with orientations) "
-        f"and {r['agree']['casadi_ipopt_us']:.1e} (IPOPT, without); pinkp's Clarabel takes {r['refine_iterations']['mean']:.1f} "
+        f"and {r['agree']['casadi_ipopt_us']:.1e} (IPOPT, without); pinkp's Clarabel takes "
+        f"{r['refine_iterations']['mean']:.1f} "
         f"interior-point iterations per step (at most {r['refine_iterations']['max']}); the other "
         f"{r['steps'] - r['refine_solved_steps']} steps' predictions already hold every cone "
         "within the joint limits, and the refinement keeps them without a solve. Written by "

@@ -16,8 +16,9 @@ from conftest import ROOT
 
 from pinkp.checkpoint import read_checkpoint
 from pinkp.errors import InputError
-from pinkp.evaluate import evaluation_joints, evaluation_windows
+from pinkp.evaluate import BUFFERS, evaluation_joints, evaluation_windows
 from pinkp.experiments import MODELS, model_config, write_report
+from pinkp.experiments.models import EVALUATED_BUFFERS
 from pinkp.experiments.report import metric_table, not_best
 
 STEPS = ("1", "30", "60")
@@ -42,13 +43,22 @@ def test_results_schema_and_outputs(experiment):
     assert set(results["params"]) == set(MODELS)
     assert results["minutes"] > 0
     expected = set(MODELS) | {"hold", "constant_velocity"}
-    expected |= {f"{m}_{mode}" for m in MODELS for mode in
-                 ("predicted", "refined")}  # fmt: skip
+    for m, (_, _, _, buffer) in MODELS.items():
+        modes = BUFFERS[1:] if m == "pinkp" else EVALUATED_BUFFERS[buffer][1:]
+        expected |= {f"{m}_{mode}{own}" for mode in modes for own in ("", "_own_hold")}
     for task, methods in results["tasks"].items():
         assert set(methods) == expected, task
         for method, metrics in methods.items():
             for metric in METRICS:
                 assert set(metrics[metric]) == set(STEPS), (task, method, metric)
+    # Both of the paper's ablations ran: every model of each table has its row (the buffer
+    # ablation: every task).
+    report = (experiment / "report.md").read_text()
+    assert "(not run" not in report
+    for model in ("pinkp_no_buffer_no_physics", "pinkp_no_buffer_fk_only"):
+        assert f"| {model} |" in report
+    ablation = report.split("## Buffers in the closed loop")[1].split("##")[0]
+    assert sum(line.startswith("| ") for line in ablation.splitlines()) == 1 + len(results["tasks"])
     for name in ("error_vs_step.png", "buffer_ablation.png"):
         assert (experiment / "figures" / name).stat().st_size > 1000
     assert len(list((experiment / "figures").glob("*.png"))) >= 2 + len(results["tasks"])
@@ -116,6 +126,11 @@ def test_model_configs():
     assert fk.loss.fk > 0 and fk.loss.dk == 0.0
     assert model_config("paper", "tip").model.kind == "tip"
     assert model_config("paper", "tip").optim.epochs == 30
+    blind = model_config("quick", "pinkp_no_buffer")
+    assert not blind.model.use_buffer and blind.loss.fk > 0
+    clik = model_config("quick", "pinkp_clik")
+    assert clik.model.use_buffer and clik.data.closed_loop_mode == "clik"
+    assert clik.data.closed_loop_fraction == 1.0 and clik.data.closed_loop_from == 1
     with pytest.raises(InputError, match="unknown preset"):
         model_config("huge", "pinkp")
     with pytest.raises(InputError, match="unknown method"):

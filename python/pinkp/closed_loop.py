@@ -5,7 +5,8 @@ stream from its start, the joint-state buffer fed with the network's own first s
 run time's default, :class:`pinkp.runtime.Stream`), ``"refined_paper"`` against the angular
 velocities alone (the paper's refinement). ``"clik"`` is the paper's CLIK buffer: closed-loop
 inverse kinematics on the IMUs (the last buffered state moved on by its velocity, then refined
-against the angular velocities and orientations), the network's predictions never fed back. The sequences go through the Rust stream core in parallel
+against the angular velocities and orientations), the network's predictions never fed back.
+The sequences go through the Rust stream core in parallel
 (``pinkp._pinkp_kin.closed_loop_sequences``), the same code as :class:`pinkp.runtime.Stream`,
 and the predictions are returned for the windows of a
 :class:`~pinkp.dataset.windows.WindowDataset`, in

@@ -266,9 +266,7 @@ def evaluate(
         if mode in buffers:
             s, sdot, fallbacks = closed_loop_predictions(net, dataset, mode, STEPS)
             predictions[f"{name}_{mode}"] = (s, sdot)
-            predictions[f"{name}_{mode}_own_hold"] = (
-                s[:, :1].expand_as(s), torch.zeros_like(sdot)
-            )
+            predictions[f"{name}_{mode}_own_hold"] = (s[:, :1].expand_as(s), torch.zeros_like(sdot))
             if mode != "predicted":
                 extra.setdefault("fallbacks", {})[mode] = fallbacks
     ood_result = {}

@@ -5,6 +5,11 @@ in the network (``[model] kind``) and in the loss weights:
 
 - ``pinkp``: PINKP with the physics terms L_FK and L_DK; ``pinkp_no_physics``,
   ``pinkp_fk_only``, ``pinkp_dk_only``: the ablations (a zero weight switches a term off);
+- the paper's buffer ablation: ``pinkp_no_buffer`` (the IMU inputs alone) and ``pinkp_clik``
+  (trained and run on the buffer of closed-loop inverse kinematics on the IMUs,
+  :mod:`pinkp.closed_loop` mode ``clik``), beside ``pinkp``'s refined buffer; and the
+  physics ablation as the paper ran it, without the buffer (to isolate the losses):
+  ``pinkp_no_buffer_no_physics``, ``pinkp_no_buffer_fk_only``, ``pinkp_no_buffer_dk_only``;
 - ``lstm``, ``tcn``, ``tip``: the learned baselines (:mod:`pinkp.nets.sequence`), trained on
   the data terms alone, as in the paper (physics terms are PINKP's contribution).
 
@@ -23,15 +28,29 @@ from pathlib import Path
 from pinkp.config import Config
 from pinkp.errors import InputError
 
-#: method -> (network kind, L_FK on, L_DK on)
-MODELS: dict[str, tuple[str, bool, bool]] = {
-    "pinkp": ("pinkp", True, True),
-    "pinkp_no_physics": ("pinkp", False, False),
-    "pinkp_fk_only": ("pinkp", True, False),
-    "pinkp_dk_only": ("pinkp", False, True),
-    "lstm": ("lstm", False, False),
-    "tcn": ("tcn", False, False),
-    "tip": ("tip", False, False),
+#: method -> (network kind, L_FK on, L_DK on, buffer: "loop" — the truth in training, the
+#: closed loop at run time —, "none" or "clik")
+MODELS: dict[str, tuple[str, bool, bool, str]] = {
+    "pinkp": ("pinkp", True, True, "loop"),
+    "pinkp_no_physics": ("pinkp", False, False, "loop"),
+    "pinkp_fk_only": ("pinkp", True, False, "loop"),
+    "pinkp_dk_only": ("pinkp", False, True, "loop"),
+    "pinkp_no_buffer": ("pinkp", True, True, "none"),
+    "pinkp_clik": ("pinkp", True, True, "clik"),
+    "pinkp_no_buffer_no_physics": ("pinkp", False, False, "none"),
+    "pinkp_no_buffer_fk_only": ("pinkp", True, False, "none"),
+    "pinkp_no_buffer_dk_only": ("pinkp", False, True, "none"),
+    "lstm": ("lstm", False, False, "loop"),
+    "tcn": ("tcn", False, False, "loop"),
+    "tip": ("tip", False, False, "loop"),
+}
+
+#: What each buffer kind is evaluated with (pinkp.evaluate.BUFFERS): a network without a
+#: buffer needs no loop, CLIK's is its own loop.
+EVALUATED_BUFFERS = {
+    "loop": ("truth", "predicted", "refined"),
+    "none": ("truth",),
+    "clik": ("truth", "clik"),
 }
 
 #: preset -> (shipped config, overrides of [optim], overrides of [data])
@@ -65,8 +84,14 @@ def model_config(
         setattr(config.data, key, value)
     if folders:
         config.data.folder, config.data.folders = "", [str(Path(f).resolve()) for f in folders]
-    kind, fk, dk = MODELS[method]
+    kind, fk, dk, buffer = MODELS[method]
     config.model.kind = kind
+    if buffer == "none":
+        config.model.use_buffer = False
+        config.data.buffer_noise = config.data.buffer_noise_sdot = 0.0
+    elif buffer == "clik":  # every window reads the CLIK buffer it will run on
+        config.data.closed_loop_mode, config.data.closed_loop_from = "clik", 1
+        config.data.closed_loop_fraction, config.data.buffer_noise = 1.0, 0.0
     # The comparison is of the paper's four-input networks, trained alike: none is told where
     # its buffer comes from or gates its offsets (the baselines cannot).
     config.model.buffer_source = config.model.motion_gate = False

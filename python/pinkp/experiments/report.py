@@ -6,7 +6,8 @@ parameter counts, training time and inference time per model; the figures."""
 
 from __future__ import annotations
 
-from pinkp.evaluate import STEPS
+from pinkp.evaluate import BUFFERS, STEPS
+from pinkp.experiments.models import MODELS
 
 #: metric -> (heading, unit)
 METRICS = {
@@ -96,6 +97,61 @@ def physics_ablation(results: dict) -> list[str]:
     return lines
 
 
+#: The paper's physics ablation without the buffer: its models, and the link metrics of its
+#: table (of the lower legs, the physics links of side stepping).
+NO_BUFFER_ABLATION = (
+    "pinkp_no_buffer",
+    "pinkp_no_buffer_no_physics",
+    "pinkp_no_buffer_fk_only",
+    "pinkp_no_buffer_dk_only",
+)
+ABLATION_METRICS = ("pRMSE", "oRMSE", "vRMSE_lin", "vRMSE_ang")
+
+
+def physics_ablation_without_buffer(results: dict, task: str = "side_stepping") -> list[str]:
+    """The paper's physics ablation, run as the paper ran it: the four loss settings without
+    the buffer, link errors of the lower legs on ``task`` at t = 1/30/60."""
+    methods = results["tasks"].get(task, {})
+    present = [m for m in NO_BUFFER_ABLATION if m in methods]
+    if not present:
+        return ["(not run: the models " + ", ".join(NO_BUFFER_ABLATION) + ")"]
+    cols = [(metric, str(t)) for metric in ABLATION_METRICS for t in STEPS]
+    lines = [
+        "| model | " + " | ".join(f"{m} t={k}" for m, k in cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
+    for method in present:
+        cells = [_fmt(methods[method][m][k]) for m, k in cols]
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def buffer_ablation(results: dict) -> list[str]:
+    """The paper's buffer ablation: per task, pMAE (deg) at t = 1 and t = 30 of the network
+    without a buffer, with the CLIK buffer and with PINKP's refined buffer, all in closed loop
+    from the IMUs alone, beside holding the refined loop's own estimate."""
+    columns = {
+        "pinkp_no_buffer": "no buffer",
+        "pinkp_clik_clik": "CLIK buffer",
+        "pinkp_refined": "refined buffer (PINKP)",
+        "pinkp_refined_own_hold": "PINKP's own estimate held",
+    }
+    first = next(iter(results["tasks"].values()))
+    present = {m: h for m, h in columns.items() if m in first}
+    if len(present) < 2:
+        return ["(not run: the models pinkp, pinkp_no_buffer and pinkp_clik)"]
+    heads = [f"{h} t={t}" for t in ("1", "30") for h in present.values()]
+    lines = ["| task | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
+    for task, methods in results["tasks"].items():
+        cells = []
+        for t in ("1", "30"):
+            row = [methods[m]["pMAE"][t] for m in present]
+            best = min(row[:3]) if len(row) > 3 else min(row)
+            cells += [f"**{v:.2f}**" if v == best else f"{v:.2f}" for v in row]
+        lines.append(f"| {task.replace('_', ' ')} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def models_table(results: dict) -> list[str]:
     lines = [
         "| model | parameters | epochs (best) | minutes (train + eval) | inference, torch (µs) "
@@ -128,15 +184,17 @@ def summary_table(results: dict) -> str:
     the true buffer and of the PINKP networks in closed loop, and the preset's time."""
     tasks = results["tasks"]
     first = next(iter(tasks.values()))
-    truth = [m for m in first if not m.endswith(("_predicted", "_refined"))]
-    loop = [m for m in first if m.endswith(("_predicted", "_refined"))]
+    loops = {f"{m}_{mode}" for m in MODELS for mode in BUFFERS[1:]}
+    truth = [m for m in first if m in MODELS or m in ("hold", "constant_velocity")]
+    loop = [m for m in first if m in loops]
     missed = len(not_best(results))
     lines = [
         "True buffer:",
         "",
         *_at30_table(tasks, truth, [m.replace("_", " ") for m in truth]),
         "",
-        "Closed loop (the buffer fed with the network's own first steps, raw or refined):",
+        "Closed loop (the buffer fed with the network's own first steps, raw or refined, or "
+        "CLIK's):",
         "",
         *_at30_table(tasks, loop, [m.replace("pinkp_", "").replace("_", " ") for m in loop]),
         "",
@@ -158,9 +216,11 @@ def write_report(results: dict) -> str:
         "the lower-body joints for locomotion tasks and all predicted joints for whole-body "
         "tasks; link errors over the physics links (lower legs; plus forearms for whole-body "
         "tasks), from forward/differential kinematics of the predicted joints with the true "
-        "base. `_predicted` / `_refined`: closed loop, the buffer fed with the network's own "
-        "first steps, raw or refined against the IMUs' angular velocities. Lower is better; "
-        "the best value of each column is bold.",
+        "base. `_predicted` / `_refined` / `_refined_paper`: closed loop, the buffer fed with "
+        "the network's own first steps, raw, refined against the IMUs' angular velocities and "
+        "orientations, or against the angular velocities alone (the paper's); `_clik`: the "
+        "buffer of closed-loop inverse kinematics on the IMUs; `_own_hold`: the loop's own "
+        "current estimate held. Lower is better; the best value of each column is bold.",
         "",
         "## Models",
         "",
@@ -189,6 +249,18 @@ def write_report(results: dict) -> str:
         "## Physics terms: link-space errors with and without them",
         "",
         *physics_ablation(results),
+        "",
+        "## Physics terms without the buffer (the paper's ablation)",
+        "",
+        "The lower legs on side stepping, networks reading the IMUs alone (m, deg, m/s, deg/s):",
+        "",
+        *physics_ablation_without_buffer(results),
+        "",
+        "## Buffers in the closed loop (the paper's buffer ablation)",
+        "",
+        "pMAE (deg), IMU inputs only; the best of the three buffers bold:",
+        "",
+        *buffer_ablation(results),
         "",
     ]
     for task, methods in results["tasks"].items():

@@ -33,7 +33,12 @@ from pinkp.evaluate import (
     evaluation_windows,
     reference_predictions,
 )
-from pinkp.experiments.models import MODELS, REFERENCE_METHODS, model_config
+from pinkp.experiments.models import (
+    EVALUATED_BUFFERS,
+    MODELS,
+    REFERENCE_METHODS,
+    model_config,
+)
 from pinkp.nets import WindowNet, parameter_count
 from pinkp.train import Trainer
 
@@ -127,7 +132,8 @@ def evaluate_model(method: str, folder: Path, device) -> dict:
     start = time.perf_counter()
     net, state = load_checkpoint(folder / "best.pt", device)
     dataset = evaluation_windows(state, [Path(f) for f in state["datasets"]])
-    result = evaluate(net, dataset, device, BUFFERS, name=method)
+    buffers = BUFFERS if method == "pinkp" else EVALUATED_BUFFERS[MODELS[method][3]]
+    result = evaluate(net, dataset, device, buffers, name=method)
     curves = error_curves(net.cpu(), dataset)
     summary = {
         "method": method,

@@ -68,9 +68,11 @@ def rotation_terms(
     poses = model.forward_kinematics(links, base_pose, shifted)[..., :3, :3]  # (2n, D, 3, 3)
     plus, minus = poses[:n], poses[n:]
     # Turning by δ in the world frame: R(s ± h eⱼ) ≈ exp(±h Jⱼ) R(s).
-    turn = Rotation.from_matrix(
-        (plus @ np.swapaxes(minus, -1, -2)).reshape(-1, 3, 3)
-    ).as_rotvec().reshape(n, len(links), 3)
+    turn = (
+        Rotation.from_matrix((plus @ np.swapaxes(minus, -1, -2)).reshape(-1, 3, 3))
+        .as_rotvec()
+        .reshape(n, len(links), 3)
+    )
     return RotationTerms(error=error, J=np.moveaxis(turn / (2 * step), 0, -1))
 
 

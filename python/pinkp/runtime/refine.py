@@ -108,6 +108,7 @@ def refine_options(
     weights = [
         None if w is None else [float(x) for x in w] for w in (position_weight, velocity_weight)
     ]
+
     def per_link(value) -> list[float]:
         return np.broadcast_to(np.asarray(value, dtype=np.float64), (len(links),)).tolist()
 
