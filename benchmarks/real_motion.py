@@ -1,6 +1,7 @@
 """How well checkpoints transfer to real motion, side by side on the same windows:
-``python benchmarks/real_motion.py --checkpoint LABEL=PATH [...] [--statistics] [--json OUT]
-[--bandai DIR] [--markdown docs/results.md]``.
+``python benchmarks/real_motion.py --checkpoint LABEL=PATH [...] [--closed-loop]
+[--no-buffer LABEL=PATH ...] [--statistics] [--json OUT] [--bandai DIR]
+[--markdown docs/results.md]``.
 
 The real recordings are imported once into ``runs/data/`` (docs/data.md's commands): all of
 Bandai Namco dataset 1 (``--bandai DIR``, default ``$PINKP_TEST_RECORDINGS/bandai1``), split by
@@ -13,6 +14,13 @@ checkpoint is evaluated on their test windows with the truth buffer (as
 holding the last state and constant velocity, and the fraction of out-of-distribution
 windows. The table shows pMAE at t = 30 and, per recording set, the mean over locomotion and
 over standing content; ``--json`` keeps every number.
+
+``--closed-loop`` adds what a user of the IMUs gets: each checkpoint also in closed loop from
+the IMUs alone (refined as ``Stream`` runs), at t = 1 (its current-state estimate) and t = 30,
+beside the two references that need no truth: holding the loop's own current estimate, and
+the network of ``--no-buffer LABEL=PATH`` (the same configuration trained without a buffer,
+``configs/quick_no_buffer.toml``) for the checkpoint of the same label; the truth buffer and
+holding the true last state stand beside them for scale.
 
 ``--statistics`` also prints how the default synthetic dataset compares with the imported real
 walking (constant joints, pelvis acceleration and tilt, stance-foot speed), its runs with
@@ -102,10 +110,74 @@ def ensure_imports(bandai: Path) -> dict[str, Path]:
     return folders
 
 
-def evaluate_on(checkpoint: Path, folder: Path) -> dict:
-    """``python -m pinkp.evaluate``'s result on ``folder``'s test windows."""
+def evaluate_on(
+    checkpoint: Path, folder: Path, closed_loop: bool = False, no_buffer: Path | None = None
+) -> dict:
+    """``python -m pinkp.evaluate``'s result on ``folder``'s test windows (with
+    ``closed_loop``, also ``--buffer refined`` and ``--no-buffer``)."""
     net, state = load_checkpoint(checkpoint)
-    return evaluate(net, evaluation_windows(state, [folder]), torch.device("cpu"))
+    reference = load_checkpoint(no_buffer)[0] if no_buffer else None
+    buffers = ("truth", "refined") if closed_loop else ("truth",)
+    windows = evaluation_windows(state, [folder])
+    return evaluate(net, windows, torch.device("cpu"), buffers, no_buffer=reference)
+
+
+#: The closed-loop table's columns: (method, step, heading).
+LOOP_COLUMNS = (
+    ("pinkp_refined", "1", "loop t=1"),
+    ("no_buffer", "1", "no buffer t=1"),
+    ("pinkp_refined", "30", "loop t=30"),
+    ("no_buffer", "30", "no buffer t=30"),
+    ("pinkp_refined_own_hold", "30", "own estimate held t=30"),
+    ("pinkp", "30", "truth buffer t=30"),
+    ("hold", "30", "hold (true state) t=30"),
+)
+
+
+def closed_loop_table(results: dict[str, dict[str, dict]]) -> str:
+    """Per recording set, checkpoint and content label: the closed loop (IMU-only, refined)
+    at t = 1 and 30 against the no-buffer network and the loop's own estimate held, with the
+    truth buffer and holding the true state for scale; group means as the transfer table's."""
+    columns = [c for c in LOOP_COLUMNS if c[0] != "no_buffer" or _has_no_buffer(results)]
+    head = "| recordings | model | content | " + " | ".join(h for _, _, h in columns)
+    if _has_no_buffer(results):
+        head += " | loop vs no buffer t=1 | t=30"
+    lines = [head + " |", "|" + "---|" * (head.count("|") - 1)]
+    for name, by_label in results.items():
+        for label, result in by_label.items():
+            tasks = sorted(result["tasks"])
+            groups = [(task, [task]) for task in tasks]
+            groups += [
+                (g, chosen)
+                for g, chosen in (
+                    ("**locomotion mean**", [t for t in tasks if not STANDING.match(t)]),
+                    ("**standing mean**", [t for t in tasks if STANDING.match(t)]),
+                )
+                if chosen
+            ]
+            for content, chosen in groups:
+
+                def mean(method: str, step: str, chosen=chosen, result=result) -> float:
+                    return float(
+                        np.mean([result["tasks"][t][method]["pMAE"][step] for t in chosen])
+                    )
+
+                cells = [f"{mean(m, s):.2f}" for m, s, _ in columns]
+                if _has_no_buffer(results):
+                    cells += [
+                        f"{100 * (mean('pinkp_refined', s) / mean('no_buffer', s) - 1):+.0f} %"
+                        for s in ("1", "30")
+                    ]
+                lines.append(f"| {name} | {label} | {content} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _has_no_buffer(results: dict[str, dict[str, dict]]) -> bool:
+    return all(
+        "no_buffer" in next(iter(r["tasks"].values()))
+        for by_label in results.values()
+        for r in by_label.values()
+    )
 
 
 def _at30(result: dict, task: str, method: str) -> float:
@@ -433,21 +505,41 @@ def main(argv: list[str] | None = None) -> int:
         "--bandai", type=Path, default=default_bandai(),
         help="the BVH files of Bandai Namco dataset 1 (default: $PINKP_TEST_RECORDINGS/bandai1)",
     )  # fmt: skip
+    parser.add_argument(
+        "--closed-loop", action="store_true",
+        help="also evaluate in closed loop from the IMUs alone (refined), with its references",
+    )  # fmt: skip
+    parser.add_argument(
+        "--no-buffer", action="append", default=[], metavar="LABEL=PATH",
+        help="the checkpoint LABEL's configuration trained without a buffer (--closed-loop)",
+    )  # fmt: skip
     parser.add_argument("--statistics", action="store_true", help="also compare the data")
     parser.add_argument("--json", type=Path, help="write every metric as JSON")
     parser.add_argument("--markdown", type=Path, help="write the tables into this file's block")
     args = parser.parse_args(argv)
-    checkpoints = {}
-    for item in args.checkpoint:
-        label, _, path = item.partition("=")
-        if not path:
-            parser.error(f"--checkpoint takes LABEL=PATH, got {item!r}")
-        checkpoints[label] = Path(path)
+    checkpoints, no_buffer = {}, {}
+    for option, items, into in (
+        ("--checkpoint", args.checkpoint, checkpoints),
+        ("--no-buffer", args.no_buffer, no_buffer),
+    ):
+        for item in items:
+            label, _, path = item.partition("=")
+            if not path:
+                parser.error(f"{option} takes LABEL=PATH, got {item!r}")
+            into[label] = Path(path)
+    unknown = set(no_buffer) - set(checkpoints)
+    if unknown:
+        parser.error(f"--no-buffer labels {sorted(unknown)} name no --checkpoint")
+    if no_buffer and not args.closed_loop:
+        parser.error("--no-buffer is a reference of the closed loop: add --closed-loop")
     if args.bandai is None:
         parser.error(f"pass --bandai DIR or set {RECORDINGS_VARIABLE} (docs/data.md)")
     folders = ensure_imports(args.bandai)
     results = {
-        name: {label: evaluate_on(path, folder) for label, path in checkpoints.items()}
+        name: {
+            label: evaluate_on(path, folder, args.closed_loop, no_buffer.get(label))
+            for label, path in checkpoints.items()
+        }
         for name, folder in folders.items()
     }
     text = (
@@ -456,6 +548,14 @@ def main(argv: list[str] | None = None) -> int:
         f"distribution for {list(checkpoints)[-1]}.\n\n" + transfer_table(results)
     )
     text += "\n\n" + guards_line(results)
+    if args.closed_loop:
+        text += (
+            "\n\nIn closed loop from the IMUs alone (refined, as `Stream` runs), pMAE (deg): "
+            "the loop's current-state estimate (t = 1) and its prediction half a second ahead "
+            "(t = 30), against the references that need no truth (the network trained without a "
+            "buffer; the loop's own estimate held), with the truth buffer and holding the true "
+            "last state (both need motion capture) for scale.\n\n" + closed_loop_table(results)
+        )
     if args.statistics:
         text += "\n\n" + statistics_table(folders)
     publish(text, results, "real_motion", args.json, args.markdown)

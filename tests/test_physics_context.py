@@ -16,7 +16,7 @@ import torch
 
 from pinkp.body import FPS, PAPER_JOINTS
 from pinkp.dataset.windows import WindowDataset, compute_statistics, schema
-from pinkp.errors import InputError
+from pinkp.errors import InputError, UnknownNameError
 from pinkp.humanmodel import human_urdf
 from pinkp.kinematics import KinematicModel
 from pinkp.losses import PhysicsLoss
@@ -196,3 +196,40 @@ def test_mixed_subjects_and_the_gradient_against_finite_differences(moving, stil
                 minus = total(s - step, sdot) if on_s else total(s, sdot - step)
                 fd = float(plus - minus) / (2 * h)
                 assert float(grad.view(-1)[flat]) == pytest.approx(fd, rel=1e-5, abs=1e-9)
+
+
+def test_a_refinement_model_holds_the_other_joints_at_their_posture():
+    """KinematicModel.from_urdf(held=...) / refinement_model: the joints left out sit at their
+    held positions, so link poses equal the full model's with those joints there (and the
+    selected ones anywhere); names the URDF lacks are dropped, a selected or unknown held joint
+    is refused."""
+    from pinkp.kinematics import refinement_model
+    from pinkp.resources import default_urdf
+
+    urdf = default_urdf()
+    full = KinematicModel.from_urdf(urdf)
+    rng = np.random.default_rng(7)
+    others = [j for j in full.joint_names if j not in PAPER_JOINTS]
+    held = {j: float(rng.uniform(-0.3, 0.3)) for j in others}
+    model = refinement_model(urdf, PAPER_JOINTS, {**held, "jNoSuchJoint": 1.0})
+    s = rng.uniform(-0.3, 0.3, size=(5, len(PAPER_JOINTS)))
+    q = np.zeros((5, full.dofs))
+    index = {j: i for i, j in enumerate(full.joint_names)}
+    q[:, [index[j] for j in PAPER_JOINTS]] = s
+    for j, value in held.items():
+        q[:, index[j]] = value
+    links = ["LeftForeArm", "RightForeArm", "LeftLowerLeg", "Head"]
+    np.testing.assert_allclose(
+        model.forward_kinematics(links, np.eye(4), s),
+        full.forward_kinematics(links, np.eye(4), q),
+        atol=1e-12,
+    )
+    zero = KinematicModel.from_urdf(urdf, joints=PAPER_JOINTS)
+    moved = np.abs(
+        zero.forward_kinematics(links, np.eye(4), s) - model.forward_kinematics(links, np.eye(4), s)
+    ).max()
+    assert moved > 0.01
+    with pytest.raises(InputError, match="held joint"):
+        KinematicModel.from_urdf(urdf, joints=PAPER_JOINTS, held={PAPER_JOINTS[0]: 0.1})
+    with pytest.raises(UnknownNameError, match="jNoSuchJoint"):
+        KinematicModel.from_urdf(urdf, joints=PAPER_JOINTS, held={"jNoSuchJoint": 0.1})

@@ -21,7 +21,7 @@ from torch import nn
 from pinkp.config import Config
 from pinkp.errors import InputError
 from pinkp.nets import build_network
-from pinkp.normalization import Normalization
+from pinkp.normalization import Normalization, held_posture
 
 if TYPE_CHECKING:  # the dataset layer is not loaded to read a checkpoint
     from pinkp.dataset.windows import WindowDataset
@@ -44,6 +44,7 @@ def describe(
         "imu_links": list(dataset.imu_links),
         "links": list(dataset.links),
         "normalization": dataset.normalization.as_dict(),
+        "held_joints": held_posture(dataset.statistics, dataset.joints),
         "urdf_sha256": dict(urdf_sha256),
         "datasets": [str(Path(f).resolve()) for f in folders],
     }
@@ -81,6 +82,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     normalization = Normalization.from_dict(state["normalization"])
     net = build_network(config, state["joints"], normalization, len(state["imu_links"]))
     net.load_state_dict(state["weights"])
+    net.held_joints = dict(state.get("held_joints", {}))
     return net.to(device).eval(), state
 
 

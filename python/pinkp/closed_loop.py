@@ -31,7 +31,7 @@ from pinkp import _pinkp_kin
 from pinkp.body import FPS, task_links
 from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
-from pinkp.kinematics import KinematicModel
+from pinkp.kinematics import KinematicModel, refinement_model
 from pinkp.nets import PINKP, WindowNet
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
@@ -128,7 +128,7 @@ def _run(
     for (key, links), indices in groups.items():
         if key not in models:
             urdf = dataset.subject_urdfs[dataset.subjects.index(key)]
-            models[key] = KinematicModel.from_urdf(urdf, joints=dataset.joints)
+            models[key] = refinement_model(urdf, dataset.joints, net.held_joints)
         model = models[key]
         measure = Measurer(model, dataset.imu_links, links, orientation=REFINED.get(mode, False))
         running, sequences, starts = [], [], []

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,20 +139,29 @@ class KinematicModel:
 
     @classmethod
     def from_urdf(
-        cls, path: str | os.PathLike[str], joints: Sequence[str] | None = None
+        cls,
+        path: str | os.PathLike[str],
+        joints: Sequence[str] | None = None,
+        held: Mapping[str, float] | None = None,
     ) -> KinematicModel:
         """Loads a URDF file. ``joints`` orders the degrees of freedom (default: every movable
-        joint in file order).
+        joint in file order); the movable joints left out are held at zero, or at the positions
+        of ``held`` (e.g. the joints a network does not predict, at their mean posture).
 
         Raises :class:`~pinkp.errors.UrdfFileNotFoundError`, :class:`~pinkp.errors.UrdfError`,
         :class:`~pinkp.errors.UnknownNameError` (a joint of ``joints`` is not in the file).
         """
-        return cls(_pinkp_kin.Model.from_urdf_file(os.fspath(path), _names(joints)))
+        return cls(_pinkp_kin.Model.from_urdf_file(os.fspath(path), _names(joints), _held(held)))
 
     @classmethod
-    def from_urdf_string(cls, text: str, joints: Sequence[str] | None = None) -> KinematicModel:
+    def from_urdf_string(
+        cls,
+        text: str,
+        joints: Sequence[str] | None = None,
+        held: Mapping[str, float] | None = None,
+    ) -> KinematicModel:
         """Like :meth:`from_urdf`, from URDF text."""
-        return cls(_pinkp_kin.Model.from_urdf_string(text, _names(joints)))
+        return cls(_pinkp_kin.Model.from_urdf_string(text, _names(joints), _held(held)))
 
     @property
     def name(self) -> str:
@@ -456,6 +465,29 @@ class KinematicModel:
             iterations=iterations.astype(np.int64).reshape(batch_t),
             converged=converged.reshape(batch_t),
         )
+
+
+def refinement_model(
+    urdf: str | os.PathLike[str], joints: Sequence[str], held: Mapping[str, float]
+) -> KinematicModel:
+    """A person's model for the run-time refinement: ``joints`` the degrees of freedom, every
+    other joint of the URDF held at its ``held`` position (a network's
+    :attr:`~pinkp.nets.WindowNet.held_joints`, the training data's mean posture; zero for
+    joints ``held`` does not name; names the URDF lacks are not this person's joints)."""
+    movable = set(KinematicModel.from_urdf(urdf).joint_names) - set(joints)
+    return KinematicModel.from_urdf(
+        urdf, joints=joints, held={j: q for j, q in held.items() if j in movable}
+    )
+
+
+def _held(held: Mapping[str, float] | None) -> list[tuple[str, float]] | None:
+    """``held`` as the Rust core takes it: ``(joint, position)`` pairs."""
+    if held is None:
+        return None
+    try:
+        return [(str(name), float(q)) for name, q in dict(held).items()]
+    except (TypeError, ValueError) as e:
+        raise InputError(f"held must map joint names to positions: {e}") from None
 
 
 def _names(links: Links | None) -> list[str] | None:

@@ -56,3 +56,19 @@ class Normalization:
     @staticmethod
     def from_dict(d: dict) -> Normalization:
         return Normalization(**{k: (np.asarray(v[0]), np.asarray(v[1])) for k, v in d.items()})
+
+
+def held_posture(statistics: Mapping[str, Mapping], joints: Sequence[str]) -> dict[str, float]:
+    """The mean position of every joint in ``statistics`` (its ``s/`` columns) that is not in
+    ``joints``: the posture in which the run-time refinement holds the joints a network does
+    not predict (:func:`pinkp.kinematics.refinement_model`). Measured link orientations are
+    compared with the model's: with those joints at zero instead, the forearms' chains (spine,
+    shoulder blades, elbow roll) are 7–25 deg off on the synthetic and real recordings, at their
+    mean 4–16 deg."""
+    predicted = set(joints)
+    prefix = "s/"
+    return {
+        name[len(prefix) :]: float(value["mean"])
+        for name, value in statistics.items()
+        if name.startswith(prefix) and name[len(prefix) :] not in predicted
+    }

@@ -40,6 +40,7 @@ from pinkp.device import pick_device, to_device
 from pinkp.errors import InputError, PinkpError
 from pinkp.losses import LossWeights, PhysicsLoss, data_losses, relative_weights
 from pinkp.nets import build_network
+from pinkp.normalization import held_posture
 from pinkp.synth.generate import ensure_default_dataset
 
 TERMS = ("pos", "vel", "fk", "dk")
@@ -70,6 +71,7 @@ class Trainer:
             config, PAPER_JOINTS, self.train_set.normalization, len(self.train_set.imu_links)
         )
         self.net.to(self.device)
+        self.net.held_joints = held_posture(self.train_set.statistics, PAPER_JOINTS)
         self.weights = LossWeights(**vars(config.loss))
         self.physics = PhysicsLoss.for_dataset(self.train_set)
         self.still_postures = (

@@ -53,6 +53,18 @@ impl Model {
     /// caller will use; `None` selects every movable joint in URDF order. Joints left out are
     /// held at zero.
     pub fn from_urdf_str(text: &str, joints: Option<&[String]>) -> Result<Model> {
+        Model::from_urdf_str_holding(text, joints, &[])
+    }
+
+    /// As [`Model::from_urdf_str`], the joints of `held` (movable, not selected) held at the
+    /// given positions instead of zero: e.g. the joints a network does not predict at their
+    /// mean posture, which a refinement against measured link orientations must not take as
+    /// zero.
+    pub fn from_urdf_str_holding(
+        text: &str,
+        joints: Option<&[String]>,
+        held: &[(String, f64)],
+    ) -> Result<Model> {
         let desc = describe(text)?;
 
         let movable: Vec<&str> = desc
@@ -87,6 +99,25 @@ impl Model {
             }
         }
 
+        let mut held_at = vec![0.0; desc.joints.len()];
+        for (name, q) in held {
+            let Some(&j) = by_name.get(name.as_str()) else {
+                return Err(KinError::UnknownJoint {
+                    name: name.clone(),
+                    known: movable.join(", "),
+                });
+            };
+            if desc.joints[j].kind.is_none() || dof_of_joint[j].is_some() || !q.is_finite() {
+                return Err(KinError::InvalidArguments {
+                    message: format!(
+                        "held joint {name}: must be a movable joint that is not selected, at a \
+                         finite position (got {q})"
+                    ),
+                });
+            }
+            held_at[j] = *q;
+        }
+
         let mut joint_limits = vec![(0.0, 0.0); joint_names.len()];
         for (desc, dof) in desc.joints.iter().zip(&dof_of_joint) {
             if let Some(dof) = dof {
@@ -119,8 +150,13 @@ impl Model {
                             offset: Pose::IDENTITY,
                         }
                     }
-                    // A fixed or unselected joint at q = 0 is its origin transform alone.
-                    _ => Frame {
+                    // An unselected joint is its origin transform moved to its held position
+                    // (zero unless held elsewhere); a fixed joint is its origin alone.
+                    (Some(kind), None) => Frame {
+                        node: parent.node,
+                        offset: kind.move_frame(&joint_frame, held_at[j]),
+                    },
+                    (None, _) => Frame {
                         node: parent.node,
                         offset: joint_frame,
                     },
@@ -166,6 +202,15 @@ impl Model {
 
     /// Builds a model from a URDF file; see [`Model::from_urdf_str`].
     pub fn from_urdf_file(path: impl AsRef<Path>, joints: Option<&[String]>) -> Result<Model> {
+        Model::from_urdf_file_holding(path, joints, &[])
+    }
+
+    /// Builds a model from a URDF file; see [`Model::from_urdf_str_holding`].
+    pub fn from_urdf_file_holding(
+        path: impl AsRef<Path>,
+        joints: Option<&[String]>,
+        held: &[(String, f64)],
+    ) -> Result<Model> {
         let path = path.as_ref();
         let bytes = std::fs::read(path).map_err(|source| match source.kind() {
             std::io::ErrorKind::NotFound => KinError::FileNotFound { path: path.into() },
@@ -175,7 +220,7 @@ impl Model {
             },
         })?;
         let text = String::from_utf8(bytes).map_err(|_| KinError::NotUtf8 { path: path.into() })?;
-        Model::from_urdf_str(&text, joints)
+        Model::from_urdf_str_holding(&text, joints, held)
     }
 
     /// The `<robot name>`.

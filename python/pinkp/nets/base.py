@@ -72,6 +72,10 @@ class WindowNet(nn.Module):
             use_buffer,
         )
         self.buffer_source = buffer_source
+        #: The posture (joint -> position) in which the run-time refinement holds the joints
+        #: this network does not predict: the training data's mean
+        #: (:func:`pinkp.normalization.held_posture`), carried by the checkpoint.
+        self.held_joints: dict[str, float] = {}
         for name, (mean, std) in vars(normalization).items():
             self.register_buffer(f"{name}_mean", torch.as_tensor(mean, dtype=torch.float32))
             self.register_buffer(f"{name}_std", torch.as_tensor(std, dtype=torch.float32))

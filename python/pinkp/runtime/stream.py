@@ -34,7 +34,7 @@ from pinkp import _pinkp_kin
 from pinkp.body import FPS, LOSS_LINKS
 from pinkp.checkpoint import load_checkpoint
 from pinkp.errors import InputError, StreamGapError
-from pinkp.kinematics import KinematicModel
+from pinkp.kinematics import KinematicModel, refinement_model
 from pinkp.nets import OOD_K, OOD_WINDOW, PINKP, WindowNet
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
@@ -145,7 +145,9 @@ class Stream:
         constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``,
         ``precision`` of the packed weights: ``"float16"``, ``"float32"`` or ``"int8"``)."""
         net, state = load_checkpoint(path, device)
-        model = KinematicModel.from_urdf(urdf or default_urdf(), joints=state["joints"])
+        model = refinement_model(
+            urdf or default_urdf(), state["joints"], state.get("held_joints", {})
+        )
         return cls(net, state["imu_links"], model, refine=refine, device=device, **options)
 
     # -- state -----------------------------------------------------------------------------

@@ -35,24 +35,33 @@ type IkOut<'py> = PyResult<(
 
 #[pymethods]
 impl PyModel {
+    /// `held`: joints left out of `joints`, held at these positions instead of zero.
     #[staticmethod]
-    #[pyo3(signature = (text, joints=None))]
-    fn from_urdf_string(py: Python<'_>, text: &str, joints: Option<Vec<String>>) -> PyResult<Self> {
+    #[pyo3(signature = (text, joints=None, held=None))]
+    fn from_urdf_string(
+        py: Python<'_>,
+        text: &str,
+        joints: Option<Vec<String>>,
+        held: Option<Vec<(String, f64)>>,
+    ) -> PyResult<Self> {
+        let held = held.unwrap_or_default();
         let inner = py
-            .detach(|| Model::from_urdf_str(text, joints.as_deref()))
+            .detach(|| Model::from_urdf_str_holding(text, joints.as_deref(), &held))
             .py_err()?;
         Ok(PyModel { inner })
     }
 
     #[staticmethod]
-    #[pyo3(signature = (path, joints=None))]
+    #[pyo3(signature = (path, joints=None, held=None))]
     fn from_urdf_file(
         py: Python<'_>,
         path: PathBuf,
         joints: Option<Vec<String>>,
+        held: Option<Vec<(String, f64)>>,
     ) -> PyResult<Self> {
+        let held = held.unwrap_or_default();
         let inner = py
-            .detach(|| Model::from_urdf_file(&path, joints.as_deref()))
+            .detach(|| Model::from_urdf_file_holding(&path, joints.as_deref(), &held))
             .py_err()?;
         Ok(PyModel { inner })
     }
