@@ -389,3 +389,28 @@ def test_any_real_array_converts_once_at_the_boundary(net, model):
     for bad in (dict(base_twist="fast"), dict(acc=[[1, 2, 3]] * 4 + [[1, 2]]), dict(gyro=object())):
         with pytest.raises(InputError):
             stream.step(**(good | bad))
+
+
+def test_still_means_still(net, model):
+    """IMUs that do not move (the same orientations, no free acceleration) for a whole window:
+    the stream's prediction holds the refined current state for all K steps at zero velocity;
+    without the gate the network predicts motion of its own; a moving window is not held."""
+    rng = np.random.default_rng(8)
+    ori = np.stack([np.eye(3)] * len(IMU_LINKS))
+    acc, gyro = np.zeros((len(IMU_LINKS), 3)), np.zeros((len(IMU_LINKS), 3))
+    held = {}
+    for still in (True, False):
+        stream = Stream(net, IMU_LINKS, model, still=still)
+        stream.reset(s=rng.normal(scale=0.1, size=len(PAPER_JOINTS)))
+        for k in range(12):
+            pred = stream.step(acc, ori, gyro, t=k / 60)
+        held[still] = pred
+    np.testing.assert_array_equal(
+        held[True].s, np.broadcast_to(held[True].s[0], held[True].s.shape)
+    )
+    np.testing.assert_array_equal(held[True].sdot, 0.0)
+    assert np.abs(held[False].s - held[False].s[0]).max() > 1e-3
+    stream = Stream(net, IMU_LINKS, model)
+    for k in range(12):  # every sensor accelerating: not still
+        pred = stream.step(acc + 2.0, ori, gyro, t=k / 60)
+    assert np.abs(pred.s - pred.s[0]).max() > 1e-3

@@ -37,6 +37,7 @@ from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, pack
 from pinkp.runtime.refine import RefineKind, refine_options, refine_status
 from pinkp.runtime.replay import read_replay
+from pinkp.runtime.still import still_gate
 from pinkp.runtime.stream import DEFAULT_EPSILON
 
 MODES = ("predicted", "refined", "refined_paper", "clik")
@@ -53,13 +54,15 @@ def closed_loop_predictions(
     epsilon: float = DEFAULT_EPSILON,
     precision: str = DEFAULT_PRECISION,
     backend: str | None = None,
+    still: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
     """``(s, sdot, fallbacks)``: predictions ``(windows, len(steps), n)`` at the 1-based
     horizon ``steps`` for every window of ``dataset``, and the number of steps whose
     refinement fell back to the prediction. ``backend``: ``"rust"`` (the packed network,
-    PINKP only; its default), ``"torch"`` (any network; the default for the others)."""
+    PINKP only; its default), ``"torch"`` (any network; the default for the others).
+    ``still``: the run time's still gate (:mod:`pinkp.runtime.still`), as ``Stream``."""
     keep = [step - 1 for step in steps]
-    runs, fallbacks = _run(net, dataset, mode, keep, epsilon, precision, backend)
+    runs, fallbacks = _run(net, dataset, mode, keep, epsilon, precision, backend, still)
     m, k, n = dataset.window, dataset.horizon, len(dataset.joints)
     s_all, sdot_all = [], []
     for s, sdot, _ in runs:
@@ -79,6 +82,7 @@ def closed_loop_states(
     epsilon: float = DEFAULT_EPSILON,
     precision: str = DEFAULT_PRECISION,
     backend: str | None = None,
+    still: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """What the closed loop's buffer holds at every frame of every sequence of ``dataset``:
     ``s`` and ``sdot``, each ``(frames, n)`` float32, the sequences one after another in the
@@ -86,7 +90,7 @@ def closed_loop_states(
     loop starts), the others the first step the loop buffered there (refined for
     ``"refined"``). Training on these buffers (``[data] closed_loop_fraction``) shows the
     network the states its own loop feeds it."""
-    runs, _ = _run(net, dataset, mode, [0], epsilon, precision, backend)
+    runs, _ = _run(net, dataset, mode, [0], epsilon, precision, backend, still)
     n = len(dataset.joints)
     s_all, sdot_all = [], []
     for s, sdot, start in runs:
@@ -103,6 +107,7 @@ def _run(
     epsilon: float,
     precision: str,
     backend: str | None,
+    still: bool,
 ) -> tuple[list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]], int]:
     """Runs every sequence of ``dataset`` in closed loop: per sequence (in the dataset's
     order) the flat predictions at the 0-based steps ``keep`` of every frame from ``M-1`` on,
@@ -118,6 +123,7 @@ def _run(
         backend = "rust" if isinstance(net, PINKP) else "torch"
     packed = pack(net, precision) if backend == "rust" else None
     m = dataset.window
+    gate = still_gate(dataset.imu_links, dataset.joints) if still else None
     models: dict[str, KinematicModel] = {}
     results: dict[int, tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]] = {}
     fallbacks = 0
@@ -155,11 +161,11 @@ def _run(
         clik_dt = 1.0 / FPS if mode == "clik" else None
         if packed is not None:
             runs = _pinkp_kin.closed_loop_sequences(
-                model._rust, packed, sequences, keep, spec, clik_dt
+                model._rust, packed, sequences, keep, spec, clik_dt, gate
             )
         else:
             runs = _torch_closed_loop(
-                net, model, sequences, keep, spec, len(dataset.imu_links), clik_dt
+                net, model, sequences, keep, spec, len(dataset.imu_links), clik_dt, gate
             )
         for index, (s, sdot, fell_back), start in zip(running, runs, starts, strict=True):
             results[index] = (s, sdot, start)
@@ -176,6 +182,7 @@ def _torch_closed_loop(
     spec,
     imus: int,
     clik_dt: float | None,
+    gate: dict | None,
 ) -> list[tuple[np.ndarray, np.ndarray, int]]:
     """What ``closed_loop_sequences`` returns, with the network in torch: per frame, the
     windows of all running sequences in one batch; each sequence's stream core refines and
@@ -184,7 +191,7 @@ def _torch_closed_loop(
     device = next(net.parameters()).device
     cores, lengths = [], []
     for arrays in sequences:
-        core = _pinkp_kin.StreamCore(model._rust, None, m, imus, n, k, spec, clik_dt)
+        core = _pinkp_kin.StreamCore(model._rust, None, m, imus, n, k, spec, clik_dt, gate)
         core.reset(arrays[2], arrays[3])
         cores.append(core)
         lengths.append(len(arrays[0]) // (3 * imus))

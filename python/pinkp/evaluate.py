@@ -227,6 +227,7 @@ def evaluate(
     buffers: Sequence[str] = ("truth",),
     name: str = "pinkp",
     no_buffer=None,
+    still: bool = True,
 ) -> dict:
     """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}, "pRMSE": {...},
     "oRMSE": {...}, "vRMSE_lin": {...}, "vRMSE_ang": {...}}}}, "ood": {task: {"windows":
@@ -264,7 +265,7 @@ def evaluate(
     extra = {}
     for mode in BUFFERS[1:]:
         if mode in buffers:
-            s, sdot, fallbacks = closed_loop_predictions(net, dataset, mode, STEPS)
+            s, sdot, fallbacks = closed_loop_predictions(net, dataset, mode, STEPS, still=still)
             predictions[f"{name}_{mode}"] = (s, sdot)
             predictions[f"{name}_{mode}_own_hold"] = (s[:, :1].expand_as(s), torch.zeros_like(sdot))
             if mode != "predicted":
@@ -487,6 +488,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--device", default="auto")
     parser.add_argument(
+        "--no-still-gate",
+        action="store_true",
+        help="run the closed loops without the run time's still gate (pinkp.runtime.still)",
+    )
+    parser.add_argument(
         "--no-buffer",
         type=Path,
         default=None,
@@ -523,7 +529,10 @@ def main(argv: list[str] | None = None) -> int:
         buffers = BUFFERS if args.buffer == "all" else (args.buffer,)
         name = config.model.kind  # the method key: pinkp, lstm, tcn or tip
         reference = load_checkpoint(args.no_buffer, device)[0] if args.no_buffer else None
-        result = evaluate(net, dataset, device, buffers, name=name, no_buffer=reference)
+        result = evaluate(
+            net, dataset, device, buffers, name=name, no_buffer=reference,
+            still=not args.no_still_gate,
+        )  # fmt: skip
         result["checkpoint"], result["datasets"] = str(args.checkpoint), list(map(str, folders))
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
         print(format_table(result))

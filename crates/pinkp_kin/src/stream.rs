@@ -12,11 +12,13 @@
 
 use rayon::prelude::*;
 
+use nalgebra::Matrix3;
+
 use crate::batch::{check_finite, expect_len};
 use crate::error::{KinError, Result};
 use crate::model::Model;
 use crate::network::{Network, Workspace};
-use crate::pose::Pose;
+use crate::pose::{rotation_angle, Pose};
 use crate::refine::{LinkMeasurement, RefineOptions, RefineStatus, Refiner};
 
 /// What the refinement of a step is measured against: the base state and the refinement
@@ -39,6 +41,68 @@ pub enum BufferSource {
     /// moved on by its velocity over `dt` seconds, then refined against the step's
     /// measurement; the network's prediction is returned as it is and never fed back.
     Clik { dt: f64 },
+}
+
+/// Holds groups of joints still while their IMUs say the person is still: where every sensor
+/// of a part turned slower than `angular_rate` (rad/s, from consecutive orientations of the IMU
+/// window) and accelerated less than `acceleration` (m/s², free acceleration) over the whole
+/// window, the part's joints keep the first step's position for all K steps at zero velocity
+/// (the buffer takes that zero velocity too). A network predicts motion from postures and from
+/// its own buffer; an IMU window without motion says there is none to predict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StillGate {
+    /// `(IMU indices, joint indices)` of each part.
+    pub parts: Vec<(Vec<usize>, Vec<usize>)>,
+    pub angular_rate: f64,
+    pub acceleration: f64,
+    /// Seconds between IMU frames.
+    pub dt: f64,
+}
+
+impl StillGate {
+    /// Whether the sensors `imus` are still over the window (`acc` window x imus x 3, `ori`
+    /// window x imus x 9, oldest first).
+    fn still(&self, imus: &[usize], count: usize, acc: &[f64], ori: &[f64]) -> bool {
+        let frames = acc.len() / (3 * count);
+        let limit = self.angular_rate * self.dt;
+        imus.iter().all(|&i| {
+            let quiet = (0..frames).all(|t| {
+                let a = &acc[3 * (t * count + i)..3 * (t * count + i) + 3];
+                a.iter().map(|x| x * x).sum::<f64>() < self.acceleration * self.acceleration
+            });
+            quiet
+                && (1..frames).all(|t| {
+                    let r = |t: usize| Matrix3::from_row_slice(&ori[9 * (t * count + i)..][..9]);
+                    rotation_angle(&(r(t - 1).transpose() * r(t))) < limit
+                })
+        })
+    }
+
+    fn check(&self, imus: usize, joints: usize) -> Result<()> {
+        let bad = |reason: String| KinError::InvalidValue {
+            name: "still gate",
+            at: String::new(),
+            reason,
+        };
+        for (value, name) in [
+            (self.angular_rate, "angular_rate"),
+            (self.acceleration, "acceleration"),
+            (self.dt, "dt"),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(bad(format!("{name} must be finite and > 0, got {value}")));
+            }
+        }
+        for (sensors, part) in &self.parts {
+            if sensors.is_empty() || sensors.iter().any(|&i| i >= imus) {
+                return Err(bad(format!("a part's IMUs must be among the {imus}")));
+            }
+            if part.iter().any(|&j| j >= joints) {
+                return Err(bad(format!("a part's joints must be among the {joints}")));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// How a step ended.
@@ -73,6 +137,7 @@ pub struct Stream {
     first_s: Vec<f64>,
     first_sdot: Vec<f64>,
     source: BufferSource,
+    still: Option<StillGate>,
 }
 
 /// Drops the oldest `width` numbers of a window and appends `frame`.
@@ -135,7 +200,17 @@ impl Stream {
             first_s: vec![0.0; joints],
             first_sdot: vec![0.0; joints],
             source: BufferSource::Prediction,
+            still: None,
         })
+    }
+
+    /// Holds parts of the body still while their IMUs are (see [`StillGate`]); `None`: never.
+    pub fn set_still_gate(&mut self, gate: Option<StillGate>) -> Result<()> {
+        if let Some(g) = &gate {
+            g.check(self.imus, self.joints)?;
+        }
+        self.still = gate;
+        Ok(())
     }
 
     /// Chooses what the buffer takes after each step ([`BufferSource::Prediction`] unless
@@ -311,6 +386,20 @@ impl Stream {
             self.s[..n].copy_from_slice(&self.first_s);
             self.sdot[..n].copy_from_slice(&self.first_sdot);
         }
+        if let Some(gate) = &self.still {
+            for (sensors, part) in &gate.parts {
+                if !gate.still(sensors, self.imus, &self.acc, &self.ori) {
+                    continue;
+                }
+                for &j in part {
+                    for k in 0..self.horizon {
+                        self.s[k * n + j] = self.s[j];
+                        self.sdot[k * n + j] = 0.0;
+                    }
+                    self.first_sdot[j] = 0.0;
+                }
+            }
+        }
         shift_in(&mut self.s_buffer, &self.first_s);
         shift_in(&mut self.sdot_buffer, &self.first_sdot);
         self.has_prediction = true;
@@ -377,11 +466,13 @@ pub struct ClosedLoopRun {
 /// over sequences. Keeps
 /// the predictions at the 0-based horizon steps `keep`: per sequence `(T - window + 1) x
 /// keep x n` for s and ṡ, and the number of steps whose refinement fell back.
+#[allow(clippy::too_many_arguments)]
 pub fn closed_loop(
     model: &Model,
     network: &Network,
     refine: Option<(&[usize], &RefineOptions)>,
     source: BufferSource,
+    still: Option<&StillGate>,
     sequences: &[Sequence<'_>],
     keep: &[usize],
 ) -> Result<Vec<ClosedLoopRun>> {
@@ -443,6 +534,7 @@ pub fn closed_loop(
             let rotated = !seq.rotation.is_empty();
             let mut stream = Stream::new(Some(network.clone()), refiner, m, imus, n, k)?;
             stream.set_buffer_source(source)?;
+            stream.set_still_gate(still.cloned())?;
             stream.reset(seq.s_start, seq.sdot_start)?;
             let steps = frames - m + 1;
             let (mut s_out, mut sdot_out) = (

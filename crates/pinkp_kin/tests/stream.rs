@@ -4,7 +4,7 @@
 use pinkp_kin::refine::{
     LinkMeasurement, RefineOptions, RefineStatus, Refiner, ROTATION_SLACK_WEIGHT,
 };
-use pinkp_kin::stream::{BufferSource, Measurement, StepStatus, Stream};
+use pinkp_kin::stream::{BufferSource, Measurement, StepStatus, StillGate, Stream};
 use pinkp_kin::{KinError, Model, Pose};
 
 const ARM: &str = r#"<robot name="arm">
@@ -220,4 +220,57 @@ fn a_clik_buffer_moves_the_last_state_on_and_tracks_the_measurement() {
         (s_buffer[n] - (0.2 + dt * 1.9)).abs() < 1e-6,
         "{s_buffer:?}"
     );
+}
+
+#[test]
+fn a_still_gate_holds_a_part_while_its_imus_are_still() {
+    // Two IMUs, two joints, one part each. IMU 0 still (identity, no acceleration): joint 0
+    // keeps its first step for all K steps at zero velocity, also in the buffer. IMU 1 turns
+    // 0.01 rad per frame (1 rad/s at dt = 0.01 s, above the 0.3 rad/s threshold): joint 1 is
+    // left as predicted.
+    let model = Model::from_urdf_str(ARM, None).unwrap();
+    let (window, imus, n, horizon) = (3, 2, 2, 4);
+    let mut stream = Stream::new(None, None, window, imus, n, horizon).unwrap();
+    let gate = StillGate {
+        parts: vec![(vec![0], vec![0]), (vec![1], vec![1])],
+        angular_rate: 0.3,
+        acceleration: 0.5,
+        dt: 0.01,
+    };
+    let bad = StillGate {
+        parts: vec![(vec![2], vec![0])],
+        ..gate.clone()
+    };
+    assert!(stream.set_still_gate(Some(bad)).is_err());
+    stream.set_still_gate(Some(gate)).unwrap();
+    stream.reset(&[0.0, 0.0], &[0.0, 0.0]).unwrap();
+    let rz = |a: f64| [a.cos(), -a.sin(), 0.0, a.sin(), a.cos(), 0.0, 0.0, 0.0, 1.0];
+    for t in 0..window {
+        let ori = [rz(0.0), rz(0.01 * t as f64)].concat();
+        stream.push_imu(&[0.0; 6], &ori).unwrap();
+    }
+    let s: Vec<f64> = (0..horizon * n).map(|i| i as f64).collect();
+    let sdot = vec![1.0; horizon * n];
+    stream.advance(&model, Some((&s, &sdot)), None).unwrap();
+    let (ps, pv) = stream.prediction();
+    for k in 0..horizon {
+        assert_eq!((ps[k * n], pv[k * n]), (s[0], 0.0), "step {k}");
+        assert_eq!(
+            (ps[k * n + 1], pv[k * n + 1]),
+            (s[k * n + 1], 1.0),
+            "step {k}"
+        );
+    }
+    let [_, _, s_buffer, sdot_buffer] = stream.window();
+    assert_eq!(&s_buffer[n..], &[0.0, 1.0]);
+    assert_eq!(&sdot_buffer[n..], &[0.0, 1.0]);
+    // Accelerating above the threshold: not still.
+    stream
+        .push_imu(
+            &[0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+            &[rz(0.0), rz(0.03)].concat(),
+        )
+        .unwrap();
+    stream.advance(&model, Some((&s, &sdot)), None).unwrap();
+    assert_eq!(stream.prediction().1[n], 1.0);
 }

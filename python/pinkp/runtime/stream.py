@@ -46,6 +46,7 @@ from pinkp.runtime.refine import (
     refine_options,
     refine_status,
 )
+from pinkp.runtime.still import still_gate
 from pinkp.runtime.validate import real_array, rigid_transform, rotations
 
 #: Default ``ε`` of every refinement link: squared norm of the twist residual allowed,
@@ -96,6 +97,7 @@ class Stream:
         relinearizations: int = 0,
         orientation: bool = True,
         rotation_epsilon: float | Sequence[float] = DEFAULT_ROTATION_EPSILON,
+        still: bool = True,
         backend: str | None = None,
         device: str | torch.device = "cpu",
         fps: float = FPS,
@@ -124,9 +126,11 @@ class Stream:
         spec = refine_options(
             self.refine_links, epsilon, rotation_epsilon, relinearizations=relinearizations
         )
+        gate = still_gate(self.imu_links, self.joint_names, fps=self.fps) if still else None
         self._core = _pinkp_kin.StreamCore(
             model._rust, pack(net, precision) if backend == "rust" else None,
             self.window, len(self.imu_links), n, self.horizon, spec if refine else None,
+            None, gate,
         )  # fmt: skip
         self.reset()
 

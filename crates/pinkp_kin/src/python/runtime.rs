@@ -13,7 +13,9 @@ use crate::network::{Dense, Network, Part, Precision, Standardize};
 use crate::refine::{
     refine_batch, LinkMeasurement, RefineBatch, RefineOptions, RefineStatus, Refiner,
 };
-use crate::stream::{closed_loop, BufferSource, Measurement, Sequence, StepStatus, Stream};
+use crate::stream::{
+    closed_loop, BufferSource, Measurement, Sequence, StepStatus, StillGate, Stream,
+};
 
 /// A dense layer as torch stores it: `(weight (outputs x inputs), bias (outputs))`.
 type Layer<'py> = (Array32<'py>, Array32<'py>);
@@ -81,6 +83,28 @@ impl RefineSpec {
             tolerance: self.tolerance,
         };
         Ok((indices, options))
+    }
+}
+
+/// A still gate as Python passes it (`pinkp.runtime.still.still_gate` writes it): see
+/// `pinkp_kin::stream::StillGate`.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+pub(super) struct StillSpec {
+    parts: Vec<(Vec<usize>, Vec<usize>)>,
+    angular_rate: f64,
+    acceleration: f64,
+    dt: f64,
+}
+
+impl From<StillSpec> for StillGate {
+    fn from(s: StillSpec) -> StillGate {
+        StillGate {
+            parts: s.parts,
+            angular_rate: s.angular_rate,
+            acceleration: s.acceleration,
+            dt: s.dt,
+        }
     }
 }
 
@@ -386,7 +410,7 @@ pub(super) struct PyStream {
 impl PyStream {
     #[new]
     #[allow(clippy::too_many_arguments)]
-    #[pyo3(signature = (model, network, window, imus, joints, horizon, refine=None, clik_dt=None))]
+    #[pyo3(signature = (model, network, window, imus, joints, horizon, refine=None, clik_dt=None, still=None))]
     fn new(
         model: PyRef<'_, PyModel>,
         network: Option<PyRef<'_, PyNetwork>>,
@@ -396,6 +420,7 @@ impl PyStream {
         horizon: usize,
         refine: Option<RefineSpec>,
         clik_dt: Option<f64>,
+        still: Option<StillSpec>,
     ) -> PyResult<Self> {
         let model = model.inner.clone();
         let refiner = match refine {
@@ -408,6 +433,7 @@ impl PyStream {
         let network = network.map(|n| n.inner.clone());
         let mut inner = Stream::new(network, refiner, window, imus, joints, horizon).py_err()?;
         inner.set_buffer_source(buffer_source(clik_dt)).py_err()?;
+        inner.set_still_gate(still.map(StillGate::from)).py_err()?;
         Ok(PyStream { model, inner })
     }
 
@@ -502,7 +528,8 @@ impl PyStream {
 /// link_rotation, rotation_mask)` (the last six empty without refinement, the last two
 /// without measured rotations). `clik_dt`: the buffer is CLIK's (see `BufferSource::Clik`).
 #[pyfunction]
-#[pyo3(signature = (model, network, sequences, keep, refine=None, clik_dt=None))]
+#[pyo3(signature = (model, network, sequences, keep, refine=None, clik_dt=None, still=None))]
+#[allow(clippy::too_many_arguments)]
 pub(super) fn closed_loop_sequences<'py>(
     py: Python<'py>,
     model: PyRef<'py, PyModel>,
@@ -511,7 +538,9 @@ pub(super) fn closed_loop_sequences<'py>(
     keep: Vec<usize>,
     refine: Option<RefineSpec>,
     clik_dt: Option<f64>,
+    still: Option<StillSpec>,
 ) -> PyResult<Vec<(Vector<'py>, Vector<'py>, usize)>> {
+    let still = still.map(StillGate::from);
     let model = &model.inner;
     let setup = refine.map(|spec| spec.resolve(model)).transpose()?;
     const NAMES: [&str; 10] = [
@@ -550,7 +579,10 @@ pub(super) fn closed_loop_sequences<'py>(
     let net = &network.inner;
     let refine = setup.as_ref().map(|(f, o)| (f.as_slice(), o));
     let results = py
-        .detach(|| closed_loop(model, net, refine, buffer_source(clik_dt), &views, &keep))
+        .detach(|| {
+            let source = buffer_source(clik_dt);
+            closed_loop(model, net, refine, source, still.as_ref(), &views, &keep)
+        })
         .py_err()?;
     Ok(results
         .into_iter()
