@@ -284,11 +284,12 @@ def test_replay_report(net, model, tmp_path):
 def test_link_velocity_measures_every_component(net, model):
     """With the base state and link velocities all six components are refined against: the
     twists the links would have within the joint limits at other joint velocities are
-    reachable, and the refined first step moves to them."""
+    reachable, and the refined first step moves to them. (One frame fills the whole window, a
+    window without motion: the still gate is off here.)"""
     acc, ori, gyro = _frames(1)[0]
     base = dict(base_pose=np.eye(4), base_twist=np.zeros(6))
-    plain = Stream(net, IMU_LINKS, model, refine=None).step(acc, ori, gyro, **base)
-    stream = Stream(net, IMU_LINKS, model)
+    plain = Stream(net, IMU_LINKS, model, refine=None, still=False).step(acc, ori, gyro, **base)
+    stream = Stream(net, IMU_LINKS, model, still=False)
     inside = np.clip(plain.s[0], *model.joint_limits.T)
     faster = plain.sdot[0] + 0.5
     twists = model.link_twist(stream.refine_links, np.eye(4), np.zeros(6), inside, faster)

@@ -83,11 +83,14 @@ class Measurer:
         zero = np.zeros(model.dofs)
         # The sensor frame's pose in the base frame: its world pose with the base at identity.
         self._base_sensor = model.forward_kinematics([frame], np.eye(4), zero)[0, :3, :3]
-        # Each refinement link's sensor frame in the link frame, R_LS = R_Lᵀ R_S at any state.
-        self._link_sensor = np.zeros((len(self.refine_links), 3, 3))
+        # Each refinement link's sensor frame in the link frame, R_LS = R_Lᵀ R_S at any state;
+        # kept transposed, as the measurement uses it.
+        link_sensor = np.zeros((len(self.refine_links), 3, 3))
         for i, link in enumerate(self.refine_links):
             poses = model.forward_kinematics([link, sensor_frame(model, link)], np.eye(4), zero)
-            self._link_sensor[i] = poses[0, :3, :3].T @ poses[1, :3, :3]
+            link_sensor[i] = poses[0, :3, :3].T @ poses[1, :3, :3]
+        self._link_sensor_t = np.ascontiguousarray(np.swapaxes(link_sensor, -1, -2))
+        self._base_sensor_t = np.ascontiguousarray(self._base_sensor.T)
 
     def __call__(
         self,
@@ -104,8 +107,9 @@ class Measurer:
         lead = ori.shape[:-3]
         omega = np.einsum("...ij,...j->...i", ori, gyro)  # (..., I, 3) in the world
         if base_pose is None:
-            base_pose = np.broadcast_to(np.eye(4), (*lead, 4, 4)).copy()
-            base_pose[..., :3, :3] = ori[..., self._base_imu, :, :] @ self._base_sensor.T
+            base_pose = np.zeros((*lead, 4, 4))
+            base_pose[..., 3, 3] = 1.0
+            base_pose[..., :3, :3] = ori[..., self._base_imu, :, :] @ self._base_sensor_t
         if base_twist is None:
             base_twist = np.zeros((*lead, 6))
             base_twist[..., 3:] = omega[..., self._base_imu, :]
@@ -113,9 +117,8 @@ class Measurer:
         d = len(self.refine_links)
         rotation = {}
         if self.orientation:
-            link_sensor_t = np.swapaxes(self._link_sensor, -1, -2)
             rotation = {
-                "link_rotation": ori[..., self._imu_of, :, :] @ link_sensor_t,
+                "link_rotation": ori[..., self._imu_of, :, :] @ self._link_sensor_t,
                 "rotation_mask": np.ones((*lead, d)),
             }
         if link_velocity is not None:

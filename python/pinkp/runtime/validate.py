@@ -18,6 +18,7 @@ from pinkp.errors import InputError
 #: enough for float32 sensors and quaternion conversions (about 1e-7 to 1e-6), tight enough to
 #: catch a scaled or garbled matrix (a 0.1 % scale error already exceeds it).
 ROTATION_TOLERANCE = 1e-3
+_EYE = np.eye(3)
 
 
 def real_array(name: str, value, shape: tuple[int, ...], batch: bool = False) -> np.ndarray:
@@ -46,8 +47,12 @@ def rotations(name: str, value, count: tuple[int, ...] = (), batch: bool = False
     ``(..., *count, 3, 3)``), each orthonormal to :data:`ROTATION_TOLERANCE` with determinant
     +1; the error names the first one that is not."""
     a = real_array(name, value, (*count, 3, 3), batch)
-    error = np.abs(np.swapaxes(a, -1, -2) @ a - np.eye(3)).max(axis=(-2, -1))
-    bad = (error > ROTATION_TOLERANCE) | (np.linalg.det(a) <= 0)
+    gram = np.einsum("...ki,...kj->...ij", a, a)
+    gram -= _EYE
+    error = np.abs(gram).max(axis=(-2, -1))
+    # det R = r0 · (r1 × r2): the determinant without a LAPACK call per step.
+    det = np.einsum("...i,...i->...", a[..., 0, :], np.cross(a[..., 1, :], a[..., 2, :]))
+    bad = (error > ROTATION_TOLERANCE) | (det <= 0)
     if bad.any():
         index = tuple(int(i) for i in np.argwhere(bad)[0])
         where = str(list(index)) if index else ""
