@@ -136,7 +136,8 @@ def test_a_baseline_streams_through_the_torch_backend(windows, tmp_path):
     from pinkp.kinematics import KinematicModel
 
     model = KinematicModel.from_urdf(default_urdf(), joints=PAPER_JOINTS)
-    stream = Stream(net, ds.imu_links, model, refine=None)
+    # One frame stands for the whole window, a window without motion: no still gate here.
+    stream = Stream(net, ds.imu_links, model, refine=None, still=False)
     assert stream.backend == "torch"
     acc = w["acc"][0, -1].double().numpy()
     ori = w["ori"][0, -1].double().numpy().reshape(-1, 3, 3)

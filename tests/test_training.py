@@ -611,18 +611,20 @@ def test_checkpoints_from_before_closed_loop_training_say_they_were_trained_with
     old = Config().as_dict()
     for key in ("closed_loop_fraction", "closed_loop_mode", "closed_loop_from"):
         del old["data"][key]
-    del old["model"]["buffer_source"], old["model"]["motion_gate"]
+    del old["model"]["buffer_source"], old["model"]["motion_gate"], old["model"]["residual"]
     torch.save({"format": FORMAT, "config": old}, tmp_path / "old.pt")
     config = Config.from_dict(read_checkpoint(tmp_path / "old.pt")["config"])
     assert config.data.closed_loop_fraction == 0.0 and Config().data.closed_loop_fraction == 0.5
     assert not config.model.buffer_source and Config().model.buffer_source
-    assert not config.model.motion_gate and Config().model.motion_gate
+    assert not config.model.motion_gate
+    # Their networks predicted offsets from the buffer; the default no longer does.
+    assert config.model.residual and not Config().model.residual
 
 
 def test_only_the_pinkp_network_with_a_buffer_is_told_its_source(clean_dataset):
-    """``buffer_source`` and ``motion_gate`` (on by default) add the flag input and the gate
-    head to PINKP with the buffer; the baselines and the no-buffer ablation have neither
-    (a gate on offsets from the training mean would mean nothing)."""
+    """``buffer_source`` (on by default) and ``motion_gate`` (with ``residual``) add the flag
+    input and the gate head to PINKP with the buffer; the baselines and the no-buffer ablation
+    have neither (a gate on offsets from the training mean would mean nothing)."""
     from pinkp.nets import build_network
 
     ds = WindowDataset(clean_dataset, "train", stride=50)
@@ -630,6 +632,7 @@ def test_only_the_pinkp_network_with_a_buffer_is_told_its_source(clean_dataset):
     for kind, use_buffer in (("pinkp", True), ("pinkp", False), ("lstm", True)):
         config = Config()
         config.model.kind, config.model.use_buffer = kind, use_buffer
+        config.model.motion_gate = config.model.residual = True
         built[kind, use_buffer] = build_network(config, PAPER_JOINTS, ds.normalization, 5)
     assert built["pinkp", True].buffer_source
     assert not built["pinkp", False].buffer_source and not built["lstm", True].buffer_source

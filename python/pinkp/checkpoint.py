@@ -72,6 +72,8 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
     # (pinkp.nets.pinkp): their weights are not there.
     for key in ("buffer_source", "motion_gate"):
         state["config"].get("model", {}).setdefault(key, False)
+    # Written before the buffer could be an input only: its network predicted offsets from it.
+    state["config"].get("model", {}).setdefault("residual", True)
     return state
 
 

@@ -99,8 +99,8 @@ class ModelConfig:
     heads: int = 4
     use_buffer: bool = True
     buffer_source: bool = True
-    motion_gate: bool = True
-    residual: bool = True
+    motion_gate: bool = False
+    residual: bool = False
 
 
 @dataclass

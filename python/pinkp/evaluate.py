@@ -80,12 +80,13 @@ def evaluation_windows(
     folders: Sequence[Path],
     stride: int | None = None,
     tasks: Sequence[str] | None = None,
+    split: str = "test",
 ) -> WindowDataset:
-    """The test windows of ``folders`` for a checkpoint's joints, IMUs, links, window and
-    horizon (``stride``: default the checkpoint's ``eval_stride``)."""
+    """The test windows (or those of ``split``) of ``folders`` for a checkpoint's joints, IMUs,
+    links, window and horizon (``stride``: default the checkpoint's ``eval_stride``)."""
     config = Config.from_dict(state["config"])
     return WindowDataset(
-        folders, "test", state["joints"], state["imu_links"], state["links"],
+        folders, split, state["joints"], state["imu_links"], state["links"],
         window=config.data.window, horizon=config.data.horizon,
         stride=stride or config.data.eval_stride, tasks=tasks,
     )  # fmt: skip
@@ -486,6 +487,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--stride", type=int, default=None, help="window stride (default: the config's eval_stride)"
     )
+    parser.add_argument(
+        "--split",
+        choices=("test", "val"),
+        default="test",
+        help="the split to evaluate: test (default), or val to choose between configurations "
+        "without touching the test subjects",
+    )
     parser.add_argument("--device", default="auto")
     parser.add_argument(
         "--no-still-gate",
@@ -503,8 +511,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--buffer",
         choices=(*BUFFERS, "all"),
-        default="truth",
-        help="what feeds PINKP's buffer: ground truth, its own or its refined first steps",
+        nargs="+",
+        default=["truth"],
+        help="what feeds PINKP's buffer (one or more): ground truth, its own first steps, "
+        "refined against the IMUs (as the run time), refined the paper's way, or CLIK's",
     )
     parser.add_argument(
         "--markdown",
@@ -525,8 +535,8 @@ def main(argv: list[str] | None = None) -> int:
         net, state = load_checkpoint(args.checkpoint, device)
         config = Config.from_dict(state["config"])
         folders = args.data or checkpoint_folders(state)
-        dataset = evaluation_windows(state, folders, stride=args.stride)
-        buffers = BUFFERS if args.buffer == "all" else (args.buffer,)
+        dataset = evaluation_windows(state, folders, stride=args.stride, split=args.split)
+        buffers = BUFFERS if "all" in args.buffer else tuple(dict.fromkeys(args.buffer))
         name = config.model.kind  # the method key: pinkp, lstm, tcn or tip
         reference = load_checkpoint(args.no_buffer, device)[0] if args.no_buffer else None
         result = evaluate(
