@@ -18,15 +18,17 @@ from pinkp.experiments.run import run_experiments
 from pinkp.markdown import write_block
 
 
-def write_outputs(results: dict, out: Path, markdown: Path | None = None) -> None:
+def write_outputs(
+    results: dict, out: Path, markdown: Path | None = None, block: str = "experiments"
+) -> None:
     """report.md and the figures that come from results.json; with ``markdown``, the summary
-    table into that file's ``<!-- experiments -->`` block."""
+    tables into that file's ``<!-- BLOCK -->`` block."""
     (out / "figures").mkdir(parents=True, exist_ok=True)
     figures.error_vs_step(results, out / "figures" / "error_vs_step.png")
     figures.buffer_ablation(results, out / "figures" / "buffer_ablation.png")
     (out / "report.md").write_text(write_report(results) + "\n")
     if markdown:
-        write_block(markdown, "experiments", summary_table(results))
+        write_block(markdown, block, summary_table(results))
 
 
 def write_trajectories(out: Path, methods: list[str]) -> None:
@@ -70,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
         "--markdown", type=Path, default=None,
         help="write the summary table into this Markdown file's <!-- experiments --> block",
     )  # fmt: skip
+    parser.add_argument(
+        "--markdown-block", default="experiments", metavar="NAME",
+        help="the block --markdown writes (default: experiments)",
+    )  # fmt: skip
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -77,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             path = args.report / "results.json"
             if not path.is_file():
                 raise PinkpError(f"no {path}")
-            write_outputs(json.loads(path.read_text()), args.report, args.markdown)
+            results = json.loads(path.read_text())
+            write_outputs(results, args.report, args.markdown, args.markdown_block)
             print(f"wrote {args.report / 'report.md'}")
             return 0
         optim = {}
@@ -89,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         results = run_experiments(
             args.preset, out, args.data, args.methods, optim, args.device, not args.no_progress
         )
-        write_outputs(results, out, args.markdown)
+        write_outputs(results, out, args.markdown, args.markdown_block)
         write_trajectories(out, args.methods)
         print(f"wrote {out / 'report.md'} ({results['minutes']:.1f} minutes)")
     except (PinkpError, FileNotFoundError) as e:

@@ -198,12 +198,31 @@ def summary_table(results: dict) -> str:
         "",
         *_at30_table(tasks, loop, [m.replace("pinkp_", "").replace("_", " ") for m in loop]),
         "",
+        *_ablations(results),
         f"Preset `{results['preset']}`: {results['minutes']:.1f} minutes for all "
         f"{len(results['params'])} models (training and evaluation, this 2-core machine); "
         f"PINKP is not best in {missed} of the report's cells (task x metric x step; the report "
         "lists them). Written by `python -m pinkp.experiments ... --markdown docs/results.md`.",
     ]
     return "\n".join(lines)
+
+
+def _ablations(results: dict) -> list[str]:
+    """The paper's two ablations for the summary, where their models ran."""
+    first = next(iter(results["tasks"].values()))
+    lines = []
+    if "pinkp_no_buffer" in first and "pinkp_clik_clik" in first:
+        lines += ["Buffers in closed loop, IMU inputs only (pMAE, deg):", ""]
+        lines += [*buffer_ablation(results), ""]
+    if any(m in first for m in NO_BUFFER_ABLATION[1:]):
+        lines += [
+            "Physics terms without the buffer, the lower legs on side stepping (m, deg, m/s, "
+            "deg/s):",
+            "",
+            *physics_ablation_without_buffer(results),
+            "",
+        ]
+    return lines
 
 
 def write_report(results: dict) -> str:
