@@ -117,7 +117,7 @@ def evaluate_on(
     ``closed_loop``, also ``--buffer refined`` and ``--no-buffer``)."""
     net, state = load_checkpoint(checkpoint)
     reference = load_checkpoint(no_buffer)[0] if no_buffer else None
-    buffers = ("truth", "refined") if closed_loop else ("truth",)
+    buffers = ("truth", "predicted", "refined") if closed_loop else ("truth",)
     windows = evaluation_windows(state, [folder])
     return evaluate(net, windows, torch.device("cpu"), buffers, no_buffer=reference)
 
@@ -170,6 +170,29 @@ def closed_loop_table(results: dict[str, dict[str, dict]]) -> str:
                     ]
                 lines.append(f"| {name} | {label} | {content} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def refinement_guard(results: dict[str, dict[str, dict]]) -> str:
+    """A correction that hurts, caught: per checkpoint, the content labels of recordings it
+    never saw on which the refined loop's current-state estimate (t = 1) is worse than the
+    unrefined loop's."""
+    parts = []
+    for label in next(iter(results.values())):
+        worse, total = [], 0
+        for name, by_label in results.items():
+            for task, methods in by_label[label]["tasks"].items():
+                total += 1
+                refined = methods["pinkp_refined"]["pMAE"]["1"]
+                predicted = methods["pinkp_predicted"]["pMAE"]["1"]
+                if refined > predicted:
+                    worse.append(f"{name} {task} {refined:.2f} vs {predicted:.2f}")
+        listed = "; ".join(worse) if worse else "none"
+        parts.append(f"{label}: {len(worse)} of {total} ({listed})")
+    return (
+        "Refinement that hurts (the refined loop's t = 1 above the unrefined loop's): "
+        + "; ".join(parts)
+        + "."
+    )
 
 
 def _has_no_buffer(results: dict[str, dict[str, dict]]) -> bool:
@@ -556,6 +579,7 @@ def main(argv: list[str] | None = None) -> int:
             "buffer; the loop's own estimate held), with the truth buffer and holding the true "
             "last state (both need motion capture) for scale.\n\n" + closed_loop_table(results)
         )
+        text += "\n\n" + refinement_guard(results)
     if args.statistics:
         text += "\n\n" + statistics_table(folders)
     publish(text, results, "real_motion", args.json, args.markdown)

@@ -165,7 +165,8 @@ def test_evaluate_json_has_link_metrics_for_every_method(dataset):
     torch.manual_seed(0)
     net = PINKP(PAPER_JOINTS, dataset.normalization, hidden=32, trunk=64).eval()
     result = evaluate(net, dataset, torch.device("cpu"), BUFFERS, name="net")
-    methods = {"net", "net_predicted", "net_refined", "hold", "constant_velocity"}
+    loops = {f"net_{mode}" for mode in BUFFERS[1:]}
+    methods = {"net", *loops, *(f"{m}_own_hold" for m in loops), "hold", "constant_velocity"}
     assert set(result["tasks"]) == {LOCOMOTION, WHOLE_BODY}
     for task in result["tasks"].values():
         assert set(task) == methods

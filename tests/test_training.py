@@ -296,8 +296,8 @@ def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
     # hold means hold: its velocity error is the true velocity itself.
     speed = np.degrees(w["sdot"][:, 29, lower].abs().mean().item())
     assert side["hold"]["vMAE"]["30"] == pytest.approx(speed, rel=1e-5)
-    assert {"pinkp_predicted", "pinkp_refined", "pinkp_refined_paper"} <= set(side)
-    assert set(full["fallbacks"]) == {"refined", "refined_paper"}
+    assert {"pinkp_predicted", "pinkp_refined", "pinkp_refined_paper", "pinkp_clik"} <= set(side)
+    assert set(full["fallbacks"]) == {"refined", "refined_paper", "clik"}
     assert all(count == 0 for count in full["fallbacks"].values())
     # The loop's own estimate, held: its current state is the loop's, its velocity zero (so
     # its velocity error is the true speed), and its error 30 steps on is that of the loop's

@@ -310,12 +310,14 @@ def evaluate(
 def _block(result: dict, columns: Sequence[tuple[str, str, int]]) -> list[str]:
     """Table lines: a row per task and method, for each ``(metric, label, decimals)`` of
     ``columns`` a column per step of :data:`STEPS`."""
-    head = f"{'task':32s} {'method':18s}"
+    head = f"{'task':32s} {'method':20s}"
     head += "".join(f"  {f'{label}@{t}':>9s}" for _, label, _ in columns for t in STEPS)
     lines = [head, "-" * len(head)]
     for task, methods in result["tasks"].items():
         for i, (method, m) in enumerate(methods.items()):
-            row = f"{task if i == 0 else '':32s} {method:18s}"
+            # A loop's own estimate held follows the loop it holds.
+            label = "  its estimate held" if method.endswith("_own_hold") else method
+            row = f"{task if i == 0 else '':32s} {label:20s}"
             for metric, _, decimals in columns:
                 for t in STEPS:
                     value = m.get(metric, {}).get(str(t))
