@@ -967,6 +967,60 @@ impl Program {
     }
 }
 
+impl<'a> LinkMeasurement<'a> {
+    /// The measurement of row `i` of many (states, or the frames of a sequence) held one after
+    /// another, for `d` frames each.
+    pub fn row(&self, d: usize, i: usize) -> LinkMeasurement<'a> {
+        let rotated = !self.rotation.is_empty();
+        LinkMeasurement {
+            twist: &self.twist[6 * d * i..6 * d * (i + 1)],
+            mask: &self.mask[6 * d * i..6 * d * (i + 1)],
+            rotation: if rotated {
+                &self.rotation[9 * d * i..9 * d * (i + 1)]
+            } else {
+                &[]
+            },
+            rotation_mask: if rotated {
+                &self.rotation_mask[d * i..d * (i + 1)]
+            } else {
+                &[]
+            },
+        }
+    }
+
+    /// Checks the lengths of `count` rows of `d` frames (`rows` names them: "N" states, "T"
+    /// frames).
+    pub fn check_rows(&self, count: usize, d: usize, rows: &str) -> Result<()> {
+        expect_len(
+            "link_velocity",
+            self.twist.len(),
+            6 * d * count,
+            format!("{rows} x frames x 6"),
+        )?;
+        expect_len(
+            "mask",
+            self.mask.len(),
+            6 * d * count,
+            format!("{rows} x frames x 6"),
+        )?;
+        if !(self.rotation.is_empty() && self.rotation_mask.is_empty()) {
+            expect_len(
+                "link_rotation",
+                self.rotation.len(),
+                9 * d * count,
+                format!("{rows} x frames x 3 x 3"),
+            )?;
+            expect_len(
+                "rotation_mask",
+                self.rotation_mask.len(),
+                d * count,
+                format!("{rows} x frames"),
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Checks a step's [`LinkMeasurement`] for `d` frames: lengths, finite values, weights
 /// `>= 0`, rotations that are rotations.
 fn check_link_measurement(m: &LinkMeasurement<'_>, d: usize) -> Result<()> {
@@ -1002,16 +1056,13 @@ fn check_link_measurement(m: &LinkMeasurement<'_>, d: usize) -> Result<()> {
 }
 
 /// The inputs of a batch of independent refinement problems (flat, row-major, state-major):
-/// `base_pose` N x 16, `base_twist` N x 6, `measured` and `mask` N x frames x 6, `rotation`
-/// N x frames x 9 and `rotation_mask` N x frames (both empty: no rotation measured).
+/// `base_pose` N x 16, `base_twist` N x 6, and the links' measurements of the N states one
+/// after another ([`LinkMeasurement::row`]).
 #[derive(Debug, Clone, Copy)]
 pub struct RefineBatch<'a> {
     pub base_pose: &'a [f64],
     pub base_twist: &'a [f64],
-    pub measured: &'a [f64],
-    pub mask: &'a [f64],
-    pub rotation: &'a [f64],
-    pub rotation_mask: &'a [f64],
+    pub links: LinkMeasurement<'a>,
 }
 
 /// State `i`'s row of a flat array of rows of `width` numbers.
@@ -1040,27 +1091,7 @@ pub fn refine_batch(
     expect_len("base_twist", batch.base_twist.len(), 6 * count, "N x 6")?;
     expect_len("s", s.len(), n * count, "N x joints")?;
     expect_len("sdot", sdot.len(), n * count, "N x joints")?;
-    expect_len(
-        "link_velocity",
-        batch.measured.len(),
-        6 * d * count,
-        "N x frames x 6",
-    )?;
-    expect_len("mask", batch.mask.len(), 6 * d * count, "N x frames x 6")?;
-    if !(batch.rotation.is_empty() && batch.rotation_mask.is_empty()) {
-        expect_len(
-            "link_rotation",
-            batch.rotation.len(),
-            9 * d * count,
-            "N x frames x 3 x 3",
-        )?;
-        expect_len(
-            "rotation_mask",
-            batch.rotation_mask.len(),
-            d * count,
-            "N x frames",
-        )?;
-    }
+    batch.links.check_rows(count, d, "N")?;
     for (state, h) in batch.base_pose.chunks_exact(16).enumerate() {
         check_homogeneous(h).map_err(|reason| KinError::InvalidBasePose { state, reason })?;
     }
@@ -1079,21 +1110,7 @@ pub fn refine_batch(
                 .map(|(k, (s, sdot))| {
                     let i = first + k;
                     let pose = Pose::from_homogeneous(at(batch.base_pose, 16, i));
-                    let rotated = !batch.rotation.is_empty();
-                    let m = LinkMeasurement {
-                        twist: at(batch.measured, 6 * d, i),
-                        mask: at(batch.mask, 6 * d, i),
-                        rotation: if rotated {
-                            at(batch.rotation, 9 * d, i)
-                        } else {
-                            &[]
-                        },
-                        rotation_mask: if rotated {
-                            at(batch.rotation_mask, d, i)
-                        } else {
-                            &[]
-                        },
-                    };
+                    let m = batch.links.row(d, i);
                     refiner
                         .refine(model, &pose, at(batch.base_twist, 6, i), s, sdot, &m)
                         .map_err(|e| match e {

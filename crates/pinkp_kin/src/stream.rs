@@ -445,10 +445,8 @@ pub struct Sequence<'a> {
     pub sdot_start: &'a [f64],
     pub base_pose: &'a [f64],
     pub base_twist: &'a [f64],
-    pub twist: &'a [f64],
-    pub mask: &'a [f64],
-    pub rotation: &'a [f64],
-    pub rotation_mask: &'a [f64],
+    /// The T frames' link measurements one after another ([`LinkMeasurement::row`]).
+    pub links: LinkMeasurement<'a>,
 }
 
 /// The kept predictions of one sequence's closed-loop run.
@@ -513,25 +511,8 @@ pub fn closed_loop(
             if refiner.is_some() {
                 expect_len("base_pose", seq.base_pose.len(), frames * 16, "T x 4 x 4")?;
                 expect_len("base_twist", seq.base_twist.len(), frames * 6, "T x 6")?;
-                expect_len(
-                    "link_velocity",
-                    seq.twist.len(),
-                    frames * d * 6,
-                    "T x D x 6",
-                )?;
-                expect_len("mask", seq.mask.len(), frames * d * 6, "T x D x 6")?;
-                if !(seq.rotation.is_empty() && seq.rotation_mask.is_empty()) {
-                    let rotation = seq.rotation.len();
-                    expect_len("link_rotation", rotation, frames * d * 9, "T x D x 3 x 3")?;
-                    expect_len(
-                        "rotation_mask",
-                        seq.rotation_mask.len(),
-                        frames * d,
-                        "T x D",
-                    )?;
-                }
+                seq.links.check_rows(frames, d, "T")?;
             }
-            let rotated = !seq.rotation.is_empty();
             let mut stream = Stream::new(Some(network.clone()), refiner, m, imus, n, k)?;
             stream.set_buffer_source(source)?;
             stream.set_still_gate(still.cloned())?;
@@ -553,20 +534,7 @@ pub fn closed_loop(
                 let measurement = stream.refiner.as_ref().map(|_| Measurement {
                     base_pose: Pose::from_homogeneous(&seq.base_pose[16 * t..16 * (t + 1)]),
                     base_twist: &seq.base_twist[6 * t..6 * (t + 1)],
-                    links: LinkMeasurement {
-                        twist: &seq.twist[6 * d * t..6 * d * (t + 1)],
-                        mask: &seq.mask[6 * d * t..6 * d * (t + 1)],
-                        rotation: if rotated {
-                            &seq.rotation[9 * d * t..9 * d * (t + 1)]
-                        } else {
-                            &[]
-                        },
-                        rotation_mask: if rotated {
-                            &seq.rotation_mask[d * t..d * (t + 1)]
-                        } else {
-                            &[]
-                        },
-                    },
+                    links: seq.links.row(d, t),
                 });
                 let status = stream.advance(model, None, measurement.as_ref())?;
                 if matches!(status, StepStatus::Refined(RefineStatus::Fallback(_))) {

@@ -194,10 +194,12 @@ pub(super) fn refine_states<'py>(
     let batch = RefineBatch {
         base_pose: slice("base_pose", &base_pose)?,
         base_twist: slice("base_twist", &base_twist)?,
-        measured: slice("link_velocity", &link_velocity)?,
-        mask: slice("mask", &mask)?,
-        rotation,
-        rotation_mask,
+        links: LinkMeasurement {
+            twist: slice("link_velocity", &link_velocity)?,
+            mask: slice("mask", &mask)?,
+            rotation,
+            rotation_mask,
+        },
     };
     let (mut s, mut sdot) = (slice("s", &s)?.to_vec(), slice("sdot", &sdot)?.to_vec());
     let statuses = py
@@ -569,10 +571,12 @@ pub(super) fn closed_loop_sequences<'py>(
                 sdot_start: v[3],
                 base_pose: v[4],
                 base_twist: v[5],
-                twist: v[6],
-                mask: v[7],
-                rotation: v[8],
-                rotation_mask: v[9],
+                links: LinkMeasurement {
+                    twist: v[6],
+                    mask: v[7],
+                    rotation: v[8],
+                    rotation_mask: v[9],
+                },
             })
         })
         .collect::<PyResult<Vec<_>>>()?;
