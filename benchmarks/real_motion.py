@@ -138,9 +138,10 @@ def closed_loop_table(results: dict[str, dict[str, dict]]) -> str:
     """Per recording set, checkpoint and content label: the closed loop (IMU-only, refined)
     at t = 1 and 30 against the no-buffer network and the loop's own estimate held, with the
     truth buffer and holding the true state for scale; group means as the transfer table's."""
-    columns = [c for c in LOOP_COLUMNS if c[0] != "no_buffer" or _has_no_buffer(results)]
+    any_reference = _has_no_buffer(results)
+    columns = [c for c in LOOP_COLUMNS if c[0] != "no_buffer" or any_reference]
     head = "| recordings | model | content | " + " | ".join(h for _, _, h in columns)
-    if _has_no_buffer(results):
+    if any_reference:
         head += " | loop vs no buffer t=1 | t=30"
     lines = [head + " |", "|" + "---|" * (head.count("|") - 1)]
     for name, by_label in results.items():
@@ -162,10 +163,15 @@ def closed_loop_table(results: dict[str, dict[str, dict]]) -> str:
                         np.mean([result["tasks"][t][method]["pMAE"][step] for t in chosen])
                     )
 
-                cells = [f"{mean(m, s):.2f}" for m, s, _ in columns]
-                if _has_no_buffer(results):
+                has = "no_buffer" in result["tasks"][chosen[0]]
+                cells = [
+                    f"{mean(m, s):.2f}" if m != "no_buffer" or has else "–" for m, s, _ in columns
+                ]
+                if any_reference:
                     cells += [
                         f"{100 * (mean('pinkp_refined', s) / mean('no_buffer', s) - 1):+.0f} %"
+                        if has
+                        else "–"
                         for s in ("1", "30")
                     ]
                 lines.append(f"| {name} | {label} | {content} | " + " | ".join(cells) + " |")
@@ -196,7 +202,8 @@ def refinement_guard(results: dict[str, dict[str, dict]]) -> str:
 
 
 def _has_no_buffer(results: dict[str, dict[str, dict]]) -> bool:
-    return all(
+    """Whether any checkpoint was evaluated with its no-buffer reference."""
+    return any(
         "no_buffer" in next(iter(r["tasks"].values()))
         for by_label in results.values()
         for r in by_label.values()
