@@ -7,9 +7,9 @@ network with the training split's statistics (stored in the checkpoint with the 
 standard deviations floored at physical scales, pinkp.dataset.windows.STD_FLOORS) and clipped to
 ±:data:`INPUT_CLIP` standard deviations, so an input the training data never showed cannot
 drive the network arbitrarily far. :meth:`WindowNet.ood_score` says how much of a window lies
-beyond :data:`OOD_K` standard deviations. With the buffer, joint positions are predicted as
-offsets from the last buffered state; without it (the ``use_buffer=False`` ablation)
-absolutely.
+beyond :data:`OOD_K` standard deviations. With the buffer and ``residual`` (the paper's),
+joint positions are predicted as offsets from the last buffered state; without it (the
+``use_buffer=False`` ablation, or ``residual=False``) from the training mean.
 
 Where the buffer comes from: ground truth (measured joint states, the paper's evaluation) or
 the network's own closed loop (the run-time stream), whose states carry the loop's error. A
@@ -17,8 +17,8 @@ network built with ``buffer_source`` reads which one as one more input (``loop``
 closed loop), so it can correct a drifting buffer from the IMUs and still trust a measured
 one: with a measured buffer the first step (the current frame) is the buffer's last step
 repeated (its linear extrapolation) and the network predicts the motion from there, all K
-steps shifted by what its own first step differs from it. Without the flag, one behaviour
-serves both (docs/design.md §5's four inputs).
+steps shifted by what its own first step differs from it (also for a network that predicts
+from the mean). Without the flag, one behaviour serves both (docs/design.md §5's four inputs).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ class WindowNet(nn.Module):
         origin = s_buffer[:, -1:] if self.use_buffer and self.residual else self.s_mean
         s = origin + out[:, :, 0] * self.s_std
         sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
-        if self.buffer_source and self.residual:
+        if self.buffer_source:
             s = s - (1 - flag)[:, None, None] * (s[:, :1] - _extrapolated(s_buffer))
         return s, sdot
 
