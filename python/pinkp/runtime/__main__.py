@@ -332,8 +332,11 @@ def _live(args) -> int:
             CalibratedStream(stream, calibration), session, args.input_key, args.output_key,
             horizons=args.horizons, on_prediction=on_prediction,
         )  # fmt: skip
-        print(f"live: {args.input_key} -> {args.output_key} (Ctrl-C stops)", file=sys.stderr)
-        report = loop.run(args.max_frames, args.idle_timeout)
+        try:
+            print(f"live: {args.input_key} -> {args.output_key} (Ctrl-C stops)", file=sys.stderr)
+            report = loop.run(args.max_frames, args.idle_timeout)
+        except KeyboardInterrupt:  # Ctrl-C as soon as it was announced, before the loop ran
+            report = loop.report
     finally:
         session.close()
         if view is not None:
