@@ -128,7 +128,7 @@ def test_model_configs():
     assert model_config("paper", "tip").optim.epochs == 30
     blind = model_config("quick", "pinkp_no_buffer")
     assert not blind.model.use_buffer and blind.loss.fk > 0
-    clik = model_config("quick", "pinkp_clik")
+    clik = model_config("quick", "pinkp_clik_buffer")
     assert clik.model.use_buffer and clik.data.closed_loop_mode == "clik"
     assert clik.data.closed_loop_fraction == 1.0 and clik.data.closed_loop_from == 1
     with pytest.raises(InputError, match="unknown preset"):

@@ -5,7 +5,7 @@ in the network (``[model] kind``) and in the loss weights:
 
 - ``pinkp``: PINKP with the physics terms L_FK and L_DK; ``pinkp_no_physics``,
   ``pinkp_fk_only``, ``pinkp_dk_only``: the ablations (a zero weight switches a term off);
-- the paper's buffer ablation: ``pinkp_no_buffer`` (the IMU inputs alone) and ``pinkp_clik``
+- the paper's buffer ablation: ``pinkp_no_buffer`` (the IMU inputs alone) and ``pinkp_clik_buffer``
   (trained and run on the buffer of closed-loop inverse kinematics on the IMUs,
   :mod:`pinkp.closed_loop` mode ``clik``), beside ``pinkp``'s refined buffer; and the
   physics ablation as the paper ran it, without the buffer (to isolate the losses):
@@ -36,7 +36,7 @@ MODELS: dict[str, tuple[str, bool, bool, str]] = {
     "pinkp_fk_only": ("pinkp", True, False, "loop"),
     "pinkp_dk_only": ("pinkp", False, True, "loop"),
     "pinkp_no_buffer": ("pinkp", True, True, "none"),
-    "pinkp_clik": ("pinkp", True, True, "clik"),
+    "pinkp_clik_buffer": ("pinkp", True, True, "clik"),
     "pinkp_no_buffer_no_physics": ("pinkp", False, False, "none"),
     "pinkp_no_buffer_fk_only": ("pinkp", True, False, "none"),
     "pinkp_no_buffer_dk_only": ("pinkp", False, True, "none"),

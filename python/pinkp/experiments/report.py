@@ -132,14 +132,14 @@ def buffer_ablation(results: dict) -> list[str]:
     from the IMUs alone, beside holding the refined loop's own estimate."""
     columns = {
         "pinkp_no_buffer": "no buffer",
-        "pinkp_clik_clik": "CLIK buffer",
+        "pinkp_clik_buffer_clik": "CLIK buffer",
         "pinkp_refined": "refined buffer (PINKP)",
         "pinkp_refined_own_hold": "PINKP's own estimate held",
     }
     first = next(iter(results["tasks"].values()))
     present = {m: h for m, h in columns.items() if m in first}
     if len(present) < 2:
-        return ["(not run: the models pinkp, pinkp_no_buffer and pinkp_clik)"]
+        return ["(not run: the models pinkp, pinkp_no_buffer and pinkp_clik_buffer)"]
     heads = [f"{h} t={t}" for t in ("1", "30") for h in present.values()]
     lines = ["| task | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
     for task, methods in results["tasks"].items():
@@ -211,7 +211,7 @@ def _ablations(results: dict) -> list[str]:
     """The paper's two ablations for the summary, where their models ran."""
     first = next(iter(results["tasks"].values()))
     lines = []
-    if "pinkp_no_buffer" in first and "pinkp_clik_clik" in first:
+    if "pinkp_no_buffer" in first and "pinkp_clik_buffer_clik" in first:
         lines += ["Buffers in closed loop, IMU inputs only (pMAE, deg):", ""]
         lines += [*buffer_ablation(results), ""]
     if any(m in first for m in NO_BUFFER_ABLATION[1:]):
