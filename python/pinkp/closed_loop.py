@@ -43,7 +43,6 @@ from pinkp.runtime.stream import DEFAULT_EPSILON
 MODES = ("predicted", "refined", "refined_paper", "clik")
 #: The modes that refine, and whether they measure the links' orientations.
 REFINED = {"refined": True, "refined_paper": False, "clik": True}
-ROTATION_KEYS = ("link_rotation", "rotation_mask")
 
 
 def closed_loop_predictions(
@@ -151,7 +150,7 @@ def _run(
                 x = measure(f["ori"], f["gyro"])
                 arrays += [x.base_pose, x.base_twist, x.link_velocity, x.mask]
                 rotation = x.rotation_arrays()
-                arrays += [rotation.get(k, np.zeros(0)) for k in ROTATION_KEYS]
+                arrays += [rotation["link_rotation"], rotation["rotation_mask"]]
             else:
                 arrays += [np.zeros(0)] * 6
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])

@@ -19,8 +19,8 @@
 //! A rotation residual is linearised as `log(R_i(s_l) R̂_iᵀ) + J_ω,i Δs`, the world angular
 //! Jacobian `∂ω/∂ṡ` being the derivative of the orientation in the world frame. Its cone is
 //! soft: the slack `σ_i` lets it give where the joints cannot reach the measured orientation
-//! (the refined joints are a subset of the body's, the others held at zero; a sensor sits
-//! askew on its segment), at the price [`ROTATION_SLACK_WEIGHT`] in the objective, so that a
+//! (the refined joints are a subset of the body's, the others held in a fixed posture; a
+//! sensor sits askew on its segment), at the price [`ROTATION_SLACK_WEIGHT`] in the objective, so that a
 //! measured orientation never makes the program infeasible. Orientations relative to the base
 //! (whose own orientation comes from the pelvis sensor) pin the positions of the joints
 //! between, which angular velocities alone leave free: the closed loop otherwise drifts in
@@ -991,6 +991,11 @@ impl<'a> LinkMeasurement<'a> {
     /// Checks the lengths of `count` rows of `d` frames (`rows` names them: "N" states, "T"
     /// frames).
     pub fn check_rows(&self, count: usize, d: usize, rows: &str) -> Result<()> {
+        if self.rotation.is_empty() != self.rotation_mask.is_empty() {
+            return Err(KinError::InvalidArguments {
+                message: "link_rotation and rotation_mask go together".into(),
+            });
+        }
         expect_len(
             "link_velocity",
             self.twist.len(),
@@ -1003,7 +1008,7 @@ impl<'a> LinkMeasurement<'a> {
             6 * d * count,
             format!("{rows} x frames x 6"),
         )?;
-        if !(self.rotation.is_empty() && self.rotation_mask.is_empty()) {
+        if !self.rotation.is_empty() {
             expect_len(
                 "link_rotation",
                 self.rotation.len(),
@@ -1024,17 +1029,7 @@ impl<'a> LinkMeasurement<'a> {
 /// Checks a step's [`LinkMeasurement`] for `d` frames: lengths, finite values, weights
 /// `>= 0`, rotations that are rotations.
 fn check_link_measurement(m: &LinkMeasurement<'_>, d: usize) -> Result<()> {
-    expect_len("link_velocity", m.twist.len(), 6 * d, "6 per frame")?;
-    expect_len("mask", m.mask.len(), 6 * d, "6 per frame")?;
-    if m.rotation.is_empty() != m.rotation_mask.is_empty() {
-        return Err(KinError::InvalidArguments {
-            message: "link_rotation and rotation_mask go together".into(),
-        });
-    }
-    if !m.rotation.is_empty() {
-        expect_len("link_rotation", m.rotation.len(), 9 * d, "3 x 3 per frame")?;
-        expect_len("rotation_mask", m.rotation_mask.len(), d, "one per frame")?;
-    }
+    m.check_rows(1, d, "1")?;
     for (name, v) in [("link_velocity", m.twist), ("link_rotation", m.rotation)] {
         if v.iter().any(|x| !x.is_finite()) {
             return Err(KinError::NonFinite { name, state: 0 });

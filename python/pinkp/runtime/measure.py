@@ -49,9 +49,9 @@ class Measurement:
 
     def rotation_arrays(self) -> dict[str, np.ndarray]:
         """``link_rotation`` and ``rotation_mask`` as the Rust core's keyword arguments (flat
-        float64); empty when orientations are not measured."""
+        float64); both empty when orientations are not measured (the core then measures none)."""
         if self.link_rotation is None:
-            return {}
+            return {"link_rotation": np.zeros(0), "rotation_mask": np.zeros(0)}
         return {
             "link_rotation": np.ascontiguousarray(self.link_rotation, dtype=np.float64).ravel(),
             "rotation_mask": np.ascontiguousarray(self.rotation_mask, dtype=np.float64).ravel(),
