@@ -11,6 +11,9 @@ from pathlib import Path
 from pinkp.errors import InputError
 from pinkp.resources import resource
 
+#: The implementations of the physics losses' kinematics (``[loss] kinematics``).
+KINEMATICS = ("auto", "rust", "torch")
+
 
 def read_toml(path: str | Path, what: str, label: str | None = None) -> dict:
     """The TOML file ``path`` as a dict; :class:`~pinkp.errors.InputError` naming the file
@@ -57,7 +60,11 @@ class DataConfig:
     off. ``still_posture_spread``: each frozen window's posture is moved by a normal draw of
     this many training standard deviations per predicted joint (:class:`pinkp.augment.
     StillPostures`), so the person is still in postures the data never stands in too; 0 holds
-    the recorded posture."""
+    the recorded posture.
+
+    ``lazy``: read the windows from the dataset's files on demand (:mod:`pinkp.dataset.lazy`)
+    instead of holding every frame in memory: for datasets larger than memory; the same
+    windows, batches and shuffling for a seed as the in-memory default."""
 
     folder: str = ""
     folders: list[str] = field(default_factory=list)
@@ -73,6 +80,7 @@ class DataConfig:
     closed_loop_from: int = 2
     still_fraction: float = 0.1
     still_posture_spread: float = 0.5
+    lazy: bool = False
 
 
 @dataclass
@@ -105,12 +113,18 @@ class ModelConfig:
 
 @dataclass
 class LossConfig:
+    """λ1..λ4 and how the terms weigh errors (:mod:`pinkp.losses`). ``kinematics``: which
+    implementation computes the physics losses' kinematics: ``rust`` (the fused Rust pass on
+    the CPU), ``torch`` (:mod:`pinkp.kinematics_torch`, on the training device, no host round
+    trip), or ``auto`` (torch on CUDA, Rust on the CPU)."""
+
     pos: float = 1.0
     vel: float = 0.1
     fk: float = 1.0
     dk: float = 0.1
     data: str = "relative"  # relative | absolute | squared (the paper's): pinkp.losses.DATA_NORMS
     physics_weighting: str = "relative"  # or uniform (the paper's): pinkp.losses.PHYSICS_WEIGHTINGS
+    kinematics: str = "auto"  # auto | rust | torch
 
 
 @dataclass
@@ -174,6 +188,10 @@ class Config:
         if d.closed_loop_mode not in modes:
             raise InputError(
                 f"[data] closed_loop_mode must be one of {modes}, got {d.closed_loop_mode!r}"
+            )
+        if out.loss.kinematics not in KINEMATICS:
+            raise InputError(
+                f"[loss] kinematics must be one of {KINEMATICS}, got {out.loss.kinematics!r}"
             )
         if d.closed_loop_from < 1:
             raise InputError(f"[data] closed_loop_from must be >= 1, got {d.closed_loop_from}")

@@ -72,7 +72,8 @@ class Trainer:
         )
         self.net.to(self.device)
         self.net.held_joints = held_posture(self.train_set.statistics, PAPER_JOINTS)
-        self.weights = LossWeights(**vars(config.loss))
+        loss = {k: v for k, v in vars(config.loss).items() if k != "kinematics"}
+        self.weights = LossWeights(**loss)
         self.physics = PhysicsLoss.for_dataset(self.train_set)
         self.still_postures = (
             StillPostures(self.train_set, d.still_posture_spread)
