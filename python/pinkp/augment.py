@@ -3,7 +3,10 @@ them, buffers read from the closed loop itself, and windows of the person standi
 the recorded posture or one near it).
 
 Each is a function of a ``torch.Generator`` seeded from the run's seed, epoch and batch, so a
-resumed run sees the same augmentation as an uninterrupted one (docs/training.md)."""
+resumed run sees the same augmentation as an uninterrupted one (docs/training.md). Each draws
+its random numbers for the whole global batch, whichever ``part`` of it
+(:class:`pinkp.distributed.Part`) the process holds, so that every rank of a distributed run
+keeps its generator in step with the others and augments its rows as one process would."""
 
 from __future__ import annotations
 
@@ -13,10 +16,25 @@ import torch
 from pinkp.body import sensor_frame
 from pinkp.config import DataConfig
 from pinkp.dataset.windows import PHYSICS_KEYS, WindowDataset
+from pinkp.distributed import Part
+from pinkp.errors import InputError
+
+
+def _part(batch: dict[str, torch.Tensor], part: Part | None) -> Part:
+    """The rows of the global batch that ``batch`` holds (all of it without a ``part``)."""
+    b = len(batch["s_buffer"])
+    if part is None:
+        return Part.whole(b)
+    if part.size != b:
+        raise InputError(f"a part of {part.size} rows, but the batch holds {b}")
+    return part
 
 
 def perturb_buffers(
-    batch: dict[str, torch.Tensor], data: DataConfig, generator: torch.Generator
+    batch: dict[str, torch.Tensor],
+    data: DataConfig,
+    generator: torch.Generator,
+    part: Part | None = None,
 ) -> dict[str, torch.Tensor]:
     """``batch`` with the buffers of a ``data.buffer_noise_fraction`` of its windows perturbed:
     per window and joint, ``s`` gets an offset and a drift that grows linearly to the newest
@@ -26,9 +44,11 @@ def perturb_buffers(
     function of the seed, the epoch and the batch, so a resumed run sees the same
     perturbations."""
     s, sdot = batch["s_buffer"], batch["sdot_buffer"]
-    b, m, n = s.shape
-    pick = (torch.rand(b, 1, 1, generator=generator) < data.buffer_noise_fraction).to(s)
-    offset, drift, velocity = (torch.randn(b, 1, n, generator=generator) for _ in range(3))
+    _, m, n = s.shape
+    part = _part(batch, part)
+    b, rows = part.total, part.rows
+    pick = (torch.rand(b, 1, 1, generator=generator)[rows] < data.buffer_noise_fraction).to(s)
+    offset, drift, velocity = (torch.randn(b, 1, n, generator=generator)[rows] for _ in range(3))
     ramp = torch.linspace(1.0 / m, 1.0, m)[None, :, None]
     noisy = dict(batch)
     noisy["s_buffer"] = s + pick * data.buffer_noise * (offset + drift * ramp).to(s)
@@ -44,13 +64,17 @@ def _loop_flags(batch: dict[str, torch.Tensor]) -> torch.Tensor:
 
 
 def mix_loop_buffers(
-    batch: dict[str, torch.Tensor], fraction: float, generator: torch.Generator
+    batch: dict[str, torch.Tensor],
+    fraction: float,
+    generator: torch.Generator,
+    part: Part | None = None,
 ) -> dict[str, torch.Tensor]:
     """``batch`` with a ``fraction`` of its windows reading their buffers from the closed
     loop (``s_buffer_loop``, ``sdot_buffer_loop``) instead of the ground truth, flagged in
     ``buffer_loop``; the loop buffers are dropped."""
     mixed = {k: v for k, v in batch.items() if not k.endswith("_buffer_loop")}
-    pick = torch.rand(len(batch["s_buffer"]), 1, 1, generator=generator) < fraction
+    part = _part(batch, part)
+    pick = torch.rand(part.total, 1, 1, generator=generator)[part.rows] < fraction
     for key in ("s_buffer", "sdot_buffer"):
         mixed[key] = torch.where(pick, batch[f"{key}_loop"], batch[key])
     mixed["buffer_loop"] = torch.maximum(_loop_flags(batch), pick.flatten().float())
@@ -83,12 +107,27 @@ class StillPostures:
         self.std = spread * torch.as_tensor(dataset.normalization.s[1], dtype=torch.float64)
 
     def __call__(
-        self, frozen: dict[str, torch.Tensor], pick: torch.Tensor, generator: torch.Generator
+        self,
+        frozen: dict[str, torch.Tensor],
+        pick: torch.Tensor,
+        generator: torch.Generator,
+        picked: torch.Tensor | None = None,
+        part: Part | None = None,
     ) -> None:
-        """Moves the windows ``pick`` of ``frozen`` (held by :func:`freeze_windows`) in place."""
+        """Moves the windows ``pick`` of ``frozen`` (held by :func:`freeze_windows`) in place;
+        ``picked``: the picks of the whole global batch, of which ``frozen`` holds ``part``
+        (default: ``pick``, all of it)."""
+        part = _part(frozen, part)
+        picked = pick if picked is None else picked
         rows = pick.nonzero().squeeze(1)
         old = frozen["s"][rows, 0].double()
-        offset = torch.randn(old.shape, generator=generator, dtype=torch.float64) * self.std
+        # Drawn for every pick of the global batch; this part's rows take theirs.
+        drawn = torch.randn(
+            (int(picked.sum()), old.shape[-1]), generator=generator, dtype=torch.float64
+        )
+        offset = torch.zeros(part.total, old.shape[-1], dtype=torch.float64)
+        offset[picked] = drawn
+        offset = offset[part.rows][pick] * self.std
         subjects = frozen["subject"][rows]
         for subject in subjects.unique().tolist():
             mine = subjects == subject
@@ -121,6 +160,7 @@ def freeze_windows(
     fraction: float,
     generator: torch.Generator,
     postures: StillPostures | None = None,
+    part: Part | None = None,
 ) -> dict[str, torch.Tensor]:
     """``batch`` with a ``fraction`` of its windows replaced by the person at rest in the
     posture of the window's current frame (the first future step), or, with ``postures``,
@@ -130,9 +170,14 @@ def freeze_windows(
     through while moving (a knee bent by 25 deg, an arm held out sideways); real people stop
     in any of them, and without such windows the network predicts motion from the posture
     alone. A function of the generator, as :func:`perturb_buffers`."""
-    b = len(batch["s_buffer"])
-    pick = torch.rand(b, generator=generator) < fraction
-    if not bool(pick.any()):
+    part = _part(batch, part)
+    picked = torch.rand(part.total, generator=generator) < fraction
+    pick = picked[part.rows]
+    if not bool(picked.any()):
+        return batch
+    if not bool(pick.any()):  # picks elsewhere in the global batch: their draws are taken
+        if postures is not None:
+            postures(batch, pick, generator, picked, part)
         return batch
     frozen = dict(batch)
 
@@ -149,5 +194,5 @@ def freeze_windows(
         hold(key, torch.zeros_like(current) if key in _RATE_KEYS else current)
     frozen["buffer_loop"] = torch.where(pick, 0.0, _loop_flags(batch))
     if postures is not None:
-        postures(frozen, pick, generator)
+        postures(frozen, pick, generator, picked, part)
     return frozen

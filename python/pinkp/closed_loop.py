@@ -89,13 +89,41 @@ def closed_loop_states(
     loop starts), the others the first step the loop buffered there (refined for
     ``"refined"``). Training on these buffers (``[data] closed_loop_fraction``) shows the
     network the states its own loop feeds it."""
-    runs, _ = _run(net, dataset, mode, [0], epsilon, precision, backend, still)
+    runs = closed_loop_buffers(net, dataset, mode, None, epsilon, precision, backend, still)
+    return concatenate_buffers(runs)
+
+
+def closed_loop_buffers(
+    net: WindowNet,
+    dataset: WindowDataset,
+    mode: str,
+    sequences: Sequence[int] | None = None,
+    epsilon: float = DEFAULT_EPSILON,
+    precision: str = DEFAULT_PRECISION,
+    backend: str | None = None,
+    still: bool = True,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`closed_loop_states` of the sequences ``sequences`` (indices into
+    ``dataset.records``; all when None), one ``(s, sdot)`` pair of ``(frames, n)`` float64
+    arrays per sequence, in the order given: the part of the loop one process of a
+    distributed training runs (:mod:`pinkp.distributed`)."""
+    runs, _ = _run(net, dataset, mode, [0], epsilon, precision, backend, still, sequences)
     n = len(dataset.joints)
-    s_all, sdot_all = [], []
-    for s, sdot, start in runs:
-        s_all += [start[0], s.reshape(-1, n)]
-        sdot_all += [start[1], sdot.reshape(-1, n)]
-    return tuple(torch.from_numpy(np.concatenate(a)).float() for a in (s_all, sdot_all))
+    return [
+        (
+            np.concatenate([start[0], s.reshape(-1, n)]),
+            np.concatenate([start[1], sdot.reshape(-1, n)]),
+        )
+        for s, sdot, start in runs
+    ]
+
+
+def concatenate_buffers(
+    runs: Sequence[tuple[np.ndarray, np.ndarray]],
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The per-sequence buffers of :func:`closed_loop_buffers`, in the dataset's order, as
+    two ``(frames, n)`` float32 tensors."""
+    return tuple(torch.from_numpy(np.concatenate([run[k] for run in runs])).float() for k in (0, 1))
 
 
 def _run(
@@ -107,11 +135,12 @@ def _run(
     precision: str,
     backend: str | None,
     still: bool,
+    subset: Sequence[int] | None = None,
 ) -> tuple[list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]], int]:
-    """Runs every sequence of ``dataset`` in closed loop: per sequence (in the dataset's
-    order) the flat predictions at the 0-based steps ``keep`` of every frame from ``M-1`` on,
-    and the ground-truth start ``(s, sdot)`` of its first ``M-1`` frames; and the number of
-    refinement fallbacks."""
+    """Runs the sequences ``subset`` of ``dataset`` (indices into its records; all when
+    None) in closed loop: per sequence (in that order) the flat predictions at the 0-based
+    steps ``keep`` of every frame from ``M-1`` on, and the ground-truth start ``(s, sdot)`` of
+    its first ``M-1`` frames; and the number of refinement fallbacks."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
     # The packed Rust network for PINKP (weights copied to host memory; net stays put), torch
@@ -127,7 +156,9 @@ def _run(
     results: dict[int, tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]] = {}
     fallbacks = 0
     groups: dict[tuple[str, tuple[str, ...]], list[int]] = {}
-    for index, (_, key, record) in enumerate(dataset.records):
+    chosen = range(len(dataset.records)) if subset is None else list(subset)
+    for index in chosen:
+        _, key, record = dataset.records[index]
         links = task_links(record["task"], dataset.locomotion_tasks)
         groups.setdefault((key, links), []).append(index)
     for (key, links), indices in groups.items():
@@ -169,7 +200,7 @@ def _run(
         for index, (s, sdot, fell_back), start in zip(running, runs, starts, strict=True):
             results[index] = (s, sdot, start)
             fallbacks += fell_back
-    return [results[index] for index in range(len(dataset.records))], fallbacks
+    return [results[index] for index in chosen], fallbacks
 
 
 @torch.no_grad()

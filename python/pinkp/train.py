@@ -14,6 +14,12 @@ trained weights (``last.pt`` keeps the trained ones too, for ``--resume``).
 
 ``[model] kind`` picks the network (PINKP or a baseline, :mod:`pinkp.nets`); the checkpoint
 format is :mod:`pinkp.checkpoint`.
+
+Under ``torchrun --nproc_per_node N [--nnodes M ...] -m pinkp.train ...`` it trains with
+``DistributedDataParallel`` (:mod:`pinkp.distributed`): every rank its part of each global
+batch, the gradients averaged, the closed-loop rollouts and the validation split over the
+ranks; rank 0 alone writes the outputs. A checkpoint of any number of processes resumes with
+any other.
 """
 
 from __future__ import annotations
@@ -33,17 +39,31 @@ from tqdm import tqdm
 from pinkp.augment import StillPostures, freeze_windows, mix_loop_buffers, perturb_buffers
 from pinkp.body import LOSS_LINKS, PAPER_JOINTS
 from pinkp.checkpoint import describe, read_checkpoint, save_checkpoint
-from pinkp.closed_loop import closed_loop_states
+from pinkp.closed_loop import closed_loop_buffers, concatenate_buffers
 from pinkp.config import Config
 from pinkp.dataset.windows import NETWORK_INPUTS, WindowDataset, urdf_hashes
 from pinkp.device import pick_device, to_device
+from pinkp.distributed import (
+    DEFAULT_TIMEOUT,
+    Part,
+    World,
+    rank_device,
+    set_threads,
+    share,
+    start,
+    stop,
+    world_from_env,
+)
 from pinkp.errors import InputError, PinkpError
-from pinkp.losses import LossWeights, PhysicsLoss, data_losses, relative_weights
+from pinkp.losses import LossWeights, PhysicsLoss, data_losses, movement_weights, relative_weights
 from pinkp.nets import build_network
 from pinkp.normalization import held_posture
 from pinkp.synth.generate import ensure_default_dataset
 
 TERMS = ("pos", "vel", "fk", "dk")
+#: Windows per validation chunk; chunks go to the ranks in turn, so each chunk's numbers (and
+#: the validation) do not depend on how many processes there are.
+VALIDATION_CHUNK = 512
 
 
 def dataset_folders(config: Config) -> tuple[Path, ...]:
@@ -55,13 +75,27 @@ def dataset_folders(config: Config) -> tuple[Path, ...]:
     return (Path(d.folder),) if d.folder else (ensure_default_dataset(),)
 
 
-class Trainer:
-    """One training run: data, network, losses, optimiser, and its output folder."""
+def comparable(config: dict) -> dict:
+    """A configuration without what does not change what is trained (the device), for
+    ``--resume``'s check that a run goes on with its own configuration."""
+    return {**config, "run": {k: v for k, v in config["run"].items() if k != "device"}}
 
-    def __init__(self, config: Config, out: Path, progress: bool = True):
-        self.config, self.out, self.progress = config, Path(out), progress
+
+class Trainer:
+    """One training run: data, network, losses, optimiser, and its output folder.
+
+    ``world``: the processes of a distributed run (:mod:`pinkp.distributed`; their process
+    group started); this one's rank trains its part of every batch, and only rank 0 writes
+    the outputs and shows progress."""
+
+    def __init__(
+        self, config: Config, out: Path, progress: bool = True, world: World | None = None
+    ):
+        self.world = world or World()
+        self.config, self.out = config, Path(out)
+        self.progress = progress and self.world.main
         torch.manual_seed(config.run.seed)
-        self.device = pick_device(config.run.device)
+        self.device = rank_device(self.world, pick_device(config.run.device))
         self.folders = dataset_folders(config)
         d = config.data
         common = dict(joints=PAPER_JOINTS, links=LOSS_LINKS, window=d.window, horizon=d.horizon)
@@ -86,6 +120,17 @@ class Trainer:
         # The network that is validated, saved and run in the closed loop: the trained one,
         # or with ``ema`` an exponential moving average of its weights over the steps.
         self.average = copy.deepcopy(self.net) if o.ema else self.net
+        # What the steps run: the network itself, or its DDP wrapper, which averages the
+        # gradients over the ranks during backward (and starts every rank from rank 0's
+        # weights).
+        self.model: torch.nn.Module = self.net
+        if self.world.distributed:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            # The buffers (normalisation statistics) are the same on every rank and never
+            # change: no broadcast of them before every forward.
+            self.model = torch.nn.parallel.DistributedDataParallel(
+                self.net, device_ids=ids, broadcast_buffers=False
+            )
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=o.lr)
         self.scheduler = torch.optim.lr_scheduler.StepLR(
             self.optimizer, step_size=o.step_size, gamma=o.gamma
@@ -94,13 +139,31 @@ class Trainer:
 
     # -- steps ------------------------------------------------------------------------------
 
-    def losses(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def log(self, message: str) -> None:
+        """A line on stderr, from rank 0 only."""
+        if self.world.main:
+            print(message, file=sys.stderr)
+
+    def losses(
+        self, batch: dict[str, torch.Tensor], part: Part | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The loss terms of ``batch``, ``part`` of a global batch (all of it by default):
+        each term scaled so that its average over the ranks is the term of the whole global
+        batch (:func:`pinkp.distributed.share`; with the ``relative`` weights also normalised
+        over the global batch, not the part)."""
         inputs = (batch[k] for k in NETWORK_INPUTS)
-        s, sdot = self.net(*inputs, loop=batch.get("buffer_loop"))
+        s, sdot = self.model(*inputs, loop=batch.get("buffer_loop"))
         s_last = batch["s_buffer"][:, -1]
         l_pos, l_vel = data_losses(s, sdot, batch["s"], batch["sdot"], self.weights.data, s_last)
         terms = {"pos": l_pos, "vel": l_vel}
         w = self.weights
+        factor, relative = 1.0, 1.0
+        if part is not None and self.world.distributed:
+            factor = share(part, self.world)
+            if "relative" in (w.data, w.physics_weighting):
+                movement = movement_weights(batch["s"], s_last)
+                total = self.world.sum(movement.sum().reshape(1))
+                relative = float(movement.mean() / (total / part.total))
         if w.fk or w.dk:
             physics_batch = {k: batch[k].cpu() for k in PhysicsLoss.keys}
             window = None
@@ -110,12 +173,17 @@ class Trainer:
                 physics_batch, s.cpu(), sdot.cpu(), fk=bool(w.fk), dk=bool(w.dk), window=window
             )
             terms["fk"], terms["dk"] = l_fk.to(s), l_dk.to(s)
+        for k in terms:
+            weighting = w.data if k in ("pos", "vel") else w.physics_weighting
+            terms[k] = terms[k] * (factor * (relative if weighting == "relative" else 1.0))
         terms["total"] = sum(getattr(w, k) * v for k, v in terms.items())
         return terms
 
-    def step(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+    def step(self, batch: dict[str, torch.Tensor], part: Part | None = None) -> dict[str, float]:
+        """One optimiser step on ``batch`` (``part`` of the global batch, for a distributed
+        run); the terms as :meth:`losses` gives them."""
         self.optimizer.zero_grad(set_to_none=True)
-        terms = self.losses(batch)
+        terms = self.losses(batch, part)
         terms["total"].backward()
         self.optimizer.step()
         if self.average is not self.net:
@@ -130,13 +198,31 @@ class Trainer:
         self.steps += 1
         return {k: float(v.detach()) for k, v in terms.items()}
 
+    def train_batch(self, index: torch.Tensor, generator: torch.Generator) -> dict[str, float]:
+        """One step on the global batch ``index`` (window indices): this rank reads its part
+        of it, augments it with the draws of the whole batch (:mod:`pinkp.augment`) and
+        steps."""
+        part = self.world.part(len(index))
+        batch = self.train_set[index[part.rows]]
+        d = self.config.data
+        if "s_buffer_loop" in batch:
+            batch = mix_loop_buffers(batch, d.closed_loop_fraction, generator, part)
+        if d.still_fraction:
+            batch = freeze_windows(batch, d.still_fraction, generator, self.still_postures, part)
+        if d.buffer_noise or d.buffer_noise_sdot:
+            batch = perturb_buffers(batch, d, generator, part)
+        return self.step(to_device(batch, self.device), part)
+
     def train_epoch(self) -> dict[str, float]:
         self.net.train()
         o = self.config.optim
-        # The order is a function of (seed, epoch) alone, so a resumed run sees the same batches.
+        # The order is a function of (seed, epoch) alone, so a resumed run sees the same
+        # batches, with any number of processes.
         generator = torch.Generator().manual_seed(self.config.run.seed * 100_003 + self.epoch)
         order = torch.randperm(len(self.train_set), generator=generator)
         batches = order.split(o.batch_size)
+        if self.world.distributed and len(batches[-1]) < self.world.size:
+            batches = batches[:-1]  # a last batch too small to give every rank a window
         if o.max_steps_per_epoch:
             batches = batches[: o.max_steps_per_epoch]
         sums: dict[str, float] = {}
@@ -146,20 +232,16 @@ class Trainer:
             disable=not self.progress,
             leave=False,
         )
-        d = self.config.data
         for i, index in enumerate(bar, 1):
-            batch = self.train_set[index]
-            if "s_buffer_loop" in batch:
-                batch = mix_loop_buffers(batch, d.closed_loop_fraction, generator)
-            if d.still_fraction:
-                batch = freeze_windows(batch, d.still_fraction, generator, self.still_postures)
-            if d.buffer_noise or d.buffer_noise_sdot:
-                batch = perturb_buffers(batch, d, generator)
-            terms = self.step(to_device(batch, self.device))
+            terms = self.train_batch(index, generator)
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + v
             bar.set_postfix({k: f"{sums[k] / i:.4g}" for k in ("total", *TERMS) if k in sums})
-        return {k: v / len(batches) for k, v in sums.items()}
+        # Each rank's terms are scaled to average, over the ranks, to the global batch's.
+        keys = list(sums)
+        total = self.world.sum(torch.tensor([sums[k] for k in keys], dtype=torch.float64))
+        steps = len(batches) * self.world.size
+        return {k: float(v) / steps for k, v in zip(keys, total, strict=True)}
 
     def roll_out(self) -> None:
         """Before an epoch from ``closed_loop_from`` on: the training sequences in closed loop
@@ -171,14 +253,19 @@ class Trainer:
             return
         t0 = time.perf_counter()
         self.average.eval()
-        s, sdot = closed_loop_states(self.average, self.train_set, d.closed_loop_mode)
+        # The sequences go to the ranks in turn; every rank then holds all of their buffers.
+        count, ranks = len(self.train_set.records), self.world.size
+        mine = range(self.world.rank, count, ranks)
+        runs = closed_loop_buffers(self.average, self.train_set, d.closed_loop_mode, mine)
+        parts = self.world.gather(runs)
+        ordered = [parts[i % ranks][i // ranks] for i in range(count)]
+        s, sdot = concatenate_buffers(ordered)
         self.train_set.set_loop_buffers(s, sdot)
         truth = self.train_set.frames("s")
-        print(
-            f"closed loop ({d.closed_loop_mode}) over {len(self.train_set.records)} training "
-            f"sequences: {time.perf_counter() - t0:.0f}s, buffer pMAE "
-            f"{math.degrees(float((s - truth).abs().mean())):.2f} deg",
-            file=sys.stderr,
+        self.log(
+            f"closed loop ({d.closed_loop_mode}) over {count} training sequences: "
+            f"{time.perf_counter() - t0:.0f}s, buffer pMAE "
+            f"{math.degrees(float((s - truth).abs().mean())):.2f} deg"
         )
 
     @torch.no_grad()
@@ -186,7 +273,8 @@ class Trainer:
         self.average.eval()
         sums, count, abs30 = {"pos": 0.0, "vel": 0.0}, 0, 0.0
         step = min(29, self.config.data.horizon - 1)
-        for index in torch.arange(len(self.val_set)).split(512):
+        chunks = torch.arange(len(self.val_set)).split(VALIDATION_CHUNK)
+        for index in chunks[self.world.rank :: self.world.size]:
             batch = to_device(self.val_set[index], self.device)
             s, sdot = self.average(*(batch[k] for k in NETWORK_INPUTS))
             l_pos, l_vel = data_losses(
@@ -196,6 +284,10 @@ class Trainer:
             sums["vel"] += float(l_vel) * len(index)
             abs30 += float((s[:, step] - batch["s"][:, step]).abs().mean()) * len(index)
             count += len(index)
+        total = self.world.sum(
+            torch.tensor([sums["pos"], sums["vel"], abs30, count], dtype=torch.float64)
+        )
+        sums["pos"], sums["vel"], abs30, count = (float(v) for v in total)
         out = {k: v / count for k, v in sums.items()}
         out["pMAE30_deg"] = math.degrees(abs30 / count)
         return out
@@ -216,14 +308,16 @@ class Trainer:
         }
 
     def save(self, name: str) -> None:
-        save_checkpoint(self.out / name, self.checkpoint())
+        """Writes the checkpoint ``name`` (rank 0 only)."""
+        if self.world.main:
+            save_checkpoint(self.out / name, self.checkpoint())
 
     def resume(self) -> None:
         path = self.out / "last.pt"
         if not path.is_file():
             raise InputError(f"--resume: no checkpoint {path}")
         state = read_checkpoint(path, self.device)
-        if state["config"] != self.config.as_dict():
+        if comparable(state["config"]) != comparable(self.config.as_dict()):
             raise InputError(f"--resume: {path} was trained with another configuration")
         self.average.load_state_dict(state["weights"])
         self.net.load_state_dict(state.get("trained_weights", state["weights"]))
@@ -235,19 +329,22 @@ class Trainer:
     # -- the run ----------------------------------------------------------------------------
 
     def write_logs(self) -> None:
+        if not self.world.main:
+            return
         with open(self.out / "metrics.jsonl", "w") as f:
             for record in self.history:
                 f.write(json.dumps(record) + "\n")
         plot_history(self.history, self.out / "loss_curve.png")
 
     def run(self) -> None:
-        self.out.mkdir(parents=True, exist_ok=True)
+        if self.world.main:
+            self.out.mkdir(parents=True, exist_ok=True)
         o = self.config.optim
-        print(
-            f"training on {self.device}: {len(self.train_set)} windows of "
+        ranks = f" x {self.world.size} processes" if self.world.distributed else ""
+        self.log(
+            f"training on {self.device}{ranks}: {len(self.train_set)} windows of "
             f"{len(self.train_set.subjects)} subjects, validating on {len(self.val_set)}; "
-            f"output {self.out}",
-            file=sys.stderr,
+            f"output {self.out}"
         )
         while self.epoch < o.epochs:
             t0 = time.perf_counter()
@@ -260,6 +357,7 @@ class Trainer:
                 "epoch": self.epoch,
                 "lr": self.optimizer.param_groups[0]["lr"],
                 "seconds": round(time.perf_counter() - t0, 2),
+                "processes": self.world.size,
                 "train": train,
                 "val": val,
             }
@@ -272,10 +370,9 @@ class Trainer:
                 self.save("best.pt")
             self.write_logs()
             terms = " ".join(f"{k}={train[k]:.4g}" for k in ("total", *TERMS) if k in train)
-            print(
+            self.log(
                 f"epoch {self.epoch}/{o.epochs} {record['seconds']:.0f}s  train {terms}  "
-                f"val pMAE@30 {val['pMAE30_deg']:.2f} deg{' *' if improved else ''}",
-                file=sys.stderr,
+                f"val pMAE@30 {val['pMAE30_deg']:.2f} deg{' *' if improved else ''}"
             )
 
 
@@ -307,6 +404,15 @@ def plot_history(history: list[dict], path: Path) -> None:
     os.replace(tmp, path)
 
 
+def lost_contact(error: BaseException) -> bool:
+    """Whether ``error`` says that a collective failed because another rank is gone or stuck:
+    a ``torch.distributed`` error, or gloo's and nccl's own (a plain ``RuntimeError``)."""
+    if isinstance(error, torch.distributed.DistError):
+        return True
+    text = str(error)
+    return any(k in text for k in ("gloo", "nccl", "NCCL", "Timed out", "Connection"))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m pinkp.train",
@@ -320,18 +426,47 @@ def main(argv: list[str] | None = None) -> int:
         "--out", type=Path, default=None, help="run folder (default: runs/<config name>)"
     )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument(
+        "--device", choices=("auto", "cpu", "cuda"), help="overrides the config's [run] device"
+    )
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=DEFAULT_TIMEOUT,
+        help="under torchrun: seconds a rank waits for the others before it stops with an "
+        f"error (default {DEFAULT_TIMEOUT:.0f})",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    world = World()
     try:
+        world = world_from_env()
+        set_threads(world)  # before the first kinematics call starts rayon's pool
         config = Config.load(args.config)
+        if args.device:
+            config.run.device = args.device
+        start(world, rank_device(world, pick_device(config.run.device)), args.timeout)
         name = Path(args.config).stem if args.config else "quick"
-        trainer = Trainer(config, args.out or Path("runs") / name, progress=not args.no_progress)
+        out = args.out or Path("runs") / name
+        trainer = Trainer(config, out, progress=not args.no_progress, world=world)
         if args.resume:
             trainer.resume()
         trainer.run()
     except (PinkpError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (torch.distributed.DistError, RuntimeError) as e:
+        if not (world.distributed and lost_contact(e)):
+            raise
+        print(
+            f"error: rank {world.rank} of {world.size}: the other processes stopped "
+            f"answering (a rank died, or hung for more than --timeout {args.timeout:.0f} s): "
+            f"{str(e).splitlines()[0] if str(e) else type(e).__name__}",
+            file=sys.stderr,
+        )
+        return 3
+    finally:
+        stop()
     return 0
 
 
