@@ -66,10 +66,17 @@ class LossWeights:
             )
 
 
+def movement_weights(s: torch.Tensor, s_last: torch.Tensor) -> torch.Tensor:
+    """``(B,)``: each window's weight under ``relative`` before normalisation, from its true
+    future ``s (B, K, n)`` and last buffered state ``s_last (B, n)``: one over how far the
+    future moves plus :data:`RELATIVE_FLOOR`. (Training over several processes normalises
+    them over the global batch, :mod:`pinkp.distributed`.)"""
+    return 1 / ((s - s_last[:, None]).abs().mean((-1, -2)) + RELATIVE_FLOOR)
+
+
 def relative_weights(s: torch.Tensor, s_last: torch.Tensor) -> torch.Tensor:
-    """``(B,)``: each window's weight under ``relative`` (:data:`RELATIVE_FLOOR`), from its
-    true future ``s (B, K, n)`` and last buffered state ``s_last (B, n)``; mean 1."""
-    window = 1 / ((s - s_last[:, None]).abs().mean((-1, -2)) + RELATIVE_FLOOR)
+    """``(B,)``: each window's weight under ``relative`` (:func:`movement_weights`), mean 1."""
+    window = movement_weights(s, s_last)
     return window / window.mean()
 
 
