@@ -129,7 +129,7 @@ class Trainer:
             # The buffers (normalisation statistics) are the same on every rank and never
             # change: no broadcast of them before every forward.
             self.model = torch.nn.parallel.DistributedDataParallel(
-                self.net, device_ids=ids, broadcast_buffers=False
+                self.net, device_ids=ids, forward_sync_buffers=False
             )
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=o.lr)
         self.scheduler = torch.optim.lr_scheduler.StepLR(
