@@ -18,7 +18,11 @@ Tasks:
      of the 5 IMU links over N states.
  (c) forward + backward of the physics loss L_FK + L_DK (docs/design.md §5) over B x K states and
  the
-     4 limb links, differentiable in s and ṡ, with random targets.
+     4 limb links, differentiable in s and ṡ, with random targets. Besides the reference row
+     (link_poses + link_twists, then the loss in torch), pinkp's fused op
+     (pinkp.kinematics.physics_loss, the one training uses) and the torch-native path
+     (pinkp.kinematics_torch.physics_loss) on the CPU and, where there is one, on CUDA (timed
+     with torch.cuda.synchronize after the backward).
 
 The same protocol for every library and row: the same states and batch sizes; one untimed
 first call (the warm-up), whose numbers are asserted to agree with pinkp's, so that the
@@ -72,7 +76,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from pinkp import kinematics_torch
 from pinkp.kinematics import KinematicModel, link_poses, link_twists
+from pinkp.kinematics import physics_loss as fused_physics_loss
 from pinkp.markdown import write_block
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -331,6 +337,37 @@ def pinkp_loss_step(
         v = link_twists(model, LOSS_LINKS, inp.base_pose, inp.base_twist, s, sdot)
         loss = physics_loss(p, R, v, tgt, scale)
         loss.backward()
+        return loss.detach(), s.grad, sdot.grad
+
+    return step
+
+
+#: The rows of (c) that the bars read.
+FUSED = "pinkp fused physics_loss (Rust, f64)"
+NATIVE_CPU = "pinkp torch-native physics_loss (CPU, f64)"
+NATIVE_CUDA = "pinkp torch-native physics_loss (CUDA, f64)"
+ADAM_BATCH = "adam (KinDynComputationsBatch)"
+
+
+def fused_loss_step(
+    loss_op: Callable, model: KinematicModel, inp: LossInputs, tgt: LossTargets, scale: float
+) -> LossStep:
+    """Task (c) through a fused physics-loss op with :func:`pinkp.kinematics.physics_loss`'s
+    signature: its pose and twist weights are ``scale``, so that ``L_FK + L_DK`` is the same
+    number as :func:`physics_loss`'s. The weights are built once, outside the timing, like the
+    other inputs; on a GPU the step waits for the device (``torch.cuda.synchronize``)."""
+    weight = torch.full(tgt.p.shape[:-1], scale, dtype=tgt.p.dtype, device=tgt.p.device)
+    sync = torch.cuda.synchronize if tgt.p.device.type == "cuda" else (lambda: None)
+
+    def step():
+        s, sdot = inp.leaves()
+        fk, dk = loss_op(
+            model, LOSS_LINKS, inp.base_pose, inp.base_twist, s, sdot, tgt.p, tgt.R, tgt.v,
+            weight, weight,
+        )  # fmt: skip
+        loss = fk + dk
+        loss.backward()
+        sync()
         return loss.detach(), s.grad, sdot.grad
 
     return step
@@ -595,8 +632,11 @@ MEASURED = {
     "forward_kinematics_and_jacobian(out=): one Rust pass per state writing into arrays "
     "allocated once; the indented rows are the same calls into new arrays each time and, for "
     "(b), separate forward_kinematics + jacobian calls (two FK passes, new arrays). (c) "
-    "link_poses + link_twists + loss + backward. Batched in Rust: rayon with several threads, the "
-    "calling thread alone with 1.",
+    "link_poses + link_twists + loss + backward; 'fused physics_loss' = "
+    "pinkp.kinematics.physics_loss, the op training uses: value and gradients in one Rust pass "
+    "per state; 'torch-native' = pinkp.kinematics_torch.physics_loss, the same loss in torch "
+    "operations (autograd backward), on the CPU and on CUDA where available. Batched in Rust: "
+    "rayon with several threads, the calling thread alone with 1.",
     "pin": "pinocchio: a Python loop over states; q = (p, quaternion, s) built untimed. 'as "
     "written' = forwardKinematics + computeJointJacobians + updateFramePlacements + "
     "getFrameJacobian(LOCAL_WORLD_ALIGNED); 'lean' = computeJointJacobians (it runs the FK "
@@ -708,7 +748,7 @@ def adam_rows(args, n: int, loss: bool = False) -> list[tuple[str, str, int]]:
     ``--adam-states``."""
     batched = min(n, args.adam_batch_loss_states) if loss else n
     return [
-        ("adam_batch", "adam (KinDynComputationsBatch)", batched),
+        ("adam_batch", ADAM_BATCH, batched),
         ("adam", "adam (per state)", min(n, args.adam_states)),
     ]
 
@@ -891,7 +931,7 @@ def task_c(args, model: KinematicModel, peers: dict, suite: Suite) -> None:
     prob = LossProblem.make(args, model.dofs)
     n, reps = args.loss_batch * args.horizon, args.reps
     step = pinkp_loss_step(model, prob.inputs, prob.targets, prob.scale)
-    (_, gs_ref, gsd_ref), t = measure(step, reps)
+    (loss_ref, gs_ref, gsd_ref), t = measure(step, reps)
     suite.add("(c)", "pinkp link_poses + link_twists (torch f64)", t, n, reference=True)
     batch = f"{args.loss_batch}x{args.horizon}x{len(LOSS_LINKS)}"
     suite.extra.append(f"(c) pinkp whole batch ({batch}): {t * 1e3:.1f} ms forward+backward")
@@ -907,6 +947,25 @@ def task_c(args, model: KinematicModel, peers: dict, suite: Suite) -> None:
     assert rel < 1e-4, f"pinkp float32 gradients: relative difference {rel:.1e}"
     note = f"grads rel. diff {rel:.0e} vs f64"
     suite.add("(c)", "  pinkp (torch f32 tensors)", t, n, note=note)
+
+    fused_rows = [
+        (FUSED, fused_physics_loss, "cpu", "the op training uses"),
+        (NATIVE_CPU, kinematics_torch.physics_loss, "cpu", "columns walk"),
+    ]
+    if torch.cuda.is_available():
+        name = torch.cuda.get_device_name()
+        fused_rows.append(
+            (NATIVE_CUDA, kinematics_torch.physics_loss, "cuda", f"{name}, matrices walk")
+        )
+    for label, loss_op, device, note in fused_rows:
+        inp = LossInputs(*(getattr(prob.inputs, f).to(device) for f in fields))
+        tgt = LossTargets(*(getattr(prob.targets, f).to(device) for f in ("p", "R", "v")))
+        (loss, gs, gsd), t = measure(fused_loss_step(loss_op, model, inp, tgt, prob.scale), reps)
+        check(f"(c) {label} loss", loss.cpu(), loss_ref, TOL_F64)
+        check(f"(c) {label} dL/ds", gs.cpu(), gs_ref, TOL_F64)
+        check(f"(c) {label} dL/dsdot", gsd.cpu(), gsd_ref, TOL_F64)
+        suite.add("(c)", f"  {label}", t, n, note=note)
+        suite.extra.append(f"(c) {label} whole batch ({batch}): {t * 1e3:.1f} ms")
 
     for label, (p_inp, p_tgt) in {
         "float64": (prob.inputs, prob.targets),
@@ -1096,6 +1155,45 @@ def markdown_table(args, suites: list[Suite]) -> str:
     return "\n".join(lines)
 
 
+def loss_bars(args, suite: Suite, verdict: Callable[..., str]) -> list[str]:
+    """The bars of (c)'s fused Rust op and torch-native path, and their ratios to adam's
+    batched torch computations, per state, for one thread count."""
+
+    def row(library: str) -> Row | None:
+        return suite.row("(c)", f"  {library}")
+
+    def batch_ms(r: Row) -> float:
+        return r.us_per_state * args.loss_batch * args.horizon / 1e3
+
+    size, lines = f"{args.loss_batch}x{args.horizon}", []
+    if fused := row(FUSED):
+        ms = batch_ms(fused)
+        lines.append(
+            f"(c) {suite.label}: pinkp fused physics_loss: {ms:.1f} ms per {size} batch "
+            f"(bar < 60 ms): " + verdict(ms < 60, True)
+        )
+    if native := row(NATIVE_CUDA):
+        ms = batch_ms(native)
+        lines.append(
+            f"(c) {suite.label}: pinkp torch-native physics_loss on CUDA ({native.note}): "
+            f"{ms:.2f} ms per {size} batch (bar < 5 ms): " + verdict(ms < 5, True)
+        )
+    else:
+        lines.append(
+            f"(c) {suite.label}: pinkp torch-native physics_loss on CUDA: not measured, no GPU "
+            "here (torch.cuda.is_available() is False)"
+        )
+    adam = suite.row("(c)", ADAM_BATCH)
+    ours = [(x, r) for x in (FUSED, NATIVE_CPU, NATIVE_CUDA) if (r := row(x))]
+    if adam and ours:
+        ratios = "; ".join(f"{adam.us_per_state / r.us_per_state:.1f}x {x}" for x, r in ours)
+        lines.append(
+            f"(c) {suite.label}: {ADAM_BATCH}, {adam.us_per_state:.1f} us/state, over pinkp "
+            f"per state: {ratios}"
+        )
+    return lines
+
+
 def bars(args, suites: list[Suite], pinkp_mem: float | None) -> list[str]:
     """The project's performance bars, each MET / NOT MET as measured."""
     full = args.loss_batch == 256 and args.horizon == 60
@@ -1124,6 +1222,7 @@ def bars(args, suites: list[Suite], pinkp_mem: float | None) -> list[str]:
             f"(c) {suite.label}: pinkp whole batch {total:.1f} ms (bar < 60 ms): "
             + verdict(total < 60, True)
         )
+        lines += loss_bars(args, suite, verdict)
     if pinkp_mem is not None:
         lines.append(
             f"(c) pinkp peak memory beyond inputs {pinkp_mem:.1f} MB (bar < 200 MB): "

@@ -11,9 +11,17 @@ _F64 = npt.NDArray[np.float64]
 
 class Model:
     @staticmethod
-    def from_urdf_string(text: str, joints: list[str] | None = None) -> Model: ...
+    def from_urdf_string(
+        text: str,
+        joints: list[str] | None = None,
+        held: list[tuple[str, float]] | None = None,
+    ) -> Model: ...
     @staticmethod
-    def from_urdf_file(path: str, joints: list[str] | None = None) -> Model: ...
+    def from_urdf_file(
+        path: str,
+        joints: list[str] | None = None,
+        held: list[tuple[str, float]] | None = None,
+    ) -> Model: ...
     @property
     def name(self) -> str: ...
     @property
@@ -31,6 +39,17 @@ class Model:
     def warnings(self) -> list[str]: ...
     @property
     def sensors(self) -> list[tuple[str, str, str, list[float]]]: ...
+    def structure(
+        self,
+    ) -> tuple[
+        list[tuple[int | None, list[float], bool, list[float], int]],
+        list[tuple[int | None, list[float]]],
+    ]:
+        """``(nodes, frames)``: per node (one per degree of freedom, parents first) ``(parent
+        node or None for the base, row-major 4x4 placement (16) in the parent's frame,
+        revolute, axis (3), index in s)``; per frame (links, then sensors) ``(node or None,
+        row-major 4x4 offset (16) in the node's frame)``. See
+        ``pinkp.kinematics.KinematicStructure``."""
     def frame_indices(self, names: list[str]) -> list[int]: ...
     def poses_and_jacobians_into(
         self,

@@ -26,7 +26,15 @@ import torch
 from pinkp import _pinkp_kin
 from pinkp.errors import InputError
 
-__all__ = ["IkResult", "KinematicModel", "Sensor", "link_poses", "link_twists", "physics_loss"]
+__all__ = [
+    "IkResult",
+    "KinematicModel",
+    "KinematicStructure",
+    "Sensor",
+    "link_poses",
+    "link_twists",
+    "physics_loss",
+]
 
 Links = str | Sequence[str]
 
@@ -40,6 +48,36 @@ class Sensor:
     link: str
     pose: np.ndarray
     """4x4 pose of the sensor frame in its link's frame."""
+
+
+@dataclass(frozen=True)
+class KinematicStructure:
+    """The tree of a :class:`KinematicModel` as its Rust recursions walk it
+    (:meth:`KinematicModel.structure`), for other implementations of the same kinematics
+    (:mod:`pinkp.kinematics_torch`) that must not re-read the URDF differently.
+
+    One node per degree of freedom, parents before children; fixed joints and the joints left
+    out (at 0 or their ``held`` positions) are folded into the constant transforms. A node's
+    pose is ``parent pose · placement · motion(s[dof])``, motion a rotation by ``s[dof]`` about
+    ``axis`` (revolute) or a translation by ``s[dof] · axis`` (prismatic); a frame's pose is
+    ``node pose · offset`` (the base pose where ``node`` is -1).
+    """
+
+    node_parent: np.ndarray
+    """``(K,)`` int: each node's parent node, -1 for the floating base."""
+    node_placement: np.ndarray
+    """``(K, 4, 4)``: the joint frame at ``q = 0`` in the parent node's frame."""
+    node_revolute: np.ndarray
+    """``(K,)`` bool: revolute (or continuous), else prismatic."""
+    node_axis: np.ndarray
+    """``(K, 3)``: the unit joint axis in the joint frame."""
+    node_dof: np.ndarray
+    """``(K,)`` int: the node's index in ``s`` (:attr:`KinematicModel.joint_names`)."""
+    frame_node: np.ndarray
+    """``(F,)`` int: the node each frame (links in URDF order, then sensors; the indices of
+    :meth:`KinematicModel.frame_indices`) is fixed to, -1 for the base."""
+    frame_offset: np.ndarray
+    """``(F, 4, 4)``: each frame's fixed pose in its node's frame."""
 
 
 @dataclass(frozen=True)
@@ -210,6 +248,28 @@ class KinematicModel:
     def frame_indices(self, links: Links) -> list[int]:
         """Indices of links or sensor frames; raises :class:`~pinkp.errors.UnknownNameError`."""
         return self._rust.frame_indices(_names(links))
+
+    @functools.cached_property
+    def _structure(self) -> KinematicStructure:
+        nodes, frames = self._rust.structure()
+        k = len(nodes)
+        structure = KinematicStructure(
+            node_parent=np.array([-1 if n[0] is None else n[0] for n in nodes], np.int64),
+            node_placement=np.array([n[1] for n in nodes], np.float64).reshape(k, 4, 4),
+            node_revolute=np.array([n[2] for n in nodes], bool).reshape(k),
+            node_axis=np.array([n[3] for n in nodes], np.float64).reshape(k, 3),
+            node_dof=np.array([n[4] for n in nodes], np.int64).reshape(k),
+            frame_node=np.array([-1 if f[0] is None else f[0] for f in frames], np.int64),
+            frame_offset=np.array([f[1] for f in frames], np.float64).reshape(-1, 4, 4),
+        )
+        for a in vars(structure).values():
+            a.flags.writeable = False
+        return structure
+
+    def structure(self) -> KinematicStructure:
+        """The tree the kinematics walk (:class:`KinematicStructure`): read-only arrays,
+        computed once."""
+        return self._structure
 
     def _states(self, **arrays) -> tuple[tuple[int, ...], list[np.ndarray]]:
         n = self.dofs

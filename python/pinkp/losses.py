@@ -27,6 +27,7 @@ from pinkp.body import LOCOMOTION_TASKS, LOWER_LEGS
 from pinkp.dataset.windows import PHYSICS_KEYS, WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, physics_loss
+from pinkp.kinematics_torch import TorchKinematics
 
 #: How ``L_pos`` and ``L_vel`` weigh an error: ``squared`` is the paper's; ``absolute`` fits
 #: the conditional median instead of the mean of the futures a window has, which is what the
@@ -38,6 +39,10 @@ DATA_NORMS = {"squared": torch.square, "absolute": torch.abs, "relative": torch.
 #: the weights normalised to mean 1 over the batch: a still window's error then counts as
 #: much, relative to holding the last state, as a walking window's.
 RELATIVE_FLOOR = 0.02
+#: The implementations of the physics losses' kinematics: the fused Rust pass on host memory
+#: (:func:`pinkp.kinematics.physics_loss`, the faster on a CPU), or torch operations on the
+#: batch's own device (:mod:`pinkp.kinematics_torch`, no host round trip on a GPU).
+KINEMATICS = ("rust", "torch")
 #: How the physics terms weigh a window: ``uniform`` alike (the paper's), ``relative`` by the
 #: data loss's ``relative`` weights (:func:`relative_weights`), so that the squared link errors
 #: of a slow window, a few millimetres, are not drowned by a fast walk's centimetres.
@@ -117,6 +122,7 @@ class _Group:
     subjects: torch.Tensor  # sorted subject indices
     models: list[KinematicModel]  # in that order
     context: slice | torch.Tensor | None  # its columns of s_context (see _columns)
+    torch_kinematics: TorchKinematics | None = None  # with kinematics="torch"
 
 
 def _columns(index: list[int], width: int) -> slice | torch.Tensor | None:
@@ -132,9 +138,16 @@ class PhysicsLoss:
 
     ``models`` maps a subject index to its model, whose joints are ``joints`` (the predicted
     ones, in the network's order) followed by some of ``context_joints``, the columns of the
-    batch's ``s_context`` / ``sdot_context``. Uses :func:`pinkp.kinematics.physics_loss`:
-    value and gradient in one Rust pass per group of subjects with the same joints (one group
-    for a dataset of one model family). Build it for a dataset with :meth:`for_dataset`.
+    batch's ``s_context`` / ``sdot_context``. Build it for a dataset with :meth:`for_dataset`.
+
+    ``kinematics`` (:data:`KINEMATICS`) picks the implementation. ``"rust"`` (the default,
+    the faster on a CPU): :func:`pinkp.kinematics.physics_loss`, value and gradient in one
+    Rust pass per group of subjects with the same joints (one group for a dataset of one model
+    family), on host memory. ``"torch"``: :mod:`pinkp.kinematics_torch` on the device of the
+    batch and predictions (all of them on one device), the gradient by autograd, with no copy
+    to the host and no synchronisation (a group of subjects is then evaluated over the whole
+    batch, the other subjects' samples weighted 0, rather than picking its rows, which would
+    make the device report back). The two agree to rounding.
     """
 
     #: The keys of a batch that the loss reads.
@@ -148,7 +161,11 @@ class PhysicsLoss:
         joints: Sequence[str],
         context_joints: Sequence[str] = (),
         locomotion_tasks: Sequence[str] = LOCOMOTION_TASKS,
+        kinematics: str = "rust",
     ):
+        if kinematics not in KINEMATICS:
+            raise InputError(f"kinematics = {kinematics!r}: expected one of {KINEMATICS}")
+        self.kinematics = kinematics
         self.links, self.tasks = list(links), tuple(tasks)
         self.locomotion_tasks = tuple(locomotion_tasks)
         joints, context = tuple(joints), tuple(context_joints)
@@ -169,15 +186,19 @@ class PhysicsLoss:
                 subjects=torch.tensor(keys),
                 models=[models[k] for k in keys],
                 context=_columns([context.index(j) for j in names[len(joints) :]], len(context)),
+                torch_kinematics=(
+                    TorchKinematics([models[k] for k in keys]) if kinematics == "torch" else None
+                ),
             )
             for names, keys in by_joints.items()
         ]
         self._subjects = torch.tensor(sorted(models))
+        self._on: dict[torch.device, _DeviceTables] = {}
 
     @classmethod
-    def for_dataset(cls, dataset: WindowDataset) -> PhysicsLoss:
+    def for_dataset(cls, dataset: WindowDataset, kinematics: str = "rust") -> PhysicsLoss:
         """The losses of ``dataset``'s windows: its subjects' models, links, tasks and context
-        joints."""
+        joints; ``kinematics``: see :class:`PhysicsLoss`."""
         return cls(
             dataset.loss_models(),
             dataset.links,
@@ -185,6 +206,7 @@ class PhysicsLoss:
             dataset.joints,
             dataset.context_joints,
             dataset.locomotion_tasks,
+            kinematics=kinematics,
         )
 
     def __call__(
@@ -198,6 +220,8 @@ class PhysicsLoss:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(L_FK, L_DK)``; ``window (B,)``, if given, weighs each sample's terms (mean 1 keeps
         the scale; :func:`relative_weights`)."""
+        if self.kinematics == "torch":
+            return self._on_device(batch, s_pred, sdot_pred, fk, dk, window)
         subject = batch["subject"].cpu()
         if not torch.isin(subject, self._subjects).all():
             raise InputError("the batch holds a subject that PhysicsLoss has no model for")
@@ -242,3 +266,87 @@ class PhysicsLoss:
             )
             l_fk, l_dk = l_fk + a, l_dk + b
         return l_fk, l_dk
+
+    def _tables(self, device: torch.device) -> _DeviceTables:
+        """The loss's lookup tables on ``device``, made once."""
+        if device not in self._on:
+            whole_body = [task not in self.locomotion_tasks for task in self.tasks]
+            self._on[device] = _DeviceTables(
+                subjects=self._subjects.to(device),
+                whole_body=torch.tensor(whole_body, device=device),
+                always=torch.tensor([link in LOWER_LEGS for link in self.links], device=device),
+                groups=[g.subjects.to(device) for g in self._groups],
+                context=[
+                    g.context.to(device) if isinstance(g.context, torch.Tensor) else g.context
+                    for g in self._groups
+                ],
+            )
+        return self._on[device]
+
+    def _on_device(self, batch, s_pred, sdot_pred, fk, dk, window):
+        """``kinematics="torch"``: the loss on the predictions' device, without reading
+        anything back from it (a subject without a model is an asynchronous device assertion
+        there, an :class:`~pinkp.errors.InputError` on the CPU)."""
+        device = s_pred.device
+        tables = self._tables(device)
+        subject, task = batch["subject"].to(device), batch["task"].to(device)
+        known = torch.isin(subject, tables.subjects).all()
+        if device.type == "cpu":
+            if not known:
+                raise InputError("the batch holds a subject that PhysicsLoss has no model for")
+        else:
+            torch._assert_async(
+                known, "the batch holds a subject that PhysicsLoss has no model for"
+            )
+        mask = (tables.always[None, :] | tables.whole_body[task][:, None]).double()
+        batch_size, horizon = s_pred.shape[:2]
+        # 1/(D K) per sample (D = its active links), then the batch mean (as the Rust path).
+        weight = (mask / mask.sum(-1, keepdim=True))[:, None, :].expand(-1, horizon, -1) / (
+            horizon * batch_size
+        )
+        if window is not None:
+            weight = weight * window.to(weight)[:, None, None]
+        l_fk = l_dk = s_pred.new_zeros((), dtype=torch.float64)
+        for group, subjects, context in zip(
+            self._groups, tables.groups, tables.context, strict=True
+        ):
+            w = weight
+            if len(self._groups) > 1:
+                # The whole batch, the other groups' samples at weight 0 (their targets then
+                # count for nothing, whatever model evaluates them).
+                w = w * torch.isin(subject, subjects).to(w)[:, None, None]
+            index = None  # one model: no per-state pick of its constants
+            if len(group.models) > 1:
+                index = torch.searchsorted(subjects, subject).clamp(max=len(subjects) - 1)
+                index = index[:, None].expand(-1, horizon)
+            s, sdot = s_pred, sdot_pred
+            if context is not None:
+                s_context, sdot_context = batch["s_context"], batch["sdot_context"]
+                s = torch.cat([s, s_context[..., context]], -1)
+                sdot = torch.cat([sdot, sdot_context[..., context]], -1)
+            a, b = group.torch_kinematics.physics_loss(
+                self.links,
+                batch["base_pose"],
+                batch["base_twist"],
+                s,
+                sdot,
+                batch["link_p"],
+                batch["link_R"],
+                batch["link_v"] if dk else None,
+                w if fk else torch.zeros_like(w),
+                w if dk else None,
+                model_index=index,
+            )
+            l_fk, l_dk = l_fk + a, l_dk + b
+        return l_fk, l_dk
+
+
+@dataclass(frozen=True)
+class _DeviceTables:
+    """A :class:`PhysicsLoss`'s lookup tables on one device (``kinematics="torch"``)."""
+
+    subjects: torch.Tensor  # every subject with a model, sorted
+    whole_body: torch.Tensor  # (tasks,) bool: the task is not a locomotion task
+    always: torch.Tensor  # (L,) bool: the link counts for every task (the lower legs)
+    groups: list[torch.Tensor]  # each group's sorted subjects
+    context: list[slice | torch.Tensor | None]  # each group's columns of s_context

@@ -14,6 +14,7 @@ use crate::batch::{self, Inputs};
 use crate::error::KinError;
 use crate::ik::{self, IkOptions};
 use crate::model::Model;
+use crate::pose::{Placement, Pose};
 
 /// The Rust kinematic model; use it through `pinkp.kinematics.KinematicModel`.
 #[pyclass(name = "Model", module = "pinkp._pinkp_kin", frozen)]
@@ -21,6 +22,10 @@ pub(super) struct PyModel {
     pub(super) inner: Model,
 }
 
+/// `(parent, placement (16), revolute, axis (3), dof)` of a node; see `PyModel::structure`.
+type StructureNode = (Option<usize>, Vec<f64>, bool, Vec<f64>, usize);
+/// `(node, offset (16))` of a frame; see `PyModel::structure`.
+type StructureFrame = (Option<usize>, Vec<f64>);
 type Out<'py> = PyResult<Bound<'py, PyArray1<f64>>>;
 type Out2<'py> = PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)>;
 /// `(s, base_pose, position_residual, orientation_residual, iterations, converged)`, flat.
@@ -120,6 +125,44 @@ impl PyModel {
                 (s.name.clone(), s.kind.clone(), s.link.clone(), pose)
             })
             .collect()
+    }
+
+    /// The tree as the recursions walk it, for implementations of the same kinematics
+    /// elsewhere (`pinkp.kinematics_torch`): `(nodes, frames)`. A node, one per degree of
+    /// freedom in topological order (parents first), is `(parent node or None for the floating
+    /// base, 16 numbers of the row-major 4x4 pose of its joint frame at q = 0 in the parent
+    /// node's frame, revolute (else prismatic), unit axis (3) in the joint frame, index in
+    /// `s`)`; a frame, links in URDF order then sensors (the indices of `frame_indices`), is
+    /// `(node or None, 16 numbers of its fixed pose in that node's frame)`. Fixed joints and the
+    /// joints left out (at 0 or their held positions) are folded into these transforms.
+    fn structure(&self) -> (Vec<StructureNode>, Vec<StructureFrame>) {
+        let homogeneous = |pose: &Pose| {
+            let mut out = vec![0.0; 16];
+            pose.write_homogeneous(&mut out);
+            out
+        };
+        let nodes = self
+            .inner
+            .nodes
+            .iter()
+            .map(|node| {
+                let axis = node.kind.axis().vector();
+                (
+                    node.parent,
+                    homogeneous(&placement_pose(&node.placement)),
+                    node.kind.is_revolute(),
+                    vec![axis.x, axis.y, axis.z],
+                    node.dof,
+                )
+            })
+            .collect();
+        let frames = self
+            .inner
+            .frames
+            .iter()
+            .map(|frame| (frame.node, homogeneous(&frame.offset)))
+            .collect();
+        (nodes, frames)
     }
 
     fn frame_indices(&self, names: Vec<String>) -> PyResult<Vec<usize>> {
@@ -304,6 +347,18 @@ impl PyModel {
             PyArray1::from_vec(py, solution.iterations),
             PyArray1::from_vec(py, solution.converged),
         ))
+    }
+}
+
+/// The transform a placement stands for, whatever its class.
+fn placement_pose(placement: &Placement) -> Pose {
+    match placement {
+        Placement::Identity => Pose::IDENTITY,
+        Placement::Translation(t) => Pose {
+            rot: Pose::IDENTITY.rot,
+            pos: *t,
+        },
+        Placement::General(p) => *p,
     }
 }
 
