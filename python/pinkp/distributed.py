@@ -18,8 +18,10 @@ one process's. Rank 0 alone writes checkpoints, logs, plots and progress bars.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
@@ -95,6 +97,17 @@ class World:
     def barrier(self) -> None:
         if self.distributed:
             dist.barrier()
+
+    @contextlib.contextmanager
+    def local_first(self) -> Iterator[None]:
+        """Runs the body on each machine's local rank 0 first, then on its other ranks: for
+        work that writes shared files once (generating the default dataset, its statistics,
+        a lazy dataset's cache), which the others then read."""
+        if self.local_rank != 0:
+            self.barrier()
+        yield
+        if self.local_rank == 0:
+            self.barrier()
 
 
 def _group_device() -> torch.device:

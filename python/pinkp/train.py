@@ -64,6 +64,8 @@ TERMS = ("pos", "vel", "fk", "dk")
 #: Windows per validation chunk; chunks go to the ranks in turn, so each chunk's numbers (and
 #: the validation) do not depend on how many processes there are.
 VALIDATION_CHUNK = 512
+#: Steps between updates of the progress bar's loss terms.
+PROGRESS_EVERY = 10
 
 
 def dataset_folders(config: Config) -> tuple[Path, ...]:
@@ -73,6 +75,15 @@ def dataset_folders(config: Config) -> tuple[Path, ...]:
     if d.folders:
         return tuple(Path(f) if f else ensure_default_dataset() for f in d.folders)
     return (Path(d.folder),) if d.folder else (ensure_default_dataset(),)
+
+
+def physics_kinematics(name: str, device: torch.device) -> str:
+    """``[loss] kinematics`` resolved for ``device``: ``auto`` is the torch implementation on
+    CUDA (no host round trip per step) and the fused Rust pass on the CPU (the faster there:
+    docs/benchmarks.md)."""
+    if name == "auto":
+        return "torch" if device.type == "cuda" else "rust"
+    return name
 
 
 def comparable(config: dict) -> dict:
@@ -96,11 +107,22 @@ class Trainer:
         self.progress = progress and self.world.main
         torch.manual_seed(config.run.seed)
         self.device = rank_device(self.world, pick_device(config.run.device))
-        self.folders = dataset_folders(config)
         d = config.data
-        common = dict(joints=PAPER_JOINTS, links=LOSS_LINKS, window=d.window, horizon=d.horizon)
-        self.train_set = WindowDataset(self.folders, "train", stride=d.stride, **common)
-        self.val_set = WindowDataset(self.folders, "val", stride=d.eval_stride, **common)
+        common = dict(
+            joints=PAPER_JOINTS,
+            links=LOSS_LINKS,
+            window=d.window,
+            horizon=d.horizon,
+            lazy=d.lazy,
+            progress=self.progress,
+        )
+        # What writes files (the default dataset, its statistics, a lazy cache) runs once per
+        # machine; the other ranks then read it.
+        with self.world.local_first():
+            self.folders = dataset_folders(config)
+            self.train_set = WindowDataset(self.folders, "train", stride=d.stride, **common)
+            self.val_set = WindowDataset(self.folders, "val", stride=d.eval_stride, **common)
+            self.train_set.statistics  # noqa: B018 (computed and written here if missing)
         self.net = build_network(
             config, PAPER_JOINTS, self.train_set.normalization, len(self.train_set.imu_links)
         )
@@ -108,7 +130,8 @@ class Trainer:
         self.net.held_joints = held_posture(self.train_set.statistics, PAPER_JOINTS)
         loss = {k: v for k, v in vars(config.loss).items() if k != "kinematics"}
         self.weights = LossWeights(**loss)
-        self.physics = PhysicsLoss.for_dataset(self.train_set)
+        self.kinematics = physics_kinematics(config.loss.kinematics, self.device)
+        self.physics = PhysicsLoss.for_dataset(self.train_set, kinematics=self.kinematics)
         self.still_postures = (
             StillPostures(self.train_set, d.still_posture_spread)
             if d.still_fraction and d.still_posture_spread
@@ -163,14 +186,25 @@ class Trainer:
             if "relative" in (w.data, w.physics_weighting):
                 movement = movement_weights(batch["s"], s_last)
                 total = self.world.sum(movement.sum().reshape(1))
-                relative = float(movement.mean() / (total / part.total))
+                relative = movement.mean() / (total / part.total)
         if w.fk or w.dk:
-            physics_batch = {k: batch[k].cpu() for k in PhysicsLoss.keys}
+            # The Rust kinematics read host memory; the torch ones stay on the device.
+            host = self.kinematics == "rust"
+
+            def there(x: torch.Tensor) -> torch.Tensor:
+                return x.cpu() if host else x
+
+            physics_batch = {k: there(batch[k]) for k in PhysicsLoss.keys}
             window = None
             if w.physics_weighting == "relative":
-                window = relative_weights(batch["s"], s_last).cpu()
+                window = there(relative_weights(batch["s"], s_last))
             l_fk, l_dk = self.physics(
-                physics_batch, s.cpu(), sdot.cpu(), fk=bool(w.fk), dk=bool(w.dk), window=window
+                physics_batch,
+                there(s),
+                there(sdot),
+                fk=bool(w.fk),
+                dk=bool(w.dk),
+                window=window,
             )
             terms["fk"], terms["dk"] = l_fk.to(s), l_dk.to(s)
         for k in terms:
@@ -182,6 +216,13 @@ class Trainer:
     def step(self, batch: dict[str, torch.Tensor], part: Part | None = None) -> dict[str, float]:
         """One optimiser step on ``batch`` (``part`` of the global batch, for a distributed
         run); the terms as :meth:`losses` gives them."""
+        return {k: float(v) for k, v in self._step(batch, part).items()}
+
+    def _step(
+        self, batch: dict[str, torch.Tensor], part: Part | None = None
+    ) -> dict[str, torch.Tensor]:
+        """:meth:`step`, its terms left on the device (read back once in a while, not each
+        step: on a GPU each read waits for the step to finish)."""
         self.optimizer.zero_grad(set_to_none=True)
         terms = self.losses(batch, part)
         terms["total"].backward()
@@ -196,9 +237,11 @@ class Trainer:
                 ):
                     averaged.lerp_(trained, 1 - decay)
         self.steps += 1
-        return {k: float(v.detach()) for k, v in terms.items()}
+        return {k: v.detach() for k, v in terms.items()}
 
-    def train_batch(self, index: torch.Tensor, generator: torch.Generator) -> dict[str, float]:
+    def train_batch(
+        self, index: torch.Tensor, generator: torch.Generator
+    ) -> dict[str, torch.Tensor]:
         """One step on the global batch ``index`` (window indices): this rank reads its part
         of it, augments it with the draws of the whole batch (:mod:`pinkp.augment`) and
         steps."""
@@ -211,7 +254,7 @@ class Trainer:
             batch = freeze_windows(batch, d.still_fraction, generator, self.still_postures, part)
         if d.buffer_noise or d.buffer_noise_sdot:
             batch = perturb_buffers(batch, d, generator, part)
-        return self.step(to_device(batch, self.device), part)
+        return self._step(to_device(batch, self.device), part)
 
     def train_epoch(self) -> dict[str, float]:
         self.net.train()
@@ -235,11 +278,13 @@ class Trainer:
         for i, index in enumerate(bar, 1):
             terms = self.train_batch(index, generator)
             for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + v
-            bar.set_postfix({k: f"{sums[k] / i:.4g}" for k in ("total", *TERMS) if k in sums})
+                sums[k] = sums.get(k, 0.0) + v.double()
+            if self.progress and (i % PROGRESS_EVERY == 0 or i == len(batches)):
+                shown = ("total", *TERMS)
+                bar.set_postfix({k: f"{float(sums[k]) / i:.4g}" for k in shown if k in sums})
         # Each rank's terms are scaled to average, over the ranks, to the global batch's.
         keys = list(sums)
-        total = self.world.sum(torch.tensor([sums[k] for k in keys], dtype=torch.float64))
+        total = self.world.sum(torch.stack([sums[k].cpu() for k in keys]))
         steps = len(batches) * self.world.size
         return {k: float(v) / steps for k, v in zip(keys, total, strict=True)}
 

@@ -17,7 +17,13 @@ the model, which holds it at 0 at no cost.
 Several folders form one dataset: the windows of all, the union of their tasks, and each
 subject named ``"<k>:<name>"`` after the folder's position ``k`` (one folder: the manifest's
 names), so equal names in different folders stay different people. Statistics are those of the
-union of the folders' training splits, pooled from each folder's ``normalization.json``.
+union of the folders' training splits, pooled from each folder's ``normalization.json``
+(computed in one streaming pass over the parquet files).
+
+Lazy (``lazy=True``, ``[data] lazy``): the windows are read from a cache of each sequence's
+frames on disk when a batch asks for them, never from whole-dataset tensors, for datasets
+larger than memory (:mod:`pinkp.dataset.lazy`); one ``_load`` settles the windows, their
+indices and the context joints for both, so the two give the same batches, bitwise.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ import polars as pl
 import torch
 
 from pinkp.body import IMU_LINKS, LOCOMOTION_TASKS, LOSS_LINKS, PAPER_JOINTS
-from pinkp.dataset import schema
+from pinkp.dataset import lazy, schema
 from pinkp.errors import DatasetError, InputError
 from pinkp.kinematics import KinematicModel
 from pinkp.normalization import Normalization
@@ -71,7 +77,7 @@ def compute_statistics(folder: Path) -> dict[str, dict[str, float]]:
             [pl.col(c).mean().alias(f"m:{c}") for c in columns]
             + [pl.col(c).std().alias(f"s:{c}") for c in columns]
             + [pl.col(c).count().alias(f"n:{c}") for c in columns]
-        ).collect()
+        ).collect(engine="streaming")
     except (pl.exceptions.PolarsError, OSError) as e:
         raise DatasetError(f"cannot compute the statistics of {folder}: {e}") from None
     row = moments.row(0, named=True)
@@ -226,14 +232,34 @@ def context_joints(
     return tuple(j for j, m in zip(model.joint_names, moves, strict=True) if m and j not in skip)
 
 
+def _context_map(names: Sequence[str], columns: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """``(source, target)`` column indices: ``columns[target[i]]`` is ``names[source[i]]``, for
+    each of ``columns`` that ``names`` holds."""
+    pairs = [(list(names).index(c), i) for i, c in enumerate(columns) if c in names]
+    source = np.array([p for p, _ in pairs], dtype=np.intp)
+    target = np.array([t for _, t in pairs], dtype=np.intp)
+    return source, target
+
+
 def _place(values: np.ndarray, names: Sequence[str], columns: Sequence[str]) -> np.ndarray:
     """``(T, len(columns))``: the columns of ``values`` (named ``names``) where ``columns``
     names them, 0 elsewhere."""
     out = np.zeros((len(values), len(columns)))
-    for i, name in enumerate(columns):
-        if name in names:
-            out[:, i] = values[:, names.index(name)]
+    source, target = _context_map(names, columns)
+    out[:, target] = values[:, source]
     return out
+
+
+def _moving(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Which context columns of one sequence's arrays are not 0 in some frame."""
+    return (arrays["s_context"] != 0).any(0) | (arrays["sdot_context"] != 0).any(0)
+
+
+def _dtype(key: str) -> type:
+    """The dtype a window's array ``key`` is held in: network inputs and targets in float32;
+    the physics targets stay float64, the precision the kinematics work in, so the losses
+    never convert them."""
+    return np.float64 if key in PHYSICS_KEYS else np.float32
 
 
 def _union(groups: Iterable[Iterable[str]]) -> tuple[str, ...]:
@@ -257,6 +283,11 @@ class WindowDataset(torch.utils.data.Dataset):
     model), ``task`` (index into :attr:`tasks`), ``subject`` (index
     into :attr:`subjects`).
 
+    ``lazy``: the windows are read from disk when asked for (:mod:`pinkp.dataset.lazy`: each
+    sequence's frames converted once into a cache under its dataset folder) instead of from
+    whole-dataset tensors in memory, for datasets larger than memory: the same windows,
+    indices and batches, bitwise. ``progress`` shows the cache's check and conversion.
+
     Attributes: :attr:`folders`, :attr:`tasks` (the union of the folders' tasks, or
     ``tasks``), :attr:`locomotion_tasks` (those of :attr:`tasks` that a folder's manifest
     counts as locomotion), :attr:`subjects`, :attr:`subject_urdfs`, :attr:`context_joints` and
@@ -276,6 +307,8 @@ class WindowDataset(torch.utils.data.Dataset):
         horizon: int = 60,
         stride: int = 1,
         tasks: Sequence[str] | None = None,
+        lazy: bool = False,
+        progress: bool = True,
     ):
         if split not in SPLITS:
             raise InputError(f"split must be train, val or test, got {split!r}")
@@ -287,6 +320,7 @@ class WindowDataset(torch.utils.data.Dataset):
         manifests = [schema.read_manifest(f) for f in self.folders]
         self.joints, self.imu_links, self.links = tuple(joints), tuple(imu_links), tuple(links)
         self.window, self.horizon, self.split = window, horizon, split
+        self.lazy = bool(lazy)
         self.tasks = (
             tuple(tasks)
             if tasks is not None
@@ -304,7 +338,7 @@ class WindowDataset(torch.utils.data.Dataset):
         self.records, self.stride = tuple(records), stride
         self.subjects = tuple(sorted({key for _, key, _ in records}))
         self.subject_urdfs = tuple(known[s][0] / known[s][1]["urdf"] for s in self.subjects)
-        self._load(records, stride)
+        self._load(records, stride, progress)
 
     def _records(
         self, manifests: Sequence[Mapping], known: Mapping[str, tuple[Path, dict]]
@@ -327,79 +361,160 @@ class WindowDataset(torch.utils.data.Dataset):
             raise DatasetError(f"no {self.split} sequences for tasks {self.tasks} in {names}")
         return records
 
-    def _load(self, records: Sequence[tuple[Path, str, Mapping]], stride: int) -> None:
-        """Reads the sequences, settles the context joints and indexes the windows."""
+    def _load(
+        self, records: Sequence[tuple[Path, str, Mapping]], stride: int, progress: bool
+    ) -> None:
+        """Reads the sequences (lazy: checks their cache, converting what is missing), settles
+        the context joints and indexes the windows."""
         structural = [
             context_joints(KinematicModel.from_urdf(u), self.joints, self.links)
             for u in self.subject_urdfs
         ]
+        owner = [self.subjects.index(key) for _, key, _ in records]
         arrays: dict[str, list[np.ndarray]] = {k: [] for k in _ARRAY_KEYS}
-        starts, offset, task_of, subject_of, owner = [], 0, [], [], []
-        for folder, key, r in records:
-            subject = self.subjects.index(key)
-            for name, value in self._read(folder / r["file"], structural[subject]).items():
-                arrays[name].append(value)
-            frames = len(arrays["s"][-1])
-            ends = np.arange(self.window - 1, frames - self.horizon + 1, stride)
-            starts.append(offset + ends)
-            task_of.append(np.full(len(ends), self.tasks.index(r["task"])))
-            subject_of.append(np.full(len(ends), subject))
-            owner.append(subject)
-            offset += frames
+        if self.lazy:
+            self._store = self._open_store(records, [structural[o] for o in owner], progress)
+            lengths, moving_of = self._store.frames.tolist(), self._store.moving
+        else:
+            lengths, moving_of = [], []
+            for (folder, _, r), subject in zip(records, owner, strict=True):
+                sequence = self._read(folder / r["file"], structural[subject])
+                for name, value in sequence.items():
+                    arrays[name].append(value)
+                lengths.append(len(sequence["s"]))
+                moving_of.append(_moving(sequence))
+        offsets = np.cumsum([0, *lengths])
+        ends, task_of, subject_of, sequence_of = [], [], [], []
+        for i, ((_, _, r), subject, frames) in enumerate(zip(records, owner, lengths, strict=True)):
+            local = np.arange(self.window - 1, frames - self.horizon + 1, stride)
+            ends.append(offsets[i] + local)
+            task_of.append(np.full(len(local), self.tasks.index(r["task"])))
+            subject_of.append(np.full(len(local), subject))
+            sequence_of.append(np.full(len(local), i, dtype=np.int32))
         # A context joint that stays 0 in all of a subject's frames is left out of its loss
         # model, which then holds it at 0 (folded into a constant transform): the same loss,
         # without its cost. Synthetic people, whose context joints never move, cost nothing.
         moving = [np.zeros(len(c), dtype=bool) for c in structural]
-        for subject, sc, sdc in zip(
-            owner, arrays["s_context"], arrays["sdot_context"], strict=True
-        ):
-            moving[subject] |= (sc != 0).any(0) | (sdc != 0).any(0)
+        for subject, flags in zip(owner, moving_of, strict=True):
+            moving[subject] |= flags
         own = [
             tuple(j for j, m in zip(c, mv, strict=True) if m)
             for c, mv in zip(structural, moving, strict=True)
         ]
         self.context_joints = _union(own)
         self.loss_joints = tuple(self.joints + c for c in own)
+        self._ends = torch.from_numpy(np.concatenate(ends))
+        self._task = torch.from_numpy(np.concatenate(task_of))
+        self._subject = torch.from_numpy(np.concatenate(subject_of))
+        self._past = torch.arange(-self.window + 1, 1)
+        self._future = torch.arange(0, self.horizon)
+        self._frame_count = int(offsets[-1])
+        self._loop: tuple[torch.Tensor, torch.Tensor] | lazy.LoopBuffers | None = None
+        self._data: dict[str, torch.Tensor] | None = None
+        self._offsets = offsets  # each sequence's first frame, and the frame count
+        if self.lazy:
+            self._sequence = torch.from_numpy(np.concatenate(sequence_of))
+            # Sequences whose subjects have the same context joints share a row layout and
+            # where its context columns go in the windows'.
+            layouts: dict[tuple[str, ...], int] = {}
+            self._layout = np.array(
+                [layouts.setdefault(structural[o], len(layouts)) for o in owner]
+            )
+            self._layouts = tuple(layouts)
+            self._context_maps = [_context_map(c, self.context_joints) for c in self._layouts]
+            return
         for key in ("s_context", "sdot_context"):
             arrays[key] = [
                 _place(values, structural[subject], self.context_joints)
                 for values, subject in zip(arrays[key], owner, strict=True)
             ]
-        # Network inputs and targets in float32; the physics targets stay float64, the precision
-        # the kinematics work in, so the losses never convert them.
         self._data = {
-            k: torch.from_numpy(
-                np.concatenate(v).astype(np.float64 if k in PHYSICS_KEYS else np.float32)
-            )
-            for k, v in arrays.items()
+            k: torch.from_numpy(np.concatenate(v).astype(_dtype(k))) for k, v in arrays.items()
         }
-        self._ends = torch.from_numpy(np.concatenate(starts))
-        self._task = torch.from_numpy(np.concatenate(task_of))
-        self._subject = torch.from_numpy(np.concatenate(subject_of))
-        self._past = torch.arange(-self.window + 1, 1)
-        self._future = torch.arange(0, self.horizon)
-        self._loop: tuple[torch.Tensor, torch.Tensor] | None = None
 
-    def frames(self, key: str) -> torch.Tensor:
+    def _row_fields(self, context: int) -> tuple[tuple[str, str, tuple[int, ...]], ...]:
+        """The fields of one frame's row in the lazy cache — one per array that :meth:`_read`
+        returns, in the dtype the windows hold it in — for a subject of ``context`` context
+        joints."""
+        n, imus, links = len(self.joints), len(self.imu_links), len(self.links)
+        shapes = {
+            "acc": (imus, 3),
+            "ori": (imus, 9),
+            "s": (n,),
+            "sdot": (n,),
+            "s_context": (context,),
+            "sdot_context": (context,),
+            "base_pose": (4, 4),
+            "base_twist": (6,),
+            "link_p": (links, 3),
+            "link_R": (links, 3, 3),
+            "link_v": (links, 6),
+        }
+        return tuple((k, np.dtype(_dtype(k)).str, shapes[k]) for k in _ARRAY_KEYS)
+
+    def _open_store(
+        self,
+        records: Sequence[tuple[Path, str, Mapping]],
+        contexts: Sequence[Sequence[str]],
+        progress: bool,
+    ) -> lazy.FrameStore:
+        """The lazy cache of the sequences ``records`` (``contexts``: each one's subject's
+        context joints), converted where it is missing or out of date."""
+        key = lazy.cache_key(self.joints, self.imu_links, self.links)
+        roots = {folder: lazy.cache_folder(folder, key) for folder in self.folders}
+        self._cache_root = roots[self.folders[0]]
+        sources = [
+            lazy.Source(
+                folder / r["file"],
+                roots[folder] / f"{r['file']}.rows",
+                tuple(context),
+                self._row_fields(len(context)),
+            )
+            for (folder, _, r), context in zip(records, contexts, strict=True)
+        ]
+        return lazy.FrameStore.open(sources, self._read, _moving, progress)
+
+    def frames(self, key: str, sequence: int | None = None) -> torch.Tensor:
         """All frames of one array (``s``, ``sdot``, ``acc``, ...), the sequences one after
-        another in the dataset's order."""
-        return self._data[key]
+        another in the dataset's order; or only those of ``sequence`` (an index into
+        :attr:`records`). Lazy: read from the cache, for the whole dataset one tensor of this
+        one array (for ``s``: 4 bytes per joint and frame); by sequence, one at a time."""
+        if key not in _ARRAY_KEYS:
+            raise InputError(f"no array {key!r}; the arrays: {', '.join(_ARRAY_KEYS)}")
+        if sequence is not None and not 0 <= sequence < len(self.records):
+            raise InputError(f"sequence {sequence} of {len(self.records)}")
+        if self._data is not None:
+            if sequence is None:
+                return self._data[key]
+            return self._data[key][self._offsets[sequence] : self._offsets[sequence + 1]]
+        parts = []
+        for i in range(len(self.records)) if sequence is None else (sequence,):
+            values = self._store.sequence(i)[key]
+            if key in ("s_context", "sdot_context"):
+                values = _place(values, self._layouts[self._layout[i]], self.context_joints)
+            parts.append(values)
+        return torch.from_numpy(np.concatenate(parts).astype(_dtype(key), copy=False))
 
     def set_loop_buffers(self, s: torch.Tensor | None, sdot: torch.Tensor | None) -> None:
         """Second buffers to read windows from, ``(frames, n)`` each, aligned with the
         dataset's frames (what :func:`pinkp.closed_loop.closed_loop_states` returns);
         from then on a window also holds ``s_buffer_loop`` and ``sdot_buffer_loop``. ``None``
-        removes them."""
+        removes them. Lazy: they are written to a temporary file next to the cache and read
+        from there with the windows, so the dataset holds no reference to ``s`` and ``sdot``."""
         if s is None or sdot is None:
             self._loop = None
             return
-        shape = self._data["s"].shape
-        if tuple(s.shape) != tuple(shape) or tuple(sdot.shape) != tuple(shape):
+        shape = (self._frame_count, len(self.joints))
+        if tuple(s.shape) != shape or tuple(sdot.shape) != shape:
             raise InputError(
-                f"loop buffers must be {tuple(shape)} each (frames x joints), got "
+                f"loop buffers must be {shape} each (frames x joints), got "
                 f"{tuple(s.shape)} and {tuple(sdot.shape)}"
             )
-        self._loop = (s.float(), sdot.float())
+        if self.lazy:
+            self._loop = None  # the old file goes before the new one is written
+            self._loop = lazy.LoopBuffers(s, sdot, self._cache_root)
+        else:
+            self._loop = (s.float(), sdot.float())
 
     @functools.cached_property
     def statistics(self) -> dict[str, dict[str, float]]:
@@ -461,6 +576,8 @@ class WindowDataset(torch.utils.data.Dataset):
         return len(self._ends)
 
     def __getitem__(self, index) -> dict[str, torch.Tensor]:
+        if self._data is None:
+            return self._read_windows(index)
         ends = self._ends[index]
         past = ends[..., None] + self._past
         future = ends[..., None] + self._future
@@ -477,6 +594,69 @@ class WindowDataset(torch.utils.data.Dataset):
         out |= {k: d[k][future] for k in _FUTURE_KEYS}
         out["task"], out["subject"] = self._task[index], self._subject[index]
         return out
+
+    def _read_windows(self, index) -> dict[str, torch.Tensor]:
+        """The lazy ``__getitem__``: each window one run of ``M + K - 1`` rows of its
+        sequence's cache file (one read), the batch's arrays copied out of the rows."""
+        ends = self._ends[index]
+        lead = tuple(ends.shape)
+        first = ends.reshape(-1).numpy() - (self.window - 1)
+        sequences = self._sequence[index].reshape(-1).numpy()
+        rows = first - self._offsets[sequences]  # in the sequence's own frames
+        m, k, b = self.window, self.horizon, len(first)
+        spans = {
+            "acc": ("acc", slice(0, m)),
+            "ori": ("ori", slice(0, m)),
+            "s_buffer": ("s", slice(0, m - 1)),
+            "sdot_buffer": ("sdot", slice(0, m - 1)),
+        } | {key: (key, slice(m - 1, None)) for key in _FUTURE_KEYS}
+        shapes = {name: shape for name, _, shape in self._row_fields(len(self.context_joints))}
+        out: dict[str, np.ndarray] = {}
+        for name, (field, span) in spans.items():
+            shape = (b, len(range(m + k - 1)[span]), *shapes[field])
+            # Zeros for the context columns: those a subject's model lacks stay 0.
+            make = np.zeros if field in ("s_context", "sdot_context") else np.empty
+            out[name] = make(shape, _dtype(field))
+        layouts = self._layout[sequences]
+        for layout in np.unique(layouts).tolist():
+            group = np.flatnonzero(layouts == layout)
+            source, columns = self._context_maps[layout]
+            scratch = np.empty(
+                (min(len(group), _CHUNK), m + k - 1), self._store.dtypes[int(sequences[group[0]])]
+            )
+            # A few windows at a time, so that their rows stay in the processor's caches from
+            # the read to the copies (a third faster than reading the whole batch first).
+            for start in range(0, len(group), _CHUNK):
+                part = group[start : start + _CHUNK]
+                block = self._store.read(
+                    sequences[part], rows[part], m + k - 1, scratch[: len(part)]
+                )
+                # windows of one layout: a slice of the batch; of several, their positions
+                where = slice(start, start + len(part)) if len(group) == b else part
+                for name, (field, span) in spans.items():
+                    values, target = block[field][:, span], out[name]
+                    if field not in ("s_context", "sdot_context"):
+                        target[where] = values
+                    elif isinstance(where, slice):
+                        target[where][..., columns] = values[..., source]
+                    else:
+                        placed = np.zeros((len(part), *target.shape[1:]), target.dtype)
+                        placed[..., columns] = values[..., source]
+                        target[where] = placed
+        if self._loop is not None:
+            loop = self._loop.read(first, m - 1)
+            out = {
+                **{name: out[name] for name in NETWORK_INPUTS},
+                "s_buffer_loop": np.ascontiguousarray(loop[:, :, 0]),
+                "sdot_buffer_loop": np.ascontiguousarray(loop[:, :, 1]),
+                **{name: out[name] for name in _FUTURE_KEYS},
+            }
+        batch = {
+            name: torch.from_numpy(value).reshape(*lead, *value.shape[1:])
+            for name, value in out.items()
+        }
+        batch["task"], batch["subject"] = self._task[index], self._subject[index]
+        return batch
 
     def __getitems__(self, indices: list[int]) -> dict[str, torch.Tensor]:
         """Batched fetch for ``torch.utils.data.DataLoader`` (one gather per key)."""
@@ -497,4 +677,6 @@ PHYSICS_KEYS = (
     "sdot_context",
 )
 _FUTURE_KEYS = ("s", "sdot", *PHYSICS_KEYS)
+#: Windows read and copied out together by the lazy gather (about 3 MB of rows).
+_CHUNK = 32
 _ARRAY_KEYS = ("acc", "ori", "s", "sdot", *PHYSICS_KEYS)
