@@ -28,6 +28,7 @@ import torch
 import torch.distributed as dist
 
 from pinkp.errors import InputError
+from pinkp.workers import usable_cores
 
 #: Seconds a collective waits for the other ranks before it fails (``--timeout``): a rank
 #: that dies or hangs makes the others stop with an error instead of waiting for ever.
@@ -139,14 +140,6 @@ def world_from_env() -> World:
             f"LOCAL_RANK={local_rank} LOCAL_WORLD_SIZE={local_size}"
         )
     return World(rank, size, local_rank, local_size)
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its affinity mask where the OS has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        return os.cpu_count() or 1
 
 
 def set_threads(world: World) -> int:

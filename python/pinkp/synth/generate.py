@@ -1,5 +1,5 @@
 """The synthetic dataset: ``python -m pinkp.synth [--out DIR] [--subjects N]
-[--minutes-per-task X] [--seed S] [--clean]``.
+[--minutes-per-task X] [--seed S] [--clean] [--workers N]``.
 
 Subjects of varied height, mass and gait perform the seven tasks of the paper; each sequence is
 one parquet file (docs/design.md §4) with joint states, base motion, the 17 simulated IMUs and the
@@ -11,16 +11,24 @@ plus 1 validation and 2 test subjects x 7 tasks x 1 min) into :func:`default_dat
 where the trainer looks for it. ``--out`` must be new, empty or a pinkp dataset, which is
 replaced once the new one is complete; any other folder, or a file, is refused and left
 untouched (:mod:`pinkp.dataset.folders`).
+
+The sequences are synthesised in ``--workers`` processes (default: every usable core), each
+from its own random stream, so the files do not depend on the number of workers. The workers
+are not forked from the calling process (:func:`worker_pool`); a script that calls
+:func:`generate` must do it under ``if __name__ == "__main__":``, as each worker imports the
+script again.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import math
 import os
 import sys
 import time
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -57,6 +65,7 @@ from pinkp.synth.motion import (
 from pinkp.synth.sequence import STORED_LINKS, sequence_columns
 from pinkp.synth.smooth import time_derivatives
 from pinkp.synth.trajectory import lowpass, resample
+from pinkp.workers import run_jobs, usable_cores, worker_count, worker_pool
 
 #: The default noise model of generated datasets.
 DEFAULT_NOISE = ImuNoise()
@@ -234,6 +243,10 @@ def synthesize(
     return sequence_columns(model, m.t, m.s, m.sdot, m.sddot, m.base, rng, noise)
 
 
+# ---------------------------------------------------------------------------------------------
+# The dataset
+
+
 def generate(
     out: Path,
     train_subjects: int = 4,
@@ -245,11 +258,17 @@ def generate(
     eval_minutes_per_task: float = 1.0,
     tasks: tuple[str, ...] = TASKS,
     progress: bool = True,
+    workers: int | None = None,
 ) -> Path:
     """Writes a dataset folder and returns it. ``out`` must not exist, be empty or hold a pinkp
     dataset, which is then replaced once the new one is complete
     (:mod:`pinkp.dataset.folders`); anything else raises
-    :class:`~pinkp.errors.OutputFolderError` and is left untouched."""
+    :class:`~pinkp.errors.OutputFolderError` and is left untouched.
+
+    The sequences are synthesised in ``workers`` processes (``None``: one per usable core,
+    :func:`usable_cores`; 1: in this process), with the same files whatever their number. An
+    error in one (the :class:`~pinkp.errors.PinkpError` it raised, naming the sequence) stops
+    the others and leaves ``out`` as it was."""
     if train_subjects < 1 or minutes_per_task <= 0 or eval_minutes_per_task <= 0:
         raise InputError("need at least one training subject and a positive duration")
     unknown = [t for t in tasks if t not in PROFILES]
@@ -261,9 +280,61 @@ def generate(
         "val": eval_minutes_per_task,
         "test": eval_minutes_per_task,
     }
+    workers = worker_count(workers, sum(counts.values()) * len(tasks))
     with output_folder(out) as staging:
-        _write(staging, counts, minutes, seed, noise, tasks, progress)
+        _write(staging, counts, minutes, seed, noise, tasks, progress, workers)
     return Path(out)
+
+
+@functools.lru_cache(maxsize=8)
+def _kinematic_model(urdf: str) -> KinematicModel:
+    """The model of a subject's URDF text, built once per process (a Rust model does not
+    pickle: workers get the text)."""
+    return KinematicModel.from_urdf_string(urdf)
+
+
+@dataclass(frozen=True)
+class SequenceJob:
+    """Everything one sequence needs, picklable, for :func:`synthesize_file`."""
+
+    path: Path
+    subject: Subject
+    task: str
+    stream: tuple[int, int, int]
+    """The seed of its random stream: ``(seed, subject index, task index)``."""
+    urdf: str
+    urdf_sha256: str
+    clap: float
+    seed: int
+    noise: ImuNoise | None
+
+
+def synthesize_file(job: SequenceJob) -> int:
+    """Synthesises one sequence into ``job.path`` and returns its frame count; a
+    :class:`~pinkp.errors.PinkpError` says which sequence failed."""
+    subject = job.subject
+    try:
+        model = _kinematic_model(job.urdf)
+        # One stream per (seed, subject, task): a sequence does not depend on the others.
+        rng = np.random.default_rng(list(job.stream))
+        columns = synthesize(
+            model, job.task, subject.style, subject.minutes_per_task, rng, job.noise, job.clap
+        )
+        metadata = {
+            "pinkp.schema_version": schema.SCHEMA_VERSION,
+            "task": job.task,
+            "subject": subject.name,
+            "fps": str(FPS),
+            "urdf_sha256": job.urdf_sha256,
+            "generator": GENERATOR,
+            "seed": str(job.seed),
+            "noise": "clean" if job.noise is None else "imu-noise-v1",
+        }
+        schema.write_sequence(job.path, columns, metadata)
+    except PinkpError as e:
+        # The same type, so callers catch what they did; the message names the sequence.
+        raise type(e)(f"synthesising {job.path.name}: {e}") from e
+    return len(columns["t"])
 
 
 def _write(
@@ -274,8 +345,10 @@ def _write(
     noise: ImuNoise | None,
     tasks: tuple[str, ...],
     progress: bool,
+    workers: int = 1,
 ) -> None:
-    """Every file of the dataset, into ``staging``."""
+    """Every file of the dataset, into ``staging``: the sequences in ``workers`` processes
+    (:func:`worker_pool`), the rest here."""
     (staging / "urdf").mkdir()
     rng = np.random.default_rng(seed)
     subjects = make_subjects(rng, counts, minutes)
@@ -291,58 +364,53 @@ def _write(
         "subjects": [],
         "sequences": [],
     }
-    jobs = [
-        (i, subject, j, task) for i, subject in enumerate(subjects) for j, task in enumerate(tasks)
-    ]
-    bar = tqdm(total=len(jobs), desc="synthesising", unit="seq", disable=not progress)
-    models = {}
-    for i, subject, j, task in jobs:
-        if subject.name not in models:
-            text = human_urdf(subject.height, subject.mass, dofs=66, name=f"pinkp_{subject.name}")
-            urdf_path = staging / "urdf" / f"{subject.name}.urdf"
-            urdf_path.write_text(text)
-            model = KinematicModel.from_urdf_string(text)
-            models[subject.name] = (
-                model,
-                hashlib.sha256(text.encode()).hexdigest(),
-                clap_azimuth(model),
+    jobs = []
+    for i, subject in enumerate(subjects):
+        text = human_urdf(subject.height, subject.mass, dofs=66, name=f"pinkp_{subject.name}")
+        (staging / "urdf" / f"{subject.name}.urdf").write_text(text)
+        sha = hashlib.sha256(text.encode()).hexdigest()
+        # Found here, once per subject, so the workers need not each repeat the bisection.
+        clap = clap_azimuth(_kinematic_model(text))
+        manifest["subjects"].append(
+            asdict(subject) | {"urdf": f"urdf/{subject.name}.urdf", "urdf_sha256": sha}
+        )
+        jobs += [
+            SequenceJob(
+                staging / f"{subject.name}_{task}.parquet",
+                subject,
+                task,
+                (seed, i, j),
+                text,
+                sha,
+                clap,
+                seed,
+                noise,
             )
-            record = asdict(subject) | {
-                "urdf": f"urdf/{subject.name}.urdf",
-                "urdf_sha256": models[subject.name][1],
-            }
-            manifest["subjects"].append(record)
-        model, sha, clap = models[subject.name]
-        # One stream per (seed, subject, task): a sequence does not depend on the others.
-        seq_rng = np.random.default_rng([seed, i, j])
-        columns = synthesize(
-            model, task, subject.style, subject.minutes_per_task, seq_rng, noise, clap
-        )
-        name = f"{subject.name}_{task}.parquet"
-        metadata = {
-            "pinkp.schema_version": schema.SCHEMA_VERSION,
-            "task": task,
-            "subject": subject.name,
-            "fps": str(FPS),
-            "urdf_sha256": sha,
-            "generator": GENERATOR,
-            "seed": str(seed),
-            "noise": "clean" if noise is None else "imu-noise-v1",
+            for j, task in enumerate(tasks)
+        ]
+    frames: list[int | None] = [None] * len(jobs)
+    bar = tqdm(total=len(jobs), desc="synthesising", unit="seq", disable=not progress)
+    try:
+        with worker_pool(workers) as pool:
+            for index, result in run_jobs(pool, synthesize_file, jobs, "synthesising"):
+                if isinstance(result, PinkpError):
+                    raise result  # the pool cancels the rest; output_folder removes staging
+                frames[index] = result
+                bar.set_postfix(subject=jobs[index].subject.name, task=jobs[index].task[:18])
+                bar.update()
+    finally:
+        bar.close()
+    # In the order of the jobs, whichever finished first.
+    manifest["sequences"] = [
+        {
+            "file": job.path.name,
+            "subject": job.subject.name,
+            "task": job.task,
+            "split": job.subject.split,
+            "frames": count,
         }
-        schema.write_sequence(staging / name, columns, metadata)
-        frames = len(columns["t"])
-        manifest["sequences"].append(
-            {
-                "file": name,
-                "subject": subject.name,
-                "task": task,
-                "split": subject.split,
-                "frames": frames,
-            }
-        )
-        bar.set_postfix(subject=subject.name, task=task[:18])
-        bar.update()
-    bar.close()
+        for job, count in zip(jobs, frames, strict=True)
+    ]
     schema.write_manifest(staging, manifest)
     compute_statistics(staging)
 
@@ -383,6 +451,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--misalignment-deg", type=float, default=0.0, help="random IMU mounting error"
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"processes synthesising sequences (default: every usable core, {usable_cores()})",
+    )
     args = parser.parse_args(argv)
     noise = None if args.clean else ImuNoise(misalignment=math.radians(args.misalignment_deg))
     out = args.out or default_dataset_dir()
@@ -397,8 +472,9 @@ def main(argv: list[str] | None = None) -> int:
             val_subjects=args.eval_subjects[0],
             test_subjects=args.eval_subjects[1],
             eval_minutes_per_task=args.eval_minutes_per_task,
+            workers=args.workers,
         )
-    except (PinkpError, OSError) as e:
+    except (PinkpError, OSError, BrokenProcessPool) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     manifest = schema.read_manifest(out)
