@@ -47,7 +47,7 @@ def one_step(config_path: str, out: str) -> None:
 
 
 def fail_in_step_seven(config_path: str, out: str, hang: bool) -> int:
-    step = train.Trainer.step
+    step = train.Trainer._step
 
     def failing(self, batch, part=None):
         if self.world.rank == 1 and self.steps == 6:
@@ -56,7 +56,7 @@ def fail_in_step_seven(config_path: str, out: str, hang: bool) -> int:
             os._exit(17)
         return step(self, batch, part)
 
-    train.Trainer.step = failing
+    train.Trainer._step = failing
     args = ["--config", config_path, "--out", out, "--no-progress", "--timeout", "10"]
     return train.main(args)
 
