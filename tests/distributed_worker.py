@@ -5,8 +5,9 @@ reference): not a test module itself.
 first global batch of epoch 0 (every rank its part, :meth:`pinkp.train.Trainer.train_batch`),
 then rank 0 saves the network's parameters to OUT.
 
-``python tests/distributed_worker.py die CONFIG OUT``: ``pinkp.train.main`` whose rank 1 dies
-(``os._exit``) in its seventh step, as a crashed or killed process would.
+``python tests/distributed_worker.py die CONFIG OUT``: ``pinkp.train.main`` whose last rank
+(rank 1 of 2; the only one in a plain process) dies (``os._exit``) in its seventh step, as a
+crashed or killed process would.
 
 ``python tests/distributed_worker.py hang CONFIG OUT``: the same with rank 1 stuck in its
 seventh step instead (``--timeout 10``): rank 0 must give up with an error.
@@ -50,7 +51,7 @@ def fail_in_step_seven(config_path: str, out: str, hang: bool) -> int:
     step = train.Trainer._step
 
     def failing(self, batch, part=None):
-        if self.world.rank == 1 and self.steps == 6:
+        if self.world.rank == self.world.size - 1 and self.steps == 6:
             if hang:
                 time.sleep(600)
             os._exit(17)

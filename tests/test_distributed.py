@@ -169,7 +169,8 @@ def test_two_ranks_train_evaluate_in_one_process_and_resume_with_any_number(
     """Two ranks train two epochs (the second with the closed-loop rollout split over them):
     one set of outputs, the same epoch as one process trains; the checkpoint evaluates in one
     process. A run whose rank 1 dies in epoch 2 stops (torchrun stops the other rank) with
-    the failure reported, and ``--resume`` in one process finishes it as the two ranks did."""
+    the failure reported, and ``--resume`` in one process finishes it as the two ranks did;
+    a one-process run that dies is finished by two ranks."""
     config = _config(clean_dataset, tmp_path / "c.toml")
     two = tmp_path / "two"
     run = _torchrun("-m", "pinkp.train", "--config", str(config), "--out", str(two),
@@ -207,6 +208,19 @@ def test_two_ranks_train_evaluate_in_one_process_and_resume_with_any_number(
     assert [r["processes"] for r in after] == [2, 1]
     assert after[0]["train"] == history[0]["train"]
     for key, value in history[1]["train"].items():
+        assert after[1]["train"][key] == pytest.approx(value, rel=1e-4), key
+
+    # And the other way round: one process dies in epoch 2, two ranks finish its run.
+    lone = tmp_path / "lone"
+    died = _python(str(WORKER), "die", str(config), str(lone))
+    assert died.returncode == 17 and [r["epoch"] for r in _history(lone)] == [1]
+    resumed = _torchrun("-m", "pinkp.train", "--config", str(config), "--out", str(lone),
+                        "--resume", "--no-progress")  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    after = _history(lone)
+    assert [r["processes"] for r in after] == [1, 2]
+    assert after[0]["train"] == reference[0]["train"]
+    for key, value in reference[1]["train"].items():
         assert after[1]["train"][key] == pytest.approx(value, rel=1e-4), key
 
 
