@@ -697,6 +697,22 @@ class _PhysicsLoss(torch.autograd.Function):
         return (None,) * 6 + (grad_s, grad_sdot) + (None,) * 5
 
 
+def loss_target(
+    name: str, t: object, trailing: tuple[int, ...], batch: Sequence[int]
+) -> torch.Tensor:
+    """A target or weight of :func:`physics_loss` (the Rust op's and the torch one's): ``t``
+    checked to be a tensor ending in the dims ``trailing``, expanded to ``(*batch,
+    *trailing)``; :class:`~pinkp.errors.InputError` naming it otherwise."""
+    if not isinstance(t, torch.Tensor) or tuple(t.shape[t.ndim - len(trailing) :]) != trailing:
+        raise InputError(f"{name} must be a tensor of shape (..., {', '.join(map(str, trailing))})")
+    try:
+        return t.expand(*batch, *trailing)
+    except RuntimeError:
+        raise InputError(
+            f"{name} of shape {tuple(t.shape)} does not broadcast to the batch {tuple(batch)}"
+        ) from None
+
+
 def physics_loss(
     model: KinematicModel | Sequence[KinematicModel],
     links: Links,
@@ -743,13 +759,9 @@ def physics_loss(
         "pose_weight": (pose_weight, (n_links,)),
         "twist_weight": (twist_weight, (n_links,)),
     }
-    targets = []
-    for name, (t, trailing) in shapes.items():
-        if not isinstance(t, torch.Tensor) or tuple(t.shape[t.ndim - len(trailing) :]) != trailing:
-            raise InputError(
-                f"{name} must be a tensor of shape (..., {', '.join(map(str, trailing))})"
-            )
-        targets.append(t.detach().expand(*batch, *trailing))
+    targets = [
+        loss_target(name, t, trailing, batch).detach() for name, (t, trailing) in shapes.items()
+    ]
     index = None
     if model_index is not None:
         index = model_index.detach().expand(batch).reshape(-1).cpu().tolist()

@@ -47,7 +47,7 @@ import numpy as np
 import torch
 
 from pinkp.errors import InputError
-from pinkp.kinematics import KinematicModel, Links, _names
+from pinkp.kinematics import KinematicModel, Links, _names, loss_target
 
 __all__ = [
     "TorchKinematics",
@@ -764,19 +764,10 @@ class TorchKinematics:
             shapes["twist_weight"] = (twist_weight, (n_links,))
         targets = {}
         for name, (t, trailing) in shapes.items():
-            k = len(trailing)
-            if not isinstance(t, torch.Tensor) or tuple(t.shape[t.ndim - k :]) != trailing:
-                want = ", ".join(map(str, trailing))
-                raise InputError(f"{name} must be a tensor of shape (..., {want})")
+            t = loss_target(name, t, trailing, batch)
             if t.device != s.device:
                 raise InputError(f"{name} is on {t.device}, the states on {s.device}")
-            try:
-                t = t.to(s.dtype).expand(*batch, *trailing)
-            except RuntimeError:
-                raise InputError(
-                    f"{name} of shape {tuple(t.shape)} does not broadcast to the batch {batch}"
-                ) from None
-            targets[name] = t.reshape(-1, *trailing)
+            targets[name] = t.to(s.dtype).reshape(-1, *trailing)
         index = self._model_index(model_index, batch, s.device)
         moving = (base_twist, sdot) if with_twists else (None, None)
         run = self._pass(names, base_pose, s, index, *moving)
