@@ -415,3 +415,46 @@ def test_still_means_still(net, model):
     for k in range(12):  # every sensor accelerating: not still
         pred = stream.step(acc + 2.0, ori, gyro, t=k / 60)
     assert np.abs(pred.s - pred.s[0]).max() > 1e-3
+
+
+@pytest.mark.parametrize("case", ["all still", "forearms turning", "pelvis accelerating"])
+def test_the_gate_outside_a_stream_holds_what_the_stream_holds(net, model, case):
+    """``held_joints`` on a stream's IMU window flags exactly the joints the stream's gate
+    holds (zero velocity, the first step's position at every step), and ``hold_still`` makes a
+    prediction made outside the stream what the stream makes of it."""
+    from pinkp.body import body_part
+    from pinkp.rotations import rot_z
+    from pinkp.runtime.still import held_joints, hold_still, still_gate
+
+    m, k = net.window, net.horizon
+    forearms = [i for i, link in enumerate(IMU_LINKS) if "ForeArm" in link]
+    stream = Stream(net, IMU_LINKS, model, refine=None)
+    stream.reset(s=np.random.default_rng(2).normal(scale=0.1, size=len(PAPER_JOINTS)))
+    accs, oris = [], []
+    for t in range(m):
+        acc = np.zeros((len(IMU_LINKS), 3))
+        ori = np.stack([np.eye(3)] * len(IMU_LINKS))
+        if case == "forearms turning":  # 3 rad/s
+            ori[forearms] = rot_z(np.array(0.05 * t))
+        if case == "pelvis accelerating":
+            acc[IMU_LINKS.index("Pelvis")] = [1.0, 0.0, 0.0]
+        pred = stream.step(acc, ori, np.zeros((len(IMU_LINKS), 3)), t=t / 60)
+        accs.append(acc)
+        oris.append(ori.reshape(-1, 9))
+    window = [torch.from_numpy(np.stack(a))[None] for a in (accs, oris)]
+    held = held_joints(*window, still_gate(IMU_LINKS, PAPER_JOINTS), len(PAPER_JOINTS))[0]
+    expected = {
+        "all still": [True] * len(PAPER_JOINTS),
+        "forearms turning": [body_part(j) == "lower" for j in PAPER_JOINTS],
+        "pelvis accelerating": [False] * len(PAPER_JOINTS),
+    }[case]
+    assert held.tolist() == expected
+    in_stream = (pred.sdot == 0).all(0) & (pred.s == pred.s[:1]).all(0)
+    assert in_stream.tolist() == expected
+    rng = np.random.default_rng(3)
+    s, sdot = (torch.from_numpy(rng.normal(size=(1, k, len(PAPER_JOINTS)))) for _ in range(2))
+    gated_s, gated_sdot = hold_still(s, sdot, held[None])
+    torch.testing.assert_close(gated_s[0][:, held], s[0, :1, held].expand(k, -1))
+    torch.testing.assert_close(gated_s[0][:, ~held], s[0][:, ~held])
+    assert (gated_sdot[0][:, held] == 0).all()
+    torch.testing.assert_close(gated_sdot[0][:, ~held], sdot[0][:, ~held])

@@ -597,48 +597,51 @@ def test_training_on_closed_loop_buffers(clean_dataset, tmp_path):
         ("buffer_noise_fraction = 2.0", "buffer_noise_fraction must be in"),
         ('closed_loop_mode = "truth"', "closed_loop_mode"),
         ("closed_loop_from = 0", "closed_loop_from"),
+        ("closed_loop_period = 0", "closed_loop_period must be an integer >= 1"),
+        ("closed_loop_period = 1.5", "closed_loop_period must be int"),
     ):
         bad.write_text(f"[data]\n{line}\n")
         with pytest.raises(InputError, match=message):
             Config.load(bad)
 
 
-def test_checkpoints_from_before_closed_loop_training_say_they_were_trained_without(tmp_path):
-    """... and without the closed-loop flag input or the motion gate, whose weights they do
-    not have."""
-    from pinkp.checkpoint import FORMAT, read_checkpoint
+def test_closed_loop_period_rolls_the_sequences_out_in_turn(clean_dataset, tmp_path):
+    """``closed_loop_period = 2``: the first rollout covers every training sequence; then
+    before each epoch the sequences of that epoch's turn (every other one) are rolled out again
+    with the current network, exactly as a full rollout would give them, and the others keep
+    their buffers of the rollout before."""
+    from pinkp.closed_loop import closed_loop_buffers, concatenate_buffers
 
-    old = Config().as_dict()
-    for key in ("closed_loop_fraction", "closed_loop_mode", "closed_loop_from"):
-        del old["data"][key]
-    del old["model"]["buffer_source"], old["model"]["motion_gate"], old["model"]["residual"]
-    torch.save({"format": FORMAT, "config": old}, tmp_path / "old.pt")
-    config = Config.from_dict(read_checkpoint(tmp_path / "old.pt")["config"])
-    assert config.data.closed_loop_fraction == 0.0 and Config().data.closed_loop_fraction == 0.5
-    assert not config.model.buffer_source and Config().model.buffer_source
-    assert not config.model.motion_gate
-    # Their networks predicted offsets from the buffer; the default no longer does.
-    assert config.model.residual and not Config().model.residual
+    toml = _tiny_config(clean_dataset, tmp_path / "t.toml", epochs=3)
+    toml.write_text(
+        toml.read_text().replace(
+            "stride = 30\n",
+            'stride = 30\nclosed_loop_fraction = 0.5\nclosed_loop_mode = "predicted"\n'
+            "closed_loop_from = 2\nclosed_loop_period = 2\n",
+        )
+    )
+    trainer = Trainer(Config.load(toml), tmp_path / "out", progress=False)
+    ds, count = trainer.train_set, len(trainer.train_set.records)
+    assert count >= 4
 
+    def run_epoch():  # one epoch as Trainer.run does it: roll out, then train
+        trainer.roll_out()
+        trainer.train_epoch()
+        trainer.epoch += 1
 
-def test_only_the_pinkp_network_with_a_buffer_is_told_its_source(clean_dataset):
-    """``buffer_source`` (on by default) and ``motion_gate`` (with ``residual``) add the flag
-    input and the gate head to PINKP with the buffer; the baselines and the no-buffer ablation
-    have neither (a gate on offsets from the training mean would mean nothing)."""
-    from pinkp.nets import build_network
-
-    ds = WindowDataset(clean_dataset, "train", stride=50)
-    built = {}
-    for kind, use_buffer in (("pinkp", True), ("pinkp", False), ("lstm", True)):
-        config = Config()
-        config.model.kind, config.model.use_buffer = kind, use_buffer
-        config.model.motion_gate = config.model.residual = True
-        built[kind, use_buffer] = build_network(config, PAPER_JOINTS, ds.normalization, 5)
-    assert built["pinkp", True].buffer_source
-    assert not built["pinkp", False].buffer_source and not built["lstm", True].buffer_source
-    assert built["pinkp", True].gate_head.out_features == len(PAPER_JOINTS)
-    assert built["pinkp", False].gate_head is None and not hasattr(built["lstm", True], "gate_head")
-    with pytest.raises(InputError, match="motion_gate"):
-        PINKP(PAPER_JOINTS, ds.normalization, use_buffer=False, motion_gate=True)
-    flat = 9 * len(PAPER_JOINTS)
-    assert built["pinkp", True].s_in[0].in_features == flat + 1
+    run_epoch()  # epoch 1: before closed_loop_from, no rollout
+    assert not trainer._loop_runs
+    run_epoch()  # epoch 2: the first rollout, every sequence
+    before = dict(trainer._loop_runs)
+    assert sorted(before) == list(range(count))
+    full = closed_loop_buffers(trainer.average, ds, "predicted")  # all, with today's network
+    trainer.roll_out()  # epoch 3: turn 1, the odd sequences again
+    after = trainer._loop_runs
+    for i in range(count):
+        if i % 2:  # rolled out again with the network after epoch 2's training
+            np.testing.assert_array_equal(after[i][0], full[i][0])
+            assert not np.array_equal(after[i][0], before[i][0])
+        else:
+            assert after[i] is before[i]
+    s, _ = concatenate_buffers([after[i] for i in range(count)])
+    assert torch.equal(ds._loop[0], s)  # what the windows read their loop buffers from

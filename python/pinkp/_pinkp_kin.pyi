@@ -230,6 +230,13 @@ class StreamCore:
         """``(s, sdot, (kind, reason), ood)``; kind ``Predicted``, ``Solved`` or ``Fallback``."""
     def bridge(self, missing: int) -> None: ...
 
+class StillSpec(TypedDict):
+    parts: list[tuple[list[int], list[int]]]
+    angular_rate: float
+    acceleration: float
+    dt: float
+
+def still_held(acc: _F64, ori: _F64, imus: int, joints: int, still: StillSpec) -> list[bool]: ...
 def closed_loop_sequences(
     model: Model,
     network: Network,

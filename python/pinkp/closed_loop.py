@@ -32,9 +32,9 @@ from pinkp.body import FPS, task_links
 from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, refinement_model
-from pinkp.nets import PINKP, WindowNet
+from pinkp.nets import WindowNet
 from pinkp.runtime.measure import Measurer
-from pinkp.runtime.network import DEFAULT_PRECISION, pack
+from pinkp.runtime.network import DEFAULT_PRECISION, default_backend, pack
 from pinkp.runtime.refine import RefineKind, refine_options, refine_status
 from pinkp.runtime.replay import read_replay
 from pinkp.runtime.still import still_gate
@@ -57,8 +57,8 @@ def closed_loop_predictions(
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
     """``(s, sdot, fallbacks)``: predictions ``(windows, len(steps), n)`` at the 1-based
     horizon ``steps`` for every window of ``dataset``, and the number of steps whose
-    refinement fell back to the prediction. ``backend``: ``"rust"`` (the packed network,
-    PINKP only; its default), ``"torch"`` (any network; the default for the others).
+    refinement fell back to the prediction. ``backend``: ``"rust"`` (the packed network, for
+    the dense PINKP network; its default), ``"torch"`` (any network; the default for others).
     ``still``: the run time's still gate (:mod:`pinkp.runtime.still`), as ``Stream``."""
     keep = [step - 1 for step in steps]
     runs, fallbacks = _run(net, dataset, mode, keep, epsilon, precision, backend, still)
@@ -143,12 +143,12 @@ def _run(
     its first ``M-1`` frames; and the number of refinement fallbacks."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
-    # The packed Rust network for PINKP (weights copied to host memory; net stays put), torch
-    # for the other networks.
+    # The packed Rust network where it packs (weights copied to host memory; net stays put),
+    # torch for the other networks.
     if backend not in (None, "rust", "torch"):
         raise InputError(f"backend must be 'rust' or 'torch', got {backend!r}")
     if backend is None:
-        backend = "rust" if isinstance(net, PINKP) else "torch"
+        backend = default_backend(net)
     packed = pack(net, precision) if backend == "rust" else None
     m = dataset.window
     gate = still_gate(dataset.imu_links, dataset.joints) if still else None

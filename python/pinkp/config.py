@@ -52,7 +52,11 @@ class DataConfig:
     :func:`pinkp.closed_loop.closed_loop_states`), and this fraction of the windows
     reads its buffer from that loop instead of the ground truth, the targets staying true: the
     network is trained on the states its own loop feeds it (DAgger-style), not only on
-    synthetic perturbations. 0 turns it off.
+    synthetic perturbations. 0 turns it off. ``closed_loop_period``: each sequence is rolled
+    out again every this many epochs, in turn (with 2, half of them before each epoch; the
+    others keep the buffers of their last rollout, one epoch older): the rollout's cost per
+    epoch over the period, at buffers at most that many epochs old. The first rollout of a run
+    (and of a resumed one) covers every sequence; 1 rolls out all of them every epoch.
 
     ``still_fraction``: this fraction of the training windows shows the person frozen in the
     posture of the window's current frame, past and future (:func:`pinkp.augment.freeze_windows`):
@@ -78,6 +82,7 @@ class DataConfig:
     closed_loop_fraction: float = 0.5
     closed_loop_mode: str = "refined"
     closed_loop_from: int = 2
+    closed_loop_period: int = 1
     still_fraction: float = 0.1
     still_posture_spread: float = 0.5
     lazy: bool = False
@@ -97,7 +102,9 @@ class ModelConfig:
     buffered state (the paper's); ``false`` predicts it from the training mean, as without the
     buffer, so that the buffer is one more input the network may weigh, not the origin every
     prediction starts from (in the closed loop an origin carrying the loop's own error); no
-    motion gate then."""
+    motion gate then. ``buffer_reader`` (``pinkp`` with the buffer): ``dense`` (the paper's
+    time-flattened dense blocks) or ``gru`` (a GRU over the buffered steps; runs in torch at run
+    time, :mod:`pinkp.nets.pinkp`)."""
 
     kind: str = "pinkp"
     hidden: int = 256
@@ -109,6 +116,7 @@ class ModelConfig:
     buffer_source: bool = True
     motion_gate: bool = False
     residual: bool = False
+    buffer_reader: str = "dense"
 
 
 @dataclass
@@ -193,8 +201,9 @@ class Config:
             raise InputError(
                 f"[loss] kinematics must be one of {KINEMATICS}, got {out.loss.kinematics!r}"
             )
-        if d.closed_loop_from < 1:
-            raise InputError(f"[data] closed_loop_from must be >= 1, got {d.closed_loop_from}")
+        for key in ("closed_loop_from", "closed_loop_period"):
+            if not (isinstance(getattr(d, key), int) and getattr(d, key) >= 1):
+                raise InputError(f"[data] {key} must be an integer >= 1, got {getattr(d, key)}")
         return out
 
     @staticmethod

@@ -62,6 +62,7 @@ from pinkp.kinematics import KinematicModel
 from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
 from pinkp.rotations import rotation_angle
+from pinkp.runtime.still import held_joints, hold_still, still_gate
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
@@ -107,17 +108,30 @@ def reference_predictions(
 
 
 @torch.no_grad()
-def predict(net, dataset: WindowDataset, device, batch_size: int = 1024, name: str = "pinkp"):
+def predict(
+    net,
+    dataset: WindowDataset,
+    device,
+    batch_size: int = 1024,
+    name: str = "pinkp",
+    still: bool = False,
+):
     """The network's predictions (method ``name``) and the two baselines for every window at
     :data:`STEPS` (method -> (s, ṡ), each ``(windows, steps, n)``), and each window's
-    out-of-distribution score (:meth:`pinkp.nets.PINKP.ood_score`)."""
+    out-of-distribution score (:meth:`pinkp.nets.PINKP.ood_score`). ``still``: the network's
+    predictions pass the run time's still gate (:func:`pinkp.runtime.still.hold_still`), as in
+    a stream."""
     out = {m: ([], []) for m in (name, *METHODS[1:])}
     keep = step_indices(dataset.horizon)
+    gate = still_gate(dataset.imu_links, dataset.joints) if still else None
     ood = []
     for index in torch.arange(len(dataset)).split(batch_size):
         w = dataset[index]
         inputs = [w[k].to(device) for k in NETWORK_INPUTS]
         s, sdot = net(*inputs)
+        if gate is not None:
+            held = held_joints(w["acc"], w["ori"], gate, len(dataset.joints))
+            s, sdot = hold_still(s, sdot, held)
         ood.append(net.ood_score(*inputs).cpu())
         references = reference_predictions(w["s_buffer"], w["sdot_buffer"], dataset.horizon)
         for method, (ps, pv) in {name: (s.cpu(), sdot.cpu()), **references}.items():
@@ -251,8 +265,10 @@ def evaluate(
     the true buffer and ``f"{name}_{mode}"`` in closed loop, each with ``f"{name}_{mode}_own_hold"``
     (the loop's own current estimate, held); the baselines are ``hold`` and
     ``constant_velocity``; ``no_buffer``: a network trained without a buffer, method
-    ``no_buffer``."""
-    predictions, ood = predict(net, dataset, device, name=name)
+    ``no_buffer``. ``still``: every network's predictions (truth buffer, closed loops, the
+    no-buffer reference) pass the run time's still gate (:mod:`pinkp.runtime.still`), which
+    reads the IMUs alone, as a stream does; the truth-based references do not."""
+    predictions, ood = predict(net, dataset, device, name=name, still=still)
     if "truth" not in buffers:
         del predictions[name]
     if no_buffer is not None:
@@ -260,9 +276,9 @@ def evaluate(
             raise InputError("the no-buffer reference must be trained with use_buffer = false")
         if (list(no_buffer.joints), no_buffer.horizon) != (list(net.joints), net.horizon):
             raise InputError("the no-buffer reference must predict the same joints and horizon")
-        predictions["no_buffer"] = predict(no_buffer, dataset, device, name="no_buffer")[0][
-            "no_buffer"
-        ]
+        predictions["no_buffer"] = predict(
+            no_buffer, dataset, device, name="no_buffer", still=still
+        )[0]["no_buffer"]
     extra = {}
     for mode in BUFFERS[1:]:
         if mode in buffers:
@@ -500,7 +516,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--no-still-gate",
         action="store_true",
-        help="run the closed loops without the run time's still gate (pinkp.runtime.still)",
+        help="run without the run time's still gate (pinkp.runtime.still), which holds a body "
+        "part while its IMUs are still: in the closed loops, for the truth buffer and for the "
+        "no-buffer reference",
     )
     parser.add_argument(
         "--no-buffer",

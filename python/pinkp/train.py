@@ -159,6 +159,8 @@ class Trainer:
             self.optimizer, step_size=o.step_size, gamma=o.gamma
         )
         self.epoch, self.best, self.history, self.steps = 0, math.inf, [], 0
+        #: The closed-loop buffers of each training sequence, from its last rollout.
+        self._loop_runs: dict[int, tuple] = {}
 
     # -- steps ------------------------------------------------------------------------------
 
@@ -290,7 +292,9 @@ class Trainer:
 
     def roll_out(self) -> None:
         """Before an epoch from ``closed_loop_from`` on: the training sequences in closed loop
-        with the current network, their buffers for :func:`mix_loop_buffers`."""
+        with the current network, their buffers for :func:`mix_loop_buffers`; with
+        ``closed_loop_period`` P > 1, the sequences ``i`` with ``i % P`` equal to the epoch's
+        turn (all of them at the run's first rollout), the others keeping theirs."""
         d = self.config.data
         if not (d.closed_loop_fraction and self.config.model.use_buffer):
             return  # off, or a network that reads no buffer
@@ -298,17 +302,20 @@ class Trainer:
             return
         t0 = time.perf_counter()
         self.average.eval()
-        # The sequences go to the ranks in turn; every rank then holds all of their buffers.
         count, ranks = len(self.train_set.records), self.world.size
-        mine = range(self.world.rank, count, ranks)
+        turn = (self.epoch + 1 - d.closed_loop_from) % d.closed_loop_period
+        due = [i for i in range(count) if not self._loop_runs or i % d.closed_loop_period == turn]
+        # The due sequences go to the ranks in turn; every rank then holds all of their buffers.
+        mine = due[self.world.rank :: ranks]
         runs = closed_loop_buffers(self.average, self.train_set, d.closed_loop_mode, mine)
         parts = self.world.gather(runs)
-        ordered = [parts[i % ranks][i // ranks] for i in range(count)]
-        s, sdot = concatenate_buffers(ordered)
+        for j, i in enumerate(due):
+            self._loop_runs[i] = parts[j % ranks][j // ranks]
+        s, sdot = concatenate_buffers([self._loop_runs[i] for i in range(count)])
         self.train_set.set_loop_buffers(s, sdot)
         truth = self.train_set.frames("s")
         self.log(
-            f"closed loop ({d.closed_loop_mode}) over {count} training sequences: "
+            f"closed loop ({d.closed_loop_mode}) over {len(due)} of {count} training sequences: "
             f"{time.perf_counter() - t0:.0f}s, buffer pMAE "
             f"{math.degrees(float((s - truth).abs().mean())):.2f} deg"
         )

@@ -78,6 +78,59 @@ impl StillGate {
         })
     }
 
+    /// Which joints the gate holds for each of `windows` IMU windows (`acc` windows x frames x
+    /// imus x 3, `ori` windows x frames x imus x 9, oldest frame first): `windows x joints`
+    /// flags, the joints of every part whose sensors are still over its window. The gate of
+    /// [`Stream`], for predictions made outside a stream (e.g. from a ground-truth buffer).
+    pub fn held(
+        &self,
+        acc: &[f64],
+        ori: &[f64],
+        windows: usize,
+        imus: usize,
+        joints: usize,
+    ) -> Result<Vec<bool>> {
+        self.check(imus, joints)?;
+        let frames = if windows * imus == 0 {
+            0
+        } else {
+            acc.len() / (3 * windows * imus)
+        };
+        if frames == 0 || acc.len() != windows * frames * imus * 3 {
+            return Err(KinError::InvalidValue {
+                name: "still gate",
+                at: "acc".to_string(),
+                reason: format!(
+                    "expected {windows} windows of frames x {imus} IMUs x 3, got {} numbers",
+                    acc.len()
+                ),
+            });
+        }
+        if ori.len() != windows * frames * imus * 9 {
+            return Err(KinError::InvalidValue {
+                name: "still gate",
+                at: "ori".to_string(),
+                reason: format!(
+                    "expected {windows} x {frames} x {imus} x 9 numbers, got {}",
+                    ori.len()
+                ),
+            });
+        }
+        let mut held = vec![false; windows * joints];
+        for w in 0..windows {
+            let acc = &acc[w * frames * imus * 3..][..frames * imus * 3];
+            let ori = &ori[w * frames * imus * 9..][..frames * imus * 9];
+            for (sensors, part) in &self.parts {
+                if self.still(sensors, imus, acc, ori) {
+                    for &j in part {
+                        held[w * joints + j] = true;
+                    }
+                }
+            }
+        }
+        Ok(held)
+    }
+
     fn check(&self, imus: usize, joints: usize) -> Result<()> {
         let bad = |reason: String| KinError::InvalidValue {
             name: "still gate",

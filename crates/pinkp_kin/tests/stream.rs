@@ -274,3 +274,41 @@ fn a_still_gate_holds_a_part_while_its_imus_are_still() {
     stream.advance(&model, Some((&s, &sdot)), None).unwrap();
     assert_eq!(stream.prediction().1[n], 1.0);
 }
+
+#[test]
+fn the_gate_outside_a_stream_holds_what_the_stream_holds() {
+    // Three windows of two IMUs (parts as above): still, IMU 1 turning at 1 rad/s, IMU 0
+    // accelerating. `held` flags the joints the stream's gate holds for the same windows.
+    let model = Model::from_urdf_str(ARM, None).unwrap();
+    let (window, imus, n, horizon) = (3, 2, 2, 4);
+    let gate = StillGate {
+        parts: vec![(vec![0], vec![0]), (vec![1], vec![1])],
+        angular_rate: 0.3,
+        acceleration: 0.5,
+        dt: 0.01,
+    };
+    let rz = |a: f64| [a.cos(), -a.sin(), 0.0, a.sin(), a.cos(), 0.0, 0.0, 0.0, 1.0];
+    let cases: [(f64, f64); 3] = [(0.0, 0.0), (0.01, 0.0), (0.0, 1.0)];
+    let (mut acc, mut ori) = (Vec::new(), Vec::new());
+    let mut expected = Vec::new();
+    for &(turn, push) in &cases {
+        let mut stream = Stream::new(None, None, window, imus, n, horizon).unwrap();
+        stream.set_still_gate(Some(gate.clone())).unwrap();
+        stream.reset(&[0.0, 0.0], &[0.0, 0.0]).unwrap();
+        for t in 0..window {
+            let a = [push, 0.0, 0.0, 0.0, 0.0, 0.0];
+            let o = [rz(0.0), rz(turn * t as f64)].concat();
+            stream.push_imu(&a, &o).unwrap();
+            acc.extend_from_slice(&a);
+            ori.extend_from_slice(&o);
+        }
+        let s = vec![1.0; horizon * n];
+        stream.advance(&model, Some((&s, &s)), None).unwrap();
+        expected.extend((0..n).map(|j| stream.prediction().1[j] == 0.0));
+    }
+    assert_eq!(expected, [true, true, true, false, false, true]);
+    assert_eq!(gate.held(&acc, &ori, 3, imus, n).unwrap(), expected);
+    assert!(gate.held(&acc[..5], &ori, 3, imus, n).is_err());
+    assert!(gate.held(&acc, &ori[..9], 3, imus, n).is_err());
+    assert!(gate.held(&acc, &ori, 3, 1, n).is_err()); // a part's IMU beyond the count
+}

@@ -92,9 +92,8 @@ def _joint_mask(dataset: WindowDataset, task: str) -> torch.Tensor:
 
 def inference_us(net: WindowNet, dataset: WindowDataset, repeats: int = 200) -> dict:
     """Median microseconds of one forward pass at batch 1 on one thread: torch eager, and
-    for PINKP networks the run-time's packed Rust network (float16 weights)."""
-    from pinkp.nets import PINKP
-    from pinkp.runtime.network import pack
+    for networks it packs the run-time's packed Rust network (float16 weights)."""
+    from pinkp.runtime.network import pack, packable
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -102,7 +101,7 @@ def inference_us(net: WindowNet, dataset: WindowDataset, repeats: int = 200) -> 
         w = dataset[torch.arange(1)]
         x = [w[key] for key in NETWORK_INPUTS]
         out = {"torch": _median_us(lambda: net(*x), repeats)}
-        if isinstance(net, PINKP):
+        if packable(net):
             packed = pack(net)
             flat = [a[0].double().numpy().ravel() for a in x]
             out["packed"] = _median_us(lambda: packed.forward(*flat), repeats)

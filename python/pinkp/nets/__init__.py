@@ -33,6 +33,7 @@ def build_network(
             joints, normalization, hidden=m.hidden, trunk=m.trunk,
             buffer_source=m.buffer_source and m.use_buffer,
             motion_gate=m.motion_gate and m.use_buffer and m.residual, residual=m.residual,
+            buffer_reader=m.buffer_reader,
             **common,
         )  # fmt: skip
     sequence = {"lstm": LSTMNet, "tcn": TCNNet, "tip": TIPNet}.get(m.kind)

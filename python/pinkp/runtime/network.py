@@ -44,11 +44,27 @@ PRECISIONS = ("float32", "float16", "int8")
 DEFAULT_PRECISION = "float16"
 
 
+def packable(net: torch.nn.Module) -> bool:
+    """Whether :func:`pack` can pack ``net``: a PINKP network reading its buffer with the
+    dense blocks (the other networks run in torch)."""
+    return isinstance(net, PINKP) and net.buffer_reader == "dense"
+
+
+def default_backend(net: torch.nn.Module) -> str:
+    """The backend that runs ``net`` at run time: ``"rust"`` where it packs, else ``"torch"``."""
+    return "rust" if packable(net) else "torch"
+
+
 def pack(net: PINKP, precision: str = DEFAULT_PRECISION) -> _pinkp_kin.Network:
     """The Rust copy of ``net`` (normalisation float32, weights as ``precision``)."""
     if not isinstance(net, PINKP):
         raise InputError(
             f"the Rust network packs PINKP only, not {type(net).__name__} (use backend='torch')"
+        )
+    if not packable(net):
+        raise InputError(
+            f"the Rust network packs the dense buffer reader only, not {net.buffer_reader!r} "
+            "(use backend='torch')"
         )
     inputs = [_layer(net.acc_in), _layer(net.ori_in)]
     if net.use_buffer:

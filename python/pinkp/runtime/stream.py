@@ -35,10 +35,10 @@ from pinkp.body import FPS, LOSS_LINKS
 from pinkp.checkpoint import load_checkpoint
 from pinkp.errors import InputError, StreamGapError
 from pinkp.kinematics import KinematicModel, refinement_model
-from pinkp.nets import OOD_K, OOD_WINDOW, PINKP, WindowNet
+from pinkp.nets import OOD_K, OOD_WINDOW, WindowNet
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
-from pinkp.runtime.network import DEFAULT_PRECISION, pack
+from pinkp.runtime.network import DEFAULT_PRECISION, default_backend, pack
 from pinkp.runtime.refine import (
     DEFAULT_ROTATION_EPSILON,
     RefineKind,
@@ -106,7 +106,7 @@ class Stream:
         if refine not in REFINERS:
             raise InputError(f"refine must be one of {REFINERS}, got {refine!r}")
         if backend is None:
-            backend = "rust" if isinstance(net, PINKP) else "torch"
+            backend = default_backend(net)
         if backend not in ("rust", "torch"):
             raise InputError(f"backend must be 'rust' or 'torch', got {backend!r}")
         self.joint_names: tuple[str, ...] = tuple(net.joints)

@@ -27,5 +27,6 @@ fn pinkp_kin_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<runtime::PyStream>()?;
     m.add_function(wrap_pyfunction!(runtime::refine_states, m)?)?;
     m.add_function(wrap_pyfunction!(runtime::closed_loop_sequences, m)?)?;
+    m.add_function(wrap_pyfunction!(runtime::still_held, m)?)?;
     Ok(())
 }

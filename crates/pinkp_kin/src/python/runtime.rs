@@ -108,6 +108,24 @@ impl From<StillSpec> for StillGate {
     }
 }
 
+/// The joints the still gate `still` holds in each IMU window (`acc` windows x M x imus x 3,
+/// `ori` windows x M x imus x 9): `windows x joints` flags (see `StillGate::held`).
+#[pyfunction]
+pub(super) fn still_held<'py>(
+    py: Python<'py>,
+    acc: Array<'py>,
+    ori: Array<'py>,
+    imus: usize,
+    joints: usize,
+    still: StillSpec,
+) -> PyResult<Vec<bool>> {
+    let windows = acc.as_array().shape().first().copied().unwrap_or(0);
+    let gate = StillGate::from(still);
+    let (acc, ori) = (slice("acc", &acc)?, slice("ori", &ori)?);
+    py.detach(|| gate.held(acc, ori, windows, imus, joints))
+        .py_err()
+}
+
 /// One refinement problem per step, built once; see `pinkp_kin::refine`.
 #[pyclass(name = "Refiner", module = "pinkp._pinkp_kin")]
 pub(super) struct PyRefiner {
