@@ -93,6 +93,13 @@ def test_a_measured_buffer_anchors_the_gru_network_too(windows):
     buffer = w["s_buffer"]
     torch.testing.assert_close(s[:, 0], 2 * buffer[:, -1] - buffer[:, -2], atol=1e-5, rtol=0)
     assert (looped[:, 0] - s[:, 0]).abs().max() > 1e-4  # the flag is read
+    # In training, a network predicting from the mean learns its own first step everywhere:
+    # unanchored, and the anchor is that output shifted by its first step's difference.
+    with torch.no_grad():
+        raw, _ = net.train()(*_inputs(w), loop=False)
+    assert (raw[:, 0] - s[:, 0]).abs().max() > 1e-4
+    shift = raw[:, :1] - (2 * buffer[:, -1:] - buffer[:, -2:-1])
+    torch.testing.assert_close(raw - shift, s, atol=1e-5, rtol=0)
 
 
 def test_gradients_reach_the_gru_in_float64(windows):

@@ -18,7 +18,8 @@ closed loop), so it can correct a drifting buffer from the IMUs and still trust 
 one: with a measured buffer the first step (the current frame) is the buffer's last step
 repeated (its linear extrapolation) and the network predicts the motion from there, all K
 steps shifted by what its own first step differs from it (also for a network that predicts
-from the mean). Without the flag, one behaviour serves both (docs/design.md §5's four inputs).
+from the mean, in evaluation mode: in training it learns its own first step on every window).
+Without the flag, one behaviour serves both (docs/design.md §5's four inputs).
 """
 
 from __future__ import annotations
@@ -112,7 +113,10 @@ class WindowNet(nn.Module):
         origin = s_buffer[:, -1:] if self.use_buffer and self.residual else self.s_mean
         s = origin + out[:, :, 0] * self.s_std
         sdot = self.sdot_mean + out[:, :, 1] * self.sdot_std
-        if self.buffer_source:
+        # A network predicting from the mean is trained on its own first step everywhere (the
+        # current-state estimate the closed loop lives on; anchoring the truth windows in
+        # training takes that signal from them, and the loop was measured worse for it).
+        if self.buffer_source and (self.residual or not self.training):
             s = s - (1 - flag)[:, None, None] * (s[:, :1] - _extrapolated(s_buffer))
         return s, sdot
 
