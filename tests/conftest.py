@@ -209,3 +209,15 @@ def tiny_checkpoint(path: Path) -> Path:
         "normalization": normalization.as_dict(), "urdf_sha256": {}, "datasets": [],
     })  # fmt: skip
     return path
+
+
+def fit_one_batch(trainer, steps: int, size: int = 32) -> tuple[float, float]:
+    """The total loss of ``trainer`` on its first ``size`` training windows before and after
+    ``steps`` more optimiser steps on them: a network that can learn drives it down."""
+    import torch
+
+    batch = trainer.train_set[torch.arange(size)]
+    first = trainer.step(batch)["total"]
+    for _ in range(steps):
+        last = trainer.step(batch)["total"]
+    return first, last

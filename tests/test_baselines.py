@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 import torch
-from conftest import PAPER_JOINTS, ROOT
+from conftest import PAPER_JOINTS, ROOT, fit_one_batch
 
 from pinkp.checkpoint import load_checkpoint
 from pinkp.config import Config
@@ -97,10 +97,7 @@ def test_trainer_reduces_the_loss_and_the_checkpoint_round_trips(clean_dataset, 
     config.loss.fk = config.loss.dk = 0.0
     config.run.device = "cpu"
     trainer = Trainer(config, tmp_path / kind, progress=False)
-    batch = trainer.train_set[torch.arange(32)]
-    first = trainer.step(batch)["total"]
-    for _ in range(25):
-        last = trainer.step(batch)["total"]
+    first, last = fit_one_batch(trainer, 25)
     assert last < 0.5 * first
     trainer.run()
     net, state = load_checkpoint(tmp_path / kind / "best.pt")

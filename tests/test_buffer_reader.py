@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import PAPER_JOINTS
+from conftest import PAPER_JOINTS, fit_one_batch
 
 from pinkp.body import task_links
 from pinkp.checkpoint import load_checkpoint
@@ -129,10 +129,7 @@ def test_trained_saved_loaded_streamed_and_run_in_closed_loop(clean_dataset, tmp
     config.optim.epochs, config.optim.batch_size, config.optim.max_steps_per_epoch = 1, 32, 3
     config.run.device = "cpu"
     trainer = Trainer(config, tmp_path / "gru", progress=False)
-    batch = trainer.train_set[torch.arange(32)]
-    first = trainer.step(batch)["total"]
-    for _ in range(20):
-        last = trainer.step(batch)["total"]
+    first, last = fit_one_batch(trainer, 20)
     assert last < 0.7 * first
     trainer.run()
     net, state = load_checkpoint(tmp_path / "gru" / "best.pt")

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT
+from conftest import ROOT, fit_one_batch
 
 from pinkp.body import LOSS_LINKS, PAPER_JOINTS, body_part
 from pinkp.checkpoint import load_checkpoint
@@ -369,10 +369,7 @@ def test_bad_configs(tmp_path):
 def test_trainer_step_reduces_the_loss(clean_dataset, tmp_path):
     config = Config.load(_tiny_config(clean_dataset, tmp_path / "t.toml"))
     trainer = Trainer(config, tmp_path / "out", progress=False)
-    batch = trainer.train_set[torch.arange(32)]
-    first = trainer.step(batch)["total"]
-    for _ in range(30):
-        last = trainer.step(batch)["total"]
+    first, last = fit_one_batch(trainer, 30)
     assert last < 0.5 * first
 
 
