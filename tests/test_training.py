@@ -310,14 +310,22 @@ def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
     assert own["pMAE"]["30"] == pytest.approx(held, rel=1e-5)
     with pytest.raises(InputError, match="use_buffer = false"):
         evaluate(net, test, torch.device("cpu"), no_buffer=net)
-    # The no-buffer reference: its own predictions on the same windows.
+    # The no-buffer reference: its own predictions on the same windows, through the still gate
+    # as every network's (none without it).
+    from pinkp.runtime.still import held_joints, hold_still, still_gate
+
     blind = PINKP(test.joints, test.normalization, use_buffer=False).eval()
-    with_blind = evaluate(net, test, torch.device("cpu"), no_buffer=blind)
     with torch.no_grad():
-        s_blind, _ = blind(*(w[k] for k in NETWORK_INPUTS))
-    expected = np.degrees((s_blind[:, 29, lower] - w["s"][:, 29, lower]).abs().mean().item())
-    got = with_blind["tasks"]["side_stepping"]["no_buffer"]["pMAE"]["30"]
-    assert got == pytest.approx(expected, rel=1e-5)
+        s_blind, sdot_blind = blind(*(w[k] for k in NETWORK_INPUTS))
+    gate = still_gate(test.imu_links, test.joints)
+    held = held_joints(w["acc"], w["ori"], gate, len(test.joints))
+    assert held.any()  # side stepping stands between its steps
+    s_gated, _ = hold_still(s_blind, sdot_blind, held)
+    for still, s_ref in ((True, s_gated), (False, s_blind)):
+        result = evaluate(net, test, torch.device("cpu"), no_buffer=blind, still=still)
+        expected = np.degrees((s_ref[:, 29, lower] - w["s"][:, 29, lower]).abs().mean().item())
+        got = result["tasks"]["side_stepping"]["no_buffer"]["pMAE"]["30"]
+        assert got == pytest.approx(expected, rel=1e-5), still
     assert all(math.isfinite(v) for m in side.values() for v in m["pMAE"].values())
     # The guards: hold's worst window is the largest per-window change, from the raw windows.
     steps = [0, 29, 59]

@@ -68,6 +68,8 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
     # Written before closed-loop training existed: it was trained without (the default now
     # trains with it), so say so rather than let the default speak for it.
     state["config"].get("data", {}).setdefault("closed_loop_fraction", 0.0)
+    # Written before the rollouts took turns: every sequence was rolled out every epoch.
+    state["config"].get("data", {}).setdefault("closed_loop_period", 1)
     # Likewise for the closed-loop flag input (pinkp.nets.base) and the motion gate
     # (pinkp.nets.pinkp): their weights are not there.
     for key in ("buffer_source", "motion_gate"):

@@ -82,7 +82,7 @@ class DataConfig:
     closed_loop_fraction: float = 0.5
     closed_loop_mode: str = "refined"
     closed_loop_from: int = 2
-    closed_loop_period: int = 1
+    closed_loop_period: int = 2
     still_fraction: float = 0.1
     still_posture_spread: float = 0.5
     lazy: bool = False

@@ -359,10 +359,20 @@ class Trainer:
             "history": self.history,
         }
 
-    def save(self, name: str) -> None:
-        """Writes the checkpoint ``name`` (rank 0 only)."""
-        if self.world.main:
-            save_checkpoint(self.out / name, self.checkpoint())
+    def save(self, name: str, resumable: bool = False) -> None:
+        """Writes the checkpoint ``name`` (rank 0 only); ``resumable``: with what ``--resume``
+        needs beyond the weights, the closed-loop buffers of the sequences' last rollouts
+        when they take turns (``closed_loop_period`` > 1: a resumed run could not remake the
+        older ones; float32, as the windows read them)."""
+        if not self.world.main:
+            return
+        state = self.checkpoint()
+        if resumable and self._loop_runs and self.config.data.closed_loop_period > 1:
+            state["loop_buffers"] = [
+                [torch.as_tensor(a, dtype=torch.float32) for a in self._loop_runs[i]]
+                for i in range(len(self._loop_runs))
+            ]
+        save_checkpoint(self.out / name, state)
 
     def resume(self) -> None:
         path = self.out / "last.pt"
@@ -377,6 +387,8 @@ class Trainer:
         self.scheduler.load_state_dict(state["scheduler"])
         self.epoch, self.best, self.history = state["epoch"], state["best"], list(state["history"])
         self.steps = state.get("steps", 0)
+        buffers = [[a.cpu().numpy() for a in run] for run in state.get("loop_buffers", [])]
+        self._loop_runs = {i: (s, sdot) for i, (s, sdot) in enumerate(buffers)}
 
     # -- the run ----------------------------------------------------------------------------
 
@@ -417,7 +429,7 @@ class Trainer:
             improved = val["pMAE30_deg"] < self.best
             if improved:
                 self.best = val["pMAE30_deg"]
-            self.save("last.pt")
+            self.save("last.pt", resumable=True)
             if improved:
                 self.save("best.pt")
             self.write_logs()
