@@ -56,7 +56,8 @@ class DataConfig:
     out again every this many epochs, in turn (with 2, half of them before each epoch; the
     others keep the buffers of their last rollout, one epoch older): the rollout's cost per
     epoch over the period, at buffers at most that many epochs old. The first rollout of a run
-    (and of a resumed one) covers every sequence; 1 rolls out all of them every epoch.
+    covers every sequence (``last.pt`` keeps the buffers for ``--resume``); 1 rolls out all of
+    them every epoch.
 
     ``still_fraction``: this fraction of the training windows shows the person frozen in the
     posture of the window's current frame, past and future (:func:`pinkp.augment.freeze_windows`):
