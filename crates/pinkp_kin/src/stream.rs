@@ -91,31 +91,15 @@ impl StillGate {
         joints: usize,
     ) -> Result<Vec<bool>> {
         self.check(imus, joints)?;
-        let frames = if windows * imus == 0 {
-            0
-        } else {
-            acc.len() / (3 * windows * imus)
-        };
-        if frames == 0 || acc.len() != windows * frames * imus * 3 {
-            return Err(KinError::InvalidValue {
-                name: "still gate",
-                at: "acc".to_string(),
-                reason: format!(
-                    "expected {windows} windows of frames x {imus} IMUs x 3, got {} numbers",
-                    acc.len()
-                ),
-            });
-        }
-        if ori.len() != windows * frames * imus * 9 {
-            return Err(KinError::InvalidValue {
-                name: "still gate",
-                at: "ori".to_string(),
-                reason: format!(
-                    "expected {windows} x {frames} x {imus} x 9 numbers, got {}",
-                    ori.len()
-                ),
-            });
-        }
+        // At least one frame: an empty window is a shape error, not an empty answer.
+        let frames = acc
+            .len()
+            .checked_div(3 * windows * imus)
+            .unwrap_or(0)
+            .max(1);
+        let detail = |width| format!("{windows} windows x frames x {imus} IMUs x {width}");
+        expect_len("acc", acc.len(), windows * frames * imus * 3, detail(3))?;
+        expect_len("ori", ori.len(), windows * frames * imus * 9, detail(9))?;
         let mut held = vec![false; windows * joints];
         for w in 0..windows {
             let acc = &acc[w * frames * imus * 3..][..frames * imus * 3];
