@@ -1,14 +1,18 @@
 """Which configuration is the default: its closed loop on a validation split of real recordings.
 
 ``python benchmarks/choose_default.py --candidate LABEL=CHECKPOINT [...] --data DIR
-[--no-buffer CHECKPOINT] [--split val] [--json OUT] [--markdown docs/results.md]``
+[--no-buffer CHECKPOINT] [--split val] [--context] [--json OUT] [--markdown docs/results.md
+[--markdown-block NAME]]``
 
 Each candidate runs the closed loop from the IMUs alone (refined, as ``Stream``) on the
 ``--split`` windows (default ``val``: styles or actors held out of training and never the test
 ones, which the results tables use) of ``--data``; the table gives pMAE (deg) at t = 1 (the
 current-state estimate) and t = 30 per content label, and their means, beside the network
-trained without a buffer. The candidate with the lower mean at t = 30 wins.
-``--markdown FILE`` writes the table into FILE's ``<!-- choose_default -->`` block.
+trained without a buffer. The candidate with the lower mean at t = 30 wins. ``--context``:
+each candidate runs twice, as its checkpoint's ``[data] refine_context`` says and with it
+flipped (``LABEL, context joints`` / ``LABEL, held joints``: the refinement solving the joints
+the network does not predict, or holding them). ``--markdown FILE`` writes the table into
+FILE's ``<!-- choose_default -->`` block (``--markdown-block``: another).
 """
 
 from __future__ import annotations
@@ -27,9 +31,14 @@ from pinkp.markdown import publish
 STEPS = ("1", "30")
 
 
-def closed_loop(checkpoint: Path, data: Path, split: str, no_buffer: Path | None) -> dict:
-    """``evaluate``'s result with the refined closed loop (and the no-buffer reference)."""
+def closed_loop(
+    checkpoint: Path, data: Path, split: str, no_buffer: Path | None, context: bool | None = None
+) -> dict:
+    """``evaluate``'s result with the refined closed loop (and the no-buffer reference);
+    ``context``: the refinement's context joints solved or held (None: as trained)."""
     net, state = load_checkpoint(checkpoint)
+    if context is not None:
+        net.refine_context = context
     reference = load_checkpoint(no_buffer)[0] if no_buffer else None
     windows = evaluation_windows(state, [data], split=split)
     return evaluate(net, windows, torch.device("cpu"), ("refined",), no_buffer=reference)
@@ -72,8 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, required=True, help="a dataset folder")
     parser.add_argument("--split", choices=("val", "test"), default="val")
     parser.add_argument("--no-buffer", type=Path, default=None, metavar="CHECKPOINT")
+    parser.add_argument("--context", action="store_true", help="also flip refine_context")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--markdown-block", default="choose_default", metavar="NAME")
     args = parser.parse_args(argv)
     candidates = {}
     for item in args.candidate:
@@ -85,9 +96,16 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"no checkpoint {missing[0]}", file=sys.stderr)
         return 2
+    runs = {label: (path, None) for label, path in candidates.items()}
+    if args.context:
+        runs = {}
+        for label, path in candidates.items():
+            trained = load_checkpoint(path)[0].refine_context
+            for context in (trained, not trained):
+                runs[f"{label}, {'context' if context else 'held'} joints"] = (path, context)
     results = {
-        label: closed_loop(path, args.data, args.split, args.no_buffer)
-        for label, path in candidates.items()
+        label: closed_loop(path, args.data, args.split, args.no_buffer, context)
+        for label, (path, context) in runs.items()
     }
     text, winner = table(results)
     text = (
@@ -95,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.split} split; the lower mean at t = 30 wins: **{winner}**. Written by "
         "`benchmarks/choose_default.py --markdown docs/results.md`.\n\n" + text
     )
-    publish(text, results, "choose_default", args.json, args.markdown)
+    publish(text, results, args.markdown_block, args.json, args.markdown)
     return 0
 
 

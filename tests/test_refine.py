@@ -268,3 +268,62 @@ def test_rotation_inputs_are_checked(model):
         refiner.refine(
             bp, bt, s, sdot, measured, ANGULAR, link_rotation=rot, rotation_mask=np.ones(3)
         )
+
+
+def test_context_joints_match_clarabel_python_on_the_whole_model():
+    """A refinement model with context joints (pinkp.kinematics.refinement_model's
+    context_links): the caller's joints refined, with the context joints started at their
+    prior at rest, are the first n of clarabel-python's solve of the whole model's program
+    from there, rotations measured too; and the context joints are the spine, shoulder
+    girdles and the elbows' and knees' third axes, never a joint that moves no refined link."""
+    from pinkp.kinematics import context_prior, refinement_model
+    from pinkp.rotations import exp_so3
+    from pinkp.runtime.peers import rotation_terms
+
+    held = {"jT9T8_roty": 0.1, "jLeftC7Shoulder_rotx": -0.05, "jRightWrist_rotz": 0.3}
+    model = refinement_model(URDF_66, PAPER_JOINTS, held, LOSS_LINKS)
+    n = len(PAPER_JOINTS)
+    context = model.joint_names[n:]
+    assert {"jL5S1_rotx", "jT9T8_roty", "jLeftC7Shoulder_rotx", "jRightElbow_rotx"} <= set(context)
+    assert "jLeftKnee_rotx" in context and len(context) == 19
+    # The neck (the shoulder girdles hang from T8), the wrists and feet move no refined link.
+    assert not {"jT1C7_roty", "jRightWrist_rotz", "jC1Head_rotx", "jLeftBallFoot_rotx"} & set(
+        context
+    )
+    prior = context_prior(model, PAPER_JOINTS, held)
+    assert prior[context.index("jT9T8_roty")] == 0.1
+    rng = np.random.default_rng(23)
+    eps, eps_rot = [0.01, 0.02, 0.01, 0.05], [0.002, 0.003, 0.002, 0.004]
+    refiner = Refiner(
+        model, LOSS_LINKS, eps, rotation_epsilon=eps_rot, tolerance=1e-12, context_prior=prior
+    )
+    compared = 0
+    for _ in range(6):
+        bp, bt, s_all, sdot_all, measured = random_problem(model, rng)
+        s_all[n:], sdot_all[n:] = prior, 0.0
+        s, sdot = s_all[:n].copy(), sdot_all[:n].copy()
+        rot = model.forward_kinematics(LOSS_LINKS, bp, s_all)[:, :3, :3]
+        measured_rot = exp_so3(rng.uniform(-0.25, 0.25, size=(4, 3))) @ rot
+        rs, rv, status = refiner.refine(
+            bp, bt, s, sdot, measured, ANGULAR, link_rotation=measured_rot,
+            rotation_mask=np.ones(4),
+        )  # fmt: skip
+        assert status.kind is RefineKind.SOLVED and rs.shape == (n,)
+        lin = linearize(model, LOSS_LINKS, bp, bt, s_all, sdot_all)
+        terms = rotation_terms(model, LOSS_LINKS, bp, s_all, measured_rot)
+        # Both at 1e-12: at the peer's 1e-10 the 50-joint program's solves differ by 1.3e-6.
+        x, peer = solve_clarabel_python(
+            lin, eps, measured, ANGULAR, tolerance=1e-12, rotation=terms,
+            rotation_epsilon=eps_rot,
+        )  # fmt: skip
+        if peer == "Solved":
+            dofs = model.dofs
+            np.testing.assert_allclose(np.r_[rs - s, rv - sdot], np.r_[x[:n], x[dofs:dofs + n]],
+                                       atol=1e-6)  # fmt: skip
+            assert np.abs(x[n:dofs]).max() > 1e-3  # the context joints moved
+            compared += 1
+    assert compared >= 3
+    with pytest.raises(InputError, match="s"):
+        refiner.refine(bp, bt, s_all, sdot_all, measured, ANGULAR)
+    with pytest.raises(InputError, match="first joints"):
+        context_prior(model, PAPER_JOINTS[1:], held)

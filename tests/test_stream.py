@@ -12,7 +12,7 @@ from pinkp.body import task_links
 from pinkp.closed_loop import closed_loop_predictions
 from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
-from pinkp.kinematics import KinematicModel
+from pinkp.kinematics import KinematicModel, refinement_model
 from pinkp.nets import PINKP
 from pinkp.normalization import Normalization
 from pinkp.resources import default_urdf, sample_dataset
@@ -116,20 +116,41 @@ def test_packed_network_reads_its_buffer_as_the_closed_loop(stats):
     assert float((loop_s[0, 0] - extrapolated).abs().max()) > 1e-3
 
 
-@pytest.mark.parametrize("refine", [None, "clarabel"])
-def test_replay_equals_the_closed_loop_evaluation(net, refine):
+@pytest.fixture
+def context_net(net):
+    """``net`` with the refinement's context joints solved, as ``[data] refine_context``."""
+    net.refine_context = True
+    yield net
+    net.refine_context = False
+
+
+@pytest.mark.parametrize("refine", [None, "clarabel", "context"])
+def test_replay_equals_the_closed_loop_evaluation(net, refine, request):
     """Replaying a test sequence through Stream gives the batched closed-loop evaluation's
-    predictions (the same Rust code, so to rounding)."""
+    predictions (the same Rust code, so to rounding); with the context joints solved too
+    (a model with the held joints that move the refined links after the network's), which
+    changes them."""
     folder = sample_dataset()
     ds = WindowDataset(
         folder, "test", PAPER_JOINTS, IMU_LINKS, stride=1, tasks=["forward_walking_normal"]
     )
     links = task_links("forward_walking_normal", ds.locomotion_tasks)
-    model_of_subject = KinematicModel.from_urdf(ds.subject_urdfs[0], joints=PAPER_JOINTS)
-    stream = Stream(net, IMU_LINKS, model_of_subject, refine=refine, refine_links=links)
+    context = refine == "context"
+    if context:
+        net = request.getfixturevalue("context_net")
+    model_of_subject = refinement_model(
+        ds.subject_urdfs[0], PAPER_JOINTS, {}, links if context else ()
+    )
+    assert model_of_subject.dofs == len(PAPER_JOINTS) + 2 * context  # the knees' third axes
+    stream = Stream(net, IMU_LINKS, model_of_subject, refine=refine and "clarabel",
+                    refine_links=links)  # fmt: skip
     preds = list(stream.replay(folder / SAMPLE))
     mode = "refined" if refine else "predicted"
     s, sdot, fallbacks = closed_loop_predictions(net, ds, mode, (1, 30, 60))
+    if context:
+        net.refine_context = False
+        held = closed_loop_predictions(net, ds, mode, (1, 30, 60))[0]
+        assert float((held - s).abs().max()) > 1e-3
     assert fallbacks == 0
     assert len(s) == len(ds) == len(preds) - 59
     for w in (0, len(ds) // 2, len(ds) - 1):
@@ -170,13 +191,15 @@ def test_packed_network_without_residual_predicts_from_the_mean(stats):
         PINKP(PAPER_JOINTS, stats, motion_gate=True, residual=False)
 
 
-@pytest.mark.parametrize("mode", ["predicted", "refined", "refined_paper", "clik"])
-def test_torch_closed_loop_equals_rust(net, mode):
+@pytest.mark.parametrize("mode", ["predicted", "refined", "refined_paper", "clik", "context"])
+def test_torch_closed_loop_equals_rust(net, mode, request):
     """The batched torch closed loop (the baselines' path) gives the Rust one's predictions
     (float32 weights: the same network up to summation order). Over a whole sequence the
     refined loop amplifies those 1e-6 differences (each solve is sensitive to its input and
     feeds the next), so there the first windows agree tightly and the rest on the whole."""
     ds = WindowDataset(sample_dataset(), "test", PAPER_JOINTS, IMU_LINKS, stride=7)
+    if mode == "context":  # refined, the context joints solved too
+        net, mode = request.getfixturevalue("context_net"), "refined"
     rust = closed_loop_predictions(net, ds, mode, (1, 30, 60), precision="float32")
     torch_ = closed_loop_predictions(net, ds, mode, (1, 30, 60), backend="torch")
     for a, b in zip(rust[:2], torch_[:2], strict=True):

@@ -70,6 +70,8 @@ def read_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> dic
     state["config"].get("data", {}).setdefault("closed_loop_fraction", 0.0)
     # Written before the rollouts took turns: every sequence was rolled out every epoch.
     state["config"].get("data", {}).setdefault("closed_loop_period", 1)
+    # Written before the refinement solved the context joints: it held them.
+    state["config"].get("data", {}).setdefault("refine_context", False)
     # Likewise for the closed-loop flag input (pinkp.nets.base) and the motion gate
     # (pinkp.nets.pinkp): their weights are not there.
     for key in ("buffer_source", "motion_gate"):
@@ -87,6 +89,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     net = build_network(config, state["joints"], normalization, len(state["imu_links"]))
     net.load_state_dict(state["weights"])
     net.held_joints = dict(state.get("held_joints", {}))
+    net.refine_context = config.data.refine_context
     return net.to(device).eval(), state
 
 

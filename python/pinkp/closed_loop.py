@@ -28,10 +28,10 @@ import numpy as np
 import torch
 
 from pinkp import _pinkp_kin
-from pinkp.body import FPS, task_links
+from pinkp.body import FPS, LOSS_LINKS, task_links
 from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
-from pinkp.kinematics import KinematicModel, refinement_model
+from pinkp.kinematics import KinematicModel, context_prior, refinement_model
 from pinkp.nets import WindowNet
 from pinkp.runtime.measure import Measurer
 from pinkp.runtime.network import DEFAULT_PRECISION, default_backend, pack
@@ -164,7 +164,8 @@ def _run(
     for (key, links), indices in groups.items():
         if key not in models:
             urdf = dataset.subject_urdfs[dataset.subjects.index(key)]
-            models[key] = refinement_model(urdf, dataset.joints, net.held_joints)
+            context = LOSS_LINKS if net.refine_context and mode in REFINED else ()
+            models[key] = refinement_model(urdf, dataset.joints, net.held_joints, context)
         model = models[key]
         measure = Measurer(model, dataset.imu_links, links, orientation=REFINED.get(mode, False))
         running, sequences, starts = [], [], []
@@ -187,7 +188,8 @@ def _run(
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
         if not running:
             continue
-        spec = refine_options(links, epsilon) if mode in REFINED else None
+        prior = context_prior(model, dataset.joints, net.held_joints)
+        spec = refine_options(links, epsilon, context_prior=prior) if mode in REFINED else None
         clik_dt = 1.0 / FPS if mode == "clik" else None
         if packed is not None:
             runs = _pinkp_kin.closed_loop_sequences(

@@ -59,6 +59,16 @@ class DataConfig:
     covers every sequence (``last.pt`` keeps the buffers for ``--resume``); 1 rolls out all of
     them every epoch.
 
+    ``refine_context``: every refinement of this network's closed loop (the training's
+    rollouts, ``evaluate``'s, :class:`pinkp.runtime.Stream`) solves the joints it does not
+    predict that move a refinement link (the spine, the shoulder girdles, the elbows' and
+    knees' third axes) from their mean posture with the predicted ones, instead of holding
+    them there (:func:`pinkp.kinematics.refinement_model`'s ``context_links``), so the
+    measured orientations and angular velocities of the forearms and lower legs need not be
+    explained by the predicted joints alone. Off by default: on the validation splits it
+    helps real recordings' current-state estimate a little and costs the synthetic subjects'
+    loop at t = 30 more (docs/results.md, "Context joints").
+
     ``still_fraction``: this fraction of the training windows shows the person frozen in the
     posture of the window's current frame, past and future (:func:`pinkp.augment.freeze_windows`):
     a window without motion most likely goes on without it, whatever the posture. 0 turns it
@@ -84,6 +94,7 @@ class DataConfig:
     closed_loop_mode: str = "refined"
     closed_loop_from: int = 2
     closed_loop_period: int = 2
+    refine_context: bool = False
     still_fraction: float = 0.1
     still_posture_spread: float = 0.5
     lazy: bool = False

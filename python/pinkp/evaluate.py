@@ -521,6 +521,14 @@ def main(argv: list[str] | None = None) -> int:
         "no-buffer reference",
     )
     parser.add_argument(
+        "--refine-context",
+        choices=("on", "off"),
+        default=None,
+        help="the closed loops' refinement solves the joints the network does not predict "
+        "from their mean posture (on) or holds them there (off); default: as the checkpoint's "
+        "[data] refine_context",
+    )
+    parser.add_argument(
         "--no-buffer",
         type=Path,
         default=None,
@@ -553,6 +561,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         device = pick_device(args.device)
         net, state = load_checkpoint(args.checkpoint, device)
+        if args.refine_context:
+            net.refine_context = args.refine_context == "on"
         config = Config.from_dict(state["config"])
         folders = args.data or checkpoint_folders(state)
         dataset = evaluation_windows(state, folders, stride=args.stride, split=args.split)

@@ -528,16 +528,50 @@ class KinematicModel:
 
 
 def refinement_model(
-    urdf: str | os.PathLike[str], joints: Sequence[str], held: Mapping[str, float]
+    urdf: str | os.PathLike[str],
+    joints: Sequence[str],
+    held: Mapping[str, float],
+    context_links: Sequence[str] = (),
 ) -> KinematicModel:
     """A person's model for the run-time refinement: ``joints`` the degrees of freedom, every
     other joint of the URDF held at its ``held`` position (a network's
     :attr:`~pinkp.nets.WindowNet.held_joints`, the training data's mean posture; zero for
-    joints ``held`` does not name; names the URDF lacks are not this person's joints)."""
-    movable = set(KinematicModel.from_urdf(urdf).joint_names) - set(joints)
+    joints ``held`` does not name; names the URDF lacks are not this person's joints).
+
+    ``context_links``: the other joints that move any of these links (e.g. the spine and
+    shoulder girdle for a forearm) are degrees of freedom too, after ``joints`` in URDF
+    order: the refinement's context joints, solved from their ``held`` prior with the
+    predicted ones (:func:`context_prior`; the Rust core's ``refine`` module docs say why)."""
+    full = KinematicModel.from_urdf(urdf)
+    movable = set(full.joint_names) - set(joints)
+    context = [j for j in moving_joints(full, context_links) if j in movable]
     return KinematicModel.from_urdf(
-        urdf, joints=joints, held={j: q for j, q in held.items() if j in movable}
+        urdf,
+        joints=[*joints, *context],
+        held={j: q for j, q in held.items() if j in movable and j not in context},
     )
+
+
+def moving_joints(model: KinematicModel, links: Sequence[str]) -> list[str]:
+    """The degrees of freedom of ``model`` between its base and any of ``links`` (the joints
+    whose motion moves one of them), in ``model``'s order."""
+    structure = model.structure()
+    dofs: set[int] = set()
+    for frame in model.frame_indices(links):
+        node = int(structure.frame_node[frame])
+        while node >= 0:
+            dofs.add(int(structure.node_dof[node]))
+            node = int(structure.node_parent[node])
+    return [j for i, j in enumerate(model.joint_names) if i in dofs]
+
+
+def context_prior(model: KinematicModel, joints: Sequence[str], held: Mapping[str, float]):
+    """The prior positions of ``model``'s context joints (its degrees of freedom after
+    ``joints``, which must lead them): their ``held`` positions, zero where it names none."""
+    n = len(joints)
+    if tuple(model.joint_names[:n]) != tuple(joints):
+        raise InputError("the model's first joints must be the predicted joints, in order")
+    return [float(held.get(j, 0.0)) for j in model.joint_names[n:]]
 
 
 def _held(held: Mapping[str, float] | None) -> list[tuple[str, float]] | None:

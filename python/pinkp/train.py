@@ -128,6 +128,7 @@ class Trainer:
         )
         self.net.to(self.device)
         self.net.held_joints = held_posture(self.train_set.statistics, PAPER_JOINTS)
+        self.net.refine_context = config.data.refine_context
         loss = {k: v for k, v in vars(config.loss).items() if k != "kinematics"}
         self.weights = LossWeights(**loss)
         self.kinematics = physics_kinematics(config.loss.kinematics, self.device)

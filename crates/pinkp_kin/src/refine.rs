@@ -26,6 +26,17 @@
 //! between, which angular velocities alone leave free: the closed loop otherwise drifts in
 //! those directions.
 //!
+//! Context joints: the network predicts a subset of the body's joints, and a model that held
+//! the others (the spine, the shoulder girdle, the knees' ab/adduction) at a fixed posture
+//! would leave the predicted joints to explain every measured orientation and angular
+//! velocity, where the person moves the held joints too: on real recordings the truth state
+//! itself then misses the forearms' measured orientations by 24 deg and their angular
+//! velocities by 0.75 rad/s (medians; `benchmarks/refinement_residual.py`), far beyond the
+//! tolerances, and the refinement pulls the shoulders and elbows away from it. So the model may carry such joints as its last
+//! degrees of freedom, `RefineOptions::context_prior`: the caller gives the predicted joints
+//! only, each refinement starts the context joints at their prior at rest, solves them with
+//! the others under their weights, and drops their solution.
+//!
 //! In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` the unknowns are steps from the
 //! linearisation point, `P = 2 diag(W²)`, `q = P (x_l - x̃)`, one non-negative row per
 //! limited position (below) and one second-order cone `(√ε_i, M_i (G_i + ∂G_i x - v_i))` per
@@ -158,6 +169,9 @@ pub struct RefineOptions {
     pub relinearizations: usize,
     /// Clarabel's duality-gap and feasibility tolerances (`> 0`; [`DEFAULT_TOLERANCE`]).
     pub tolerance: f64,
+    /// The prior positions of the model's last `context_prior.len()` degrees of freedom, the
+    /// context joints (module docs): empty, every degree of freedom is the caller's.
+    pub context_prior: Vec<f64>,
 }
 
 impl RefineOptions {
@@ -171,6 +185,7 @@ impl RefineOptions {
             rotation_epsilon: vec![DEFAULT_ROTATION_EPSILON; frames],
             relinearizations: 0,
             tolerance: DEFAULT_TOLERANCE,
+            context_prior: Vec::new(),
         }
     }
 }
@@ -505,6 +520,9 @@ pub struct Refiner {
     reduced: Vec<bool>,
     iterations: u32,
     work: Workspace,
+    /// The caller's state followed by the context joints' prior (all the model's dofs).
+    full_s: Vec<f64>,
+    full_sdot: Vec<f64>,
 }
 
 fn invalid(name: &'static str, reason: impl Into<String>) -> KinError {
@@ -575,6 +593,18 @@ impl Refiner {
         check_positive("epsilon", &options.epsilon)?;
         check_positive("rotation_epsilon", &options.rotation_epsilon)?;
         check_positive("tolerance", &[options.tolerance])?;
+        if options.context_prior.len() >= n {
+            return Err(invalid(
+                "context_prior",
+                format!(
+                    "has {} joints, the model {n}: the caller must keep at least one",
+                    options.context_prior.len()
+                ),
+            ));
+        }
+        if let Some(v) = options.context_prior.iter().find(|v| !v.is_finite()) {
+            return Err(invalid("context_prior", format!("must be finite, got {v}")));
+        }
         if options.relinearizations > 3 {
             return Err(invalid(
                 "relinearizations",
@@ -611,6 +641,8 @@ impl Refiner {
                 s: vec![0.0; n],
                 sdot: vec![0.0; n],
             },
+            full_s: vec![0.0; n],
+            full_sdot: vec![0.0; n],
         })
     }
 
@@ -663,10 +695,11 @@ impl Refiner {
         Ok(self.current)
     }
 
-    /// Refines the predicted `s`, `sdot` (each n, overwritten with the solution) against the
-    /// measurement `m`: the frames' MIXED twists weighted per component, and optionally their
-    /// world rotations weighted per frame (see [`LinkMeasurement`]). `model` must be the one
-    /// the refiner was built for.
+    /// Refines the predicted `s`, `sdot` (each the model's dofs less the context joints,
+    /// overwritten with the solution) against the measurement `m`: the frames' MIXED twists
+    /// weighted per component, and optionally their world rotations weighted per frame (see
+    /// [`LinkMeasurement`]). The context joints start at their prior, at rest, and their
+    /// solution is dropped. `model` must be the one the refiner was built for.
     pub fn refine(
         &mut self,
         model: &Model,
@@ -676,10 +709,40 @@ impl Refiner {
         sdot: &mut [f64],
         m: &LinkMeasurement<'_>,
     ) -> Result<RefineStatus> {
-        let n = model.dofs();
+        let n = model.dofs() - self.options.context_prior.len();
+        expect_len("s", s.len(), n, "one per predicted joint")?;
+        expect_len("sdot", sdot.len(), n, "one per predicted joint")?;
+        if n == model.dofs() {
+            return self.refine_all(model, base_pose, base_twist, s, sdot, m);
+        }
+        let (mut full_s, mut full_sdot) = (
+            std::mem::take(&mut self.full_s),
+            std::mem::take(&mut self.full_sdot),
+        );
+        full_s[..n].copy_from_slice(s);
+        full_s[n..].copy_from_slice(&self.options.context_prior);
+        full_sdot[..n].copy_from_slice(sdot);
+        full_sdot[n..].fill(0.0);
+        let outcome = self.refine_all(model, base_pose, base_twist, &mut full_s, &mut full_sdot, m);
+        if outcome.is_ok() {
+            s.copy_from_slice(&full_s[..n]);
+            sdot.copy_from_slice(&full_sdot[..n]);
+        }
+        (self.full_s, self.full_sdot) = (full_s, full_sdot);
+        outcome
+    }
+
+    /// [`Refiner::refine`] of every degree of freedom of the model.
+    fn refine_all(
+        &mut self,
+        model: &Model,
+        base_pose: &Pose,
+        base_twist: &[f64],
+        s: &mut [f64],
+        sdot: &mut [f64],
+        m: &LinkMeasurement<'_>,
+    ) -> Result<RefineStatus> {
         let d = self.frames.len();
-        expect_len("s", s.len(), n, "one per joint")?;
-        expect_len("sdot", sdot.len(), n, "one per joint")?;
         expect_len("base_twist", base_twist.len(), 6, "MIXED (v, w)")?;
         check_link_measurement(m, d)?;
         for (name, v) in [("s", &*s), ("sdot", &*sdot), ("base_twist", base_twist)] {
@@ -1069,8 +1132,9 @@ fn at(a: &[f64], width: usize, i: usize) -> &[f64] {
 /// hold enough solves to amortise it.
 const STATES_PER_TASK: usize = 16;
 
-/// Refines N predicted states `s`, `sdot` (each N x n, overwritten) in parallel; one status per
-/// state. Inputs are validated before any state is touched.
+/// Refines N predicted states `s`, `sdot` (each N x n, n the model's dofs less the context
+/// joints; overwritten) in parallel; one status per state. Inputs are validated before any
+/// state is touched.
 pub fn refine_batch(
     model: &Model,
     frames: &[usize],
@@ -1079,7 +1143,7 @@ pub fn refine_batch(
     s: &mut [f64],
     sdot: &mut [f64],
 ) -> Result<Vec<RefineStatus>> {
-    let n = model.dofs();
+    let n = model.dofs().saturating_sub(options.context_prior.len());
     let d = frames.len();
     let count = batch.base_pose.len() / 16;
     expect_len("base_pose", batch.base_pose.len(), 16 * count, "N x 4 x 4")?;

@@ -6,7 +6,7 @@ mod common;
 
 use common::{random_base, rng, strings, FIXTURE_66, JOINTS_31};
 use pinkp_kin::refine::{LinkMeasurement, RefineOptions, RefineStatus, Refiner};
-use pinkp_kin::{forward_kinematics, forward_velocity, frame_twist, Data, Model, Pose};
+use pinkp_kin::{forward_kinematics, forward_velocity, frame_pose, frame_twist, Data, Model, Pose};
 use rand::Rng;
 
 const LINKS: [&str; 4] = [
@@ -197,4 +197,181 @@ fn a_part_whose_cones_hold_at_the_prediction_stays_there() {
             .unwrap();
         assert_ne!(sdot[arm], p.sdot[arm]);
     }
+}
+
+/// Joints the 31-joint network does not predict between the pelvis and the refinement links:
+/// the spine, the shoulder girdles, the elbows' and knees' third axes.
+const CONTEXT: [&str; 12] = [
+    "jL5S1_rotx",
+    "jL4L3_roty",
+    "jL1T12_roty",
+    "jT9T8_roty",
+    "jL4L3_rotx",
+    "jRightC7Shoulder_rotx",
+    "jLeftC7Shoulder_rotx",
+    "jRightC7Shoulder_rotz",
+    "jLeftC7Shoulder_rotz",
+    "jRightElbow_rotx",
+    "jLeftElbow_rotx",
+    "jLeftKnee_rotx",
+];
+
+/// The 31 joints followed by [`CONTEXT`], the other joints held at zero.
+fn context_model() -> Model {
+    let names: Vec<&str> = JOINTS_31.iter().chain(&CONTEXT).copied().collect();
+    Model::from_urdf_file(FIXTURE_66, Some(&strings(&names))).unwrap()
+}
+
+/// The measured angular velocities and world rotations of the refinement links of `model`
+/// at `(s, sdot)`.
+fn measure(model: &Model, pose: &Pose, twist: &[f64], s: &[f64], sdot: &[f64]) -> [Vec<f64>; 2] {
+    let frames = model.frame_indices(&LINKS).unwrap();
+    let mut data = Data::new(model);
+    forward_kinematics(model, &mut data, pose, s);
+    forward_velocity(model, &mut data, twist, sdot);
+    let (mut measured, mut rotation) = (vec![0.0; 6 * frames.len()], Vec::new());
+    for (i, &f) in frames.iter().enumerate() {
+        frame_twist(model, &data, f).write(&mut measured[6 * i..6 * i + 6]);
+        let r = frame_pose(model, &data, f).rot;
+        rotation.extend((0..9).map(|k| r[(k / 3, k % 3)]));
+    }
+    [measured, rotation]
+}
+
+#[test]
+fn context_joints_start_at_their_prior_and_are_dropped() {
+    let model = context_model();
+    let n = JOINTS_31.len();
+    let frames = model.frame_indices(&LINKS).unwrap();
+    let p = problem(&model, &frames, 7, 0.3);
+    let prior: Vec<f64> = (0..CONTEXT.len()).map(|i| 0.02 * i as f64 - 0.1).collect();
+    let mask = ANGULAR.repeat(LINKS.len());
+    // The caller's 31 joints with the context at its prior, at rest...
+    let mut options = options(&model, 1);
+    options.context_prior = prior.clone();
+    let mut with_context = Refiner::new(&model, &frames, options).unwrap();
+    let short = Problem {
+        s: p.s[..n].to_vec(),
+        sdot: p.sdot[..n].to_vec(),
+        ..p
+    };
+    let (s, sdot) = solve(&mut with_context, &model, &short, &mask);
+    assert_eq!((s.len(), sdot.len()), (n, n));
+    // ...are the first 31 of the whole model's refinement from there.
+    let mut all = Refiner::new(&model, &frames, self::options(&model, 1)).unwrap();
+    let whole = Problem {
+        s: [&short.s[..], &prior].concat(),
+        sdot: [&short.sdot[..], &vec![0.0; CONTEXT.len()]].concat(),
+        ..short
+    };
+    let (s_all, sdot_all) = solve(&mut all, &model, &whole, &mask);
+    for (a, b) in s
+        .iter()
+        .chain(&sdot)
+        .zip(s_all[..n].iter().chain(&sdot_all[..n]))
+    {
+        assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+    }
+    // The context moved: the refinement solved it, not only the caller's joints.
+    assert!(s_all[n..]
+        .iter()
+        .zip(&prior)
+        .any(|(a, b)| (a - b).abs() > 1e-3));
+    // The caller gives the predicted joints only.
+    let mut long = whole.s.clone();
+    let status = with_context.refine(
+        &model,
+        &whole.pose,
+        &whole.twist,
+        &mut long,
+        &mut whole.sdot.clone(),
+        &LinkMeasurement {
+            twist: &whole.measured,
+            mask: &mask,
+            rotation: &[],
+            rotation_mask: &[],
+        },
+    );
+    assert!(status.is_err());
+}
+
+#[test]
+fn context_joints_keep_a_bent_spine_out_of_the_predicted_joints() {
+    // The person bends the joints the network does not predict; the IMUs measure the links'
+    // rotations and angular velocities of that motion, and the prediction of the predicted
+    // joints is exact. A model that holds the others at the prior must explain the
+    // measurement with the predicted joints and moves them away from the truth; one that
+    // solves them as context joints shares the correction and stays nearer.
+    let model = context_model();
+    let held = Model::from_urdf_file(FIXTURE_66, Some(&strings(&JOINTS_31))).unwrap();
+    let n = JOINTS_31.len();
+    let mut r = rng(11);
+    let limits = model.joint_limits();
+    // The predicted joints anywhere in the middle of their range, the others bent by up to
+    // 0.2 rad from the prior (zero).
+    let truth: Vec<f64> = limits
+        .iter()
+        .enumerate()
+        .map(|(j, &(lo, hi))| {
+            let q = if j < n {
+                0.5 * (lo + hi) + 0.3 * (hi - lo) * r.random_range(-0.5..0.5)
+            } else {
+                r.random_range(-0.2..0.2)
+            };
+            q.clamp(lo, hi)
+        })
+        .collect();
+    let truth_v: Vec<f64> = (0..model.dofs())
+        .map(|_| r.random_range(-0.5..0.5))
+        .collect();
+    let pose = Pose::from_homogeneous(&random_base(&mut r).to_h());
+    let twist: Vec<f64> = (0..6).map(|_| r.random_range(-0.5..0.5)).collect();
+    let [measured, rotation] = measure(&model, &pose, &twist, &truth, &truth_v);
+    let mask = ANGULAR.repeat(LINKS.len());
+    let rotation_mask = [1.0; 4];
+    let measurement = LinkMeasurement {
+        twist: &measured,
+        mask: &mask,
+        rotation: &rotation,
+        rotation_mask: &rotation_mask,
+    };
+    // The prediction: the truth's predicted joints, exact.
+    let (s0, v0) = (truth[..n].to_vec(), truth_v[..n].to_vec());
+    let error = |s: &[f64]| -> f64 {
+        let sum: f64 = s.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum();
+        (sum / n as f64).sqrt()
+    };
+    let refined = |m: &Model, prior: Vec<f64>| {
+        let frames = m.frame_indices(&LINKS).unwrap();
+        let mut options = RefineOptions::uniform(m.dofs(), LINKS.len(), 0.01);
+        options.context_prior = prior;
+        let mut refiner = Refiner::new(m, &frames, options).unwrap();
+        let (mut s, mut sdot) = (s0.clone(), v0.clone());
+        let status = refiner
+            .refine(m, &pose, &twist, &mut s, &mut sdot, &measurement)
+            .unwrap();
+        assert_eq!(status, RefineStatus::Solved);
+        s
+    };
+    let held_error = error(&refined(&held, Vec::new()));
+    let context_error = error(&refined(&model, vec![0.0; CONTEXT.len()]));
+    // Seeds 11-14: the context joints take 40-51 % of the pull off the predicted joints.
+    assert!(
+        context_error < 0.7 * held_error,
+        "context {context_error} vs held {held_error}"
+    );
+    assert!(
+        held_error > 0.01,
+        "the bent spine pulls the held model: {held_error}"
+    );
+}
+
+#[test]
+fn a_context_prior_must_leave_the_caller_a_joint_and_be_finite() {
+    let (model, frames) = model();
+    let mut options = options(&model, 0);
+    options.context_prior = vec![0.0; model.dofs()];
+    assert!(Refiner::new(&model, &frames, options.clone()).is_err());
+    options.context_prior = vec![f64::NAN];
+    assert!(Refiner::new(&model, &frames, options).is_err());
 }

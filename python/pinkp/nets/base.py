@@ -77,6 +77,9 @@ class WindowNet(nn.Module):
         #: this network does not predict: the training data's mean
         #: (:func:`pinkp.normalization.held_posture`), carried by the checkpoint.
         self.held_joints: dict[str, float] = {}
+        #: Whether the run-time refinement solves those joints from that posture where they
+        #: move a refinement link, instead of holding them (``[data] refine_context``).
+        self.refine_context = False
         for name, (mean, std) in vars(normalization).items():
             self.register_buffer(f"{name}_mean", torch.as_tensor(mean, dtype=torch.float32))
             self.register_buffer(f"{name}_std", torch.as_tensor(std, dtype=torch.float32))

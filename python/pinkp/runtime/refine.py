@@ -100,11 +100,15 @@ def refine_options(
     velocity_weight: Sequence[float] | None = None,
     relinearizations: int = 0,
     tolerance: float = DEFAULT_TOLERANCE,
+    context_prior: Sequence[float] = (),
 ) -> dict:
     """The refinement's specification as the Rust core takes it: the twists of ``links``,
     ``epsilon`` (one or per link, squared twist units), ``rotation_epsilon`` (one or per link,
     rad², for the links' rotations where they are measured), ``W_s`` / ``W_v`` (default 1),
-    ``relinearizations`` (0..3) and Clarabel's ``tolerance``."""
+    ``relinearizations`` (0..3), Clarabel's ``tolerance`` and ``context_prior``, the prior
+    positions of the model's last degrees of freedom, joints the caller does not give that the
+    refinement solves from there and drops (:func:`pinkp.kinematics.refinement_model`'s
+    ``context``)."""
     weights = [
         None if w is None else [float(x) for x in w] for w in (position_weight, velocity_weight)
     ]
@@ -120,6 +124,7 @@ def refine_options(
         "velocity_weight": weights[1],
         "relinearizations": int(relinearizations),
         "tolerance": float(tolerance),
+        "context_prior": [float(x) for x in context_prior],
     }
 
 

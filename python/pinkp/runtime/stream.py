@@ -34,7 +34,7 @@ from pinkp import _pinkp_kin
 from pinkp.body import FPS, LOSS_LINKS
 from pinkp.checkpoint import load_checkpoint
 from pinkp.errors import InputError, StreamGapError
-from pinkp.kinematics import KinematicModel, refinement_model
+from pinkp.kinematics import KinematicModel, context_prior, refinement_model
 from pinkp.nets import OOD_K, OOD_WINDOW, WindowNet
 from pinkp.resources import default_urdf
 from pinkp.runtime.measure import Measurer
@@ -78,6 +78,11 @@ class Prediction:
 class Stream:
     """The run-time loop for one person; see the module documentation.
 
+    ``model`` is the person's refinement model (:func:`pinkp.kinematics.refinement_model`):
+    the network's joints first, in order; any joints after them are context joints, solved by
+    each refinement from the network's ``held_joints`` posture and dropped
+    (:meth:`from_checkpoint` builds it as the checkpoint's ``[data] refine_context`` says).
+
     Example::
 
         stream = Stream.from_checkpoint("runs/quick/best.pt")
@@ -110,10 +115,11 @@ class Stream:
         if backend not in ("rust", "torch"):
             raise InputError(f"backend must be 'rust' or 'torch', got {backend!r}")
         self.joint_names: tuple[str, ...] = tuple(net.joints)
-        if tuple(model.joint_names) != self.joint_names:
+        n = len(self.joint_names)
+        if tuple(model.joint_names[:n]) != self.joint_names:
             raise InputError(
-                "the model's joints must be the network's, in order (build it with "
-                "KinematicModel.from_urdf(path, joints=stream.joint_names))"
+                "the model's first joints must be the network's, in order (build it with "
+                "pinkp.kinematics.refinement_model(path, stream.joint_names, held))"
             )
         self.imu_links: tuple[str, ...] = tuple(imu_links)
         self.horizon, self.window, self.fps = net.horizon, net.window, float(fps)
@@ -122,9 +128,12 @@ class Stream:
         self._measure = Measurer(model, self.imu_links, self.refine_links, orientation)
         self._net = net.to(device).eval()
         self._device = torch.device(device)
-        n = len(self.joint_names)
         spec = refine_options(
-            self.refine_links, epsilon, rotation_epsilon, relinearizations=relinearizations
+            self.refine_links,
+            epsilon,
+            rotation_epsilon,
+            relinearizations=relinearizations,
+            context_prior=context_prior(model, self.joint_names, net.held_joints),
         )
         gate = still_gate(self.imu_links, self.joint_names, fps=self.fps) if still else None
         self._core = _pinkp_kin.StreamCore(
@@ -141,6 +150,7 @@ class Stream:
         urdf: str | Path | None = None,
         refine: str | None = "clarabel",
         device: str = "cpu",
+        context: bool | None = None,
         **options,
     ) -> Stream:
         """The stream of a checkpoint written by ``python -m pinkp.train``; ``urdf`` is the
@@ -149,8 +159,11 @@ class Stream:
         constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``,
         ``precision`` of the packed weights: ``"float16"``, ``"float32"`` or ``"int8"``)."""
         net, state = load_checkpoint(path, device)
+        if context is not None:
+            net.refine_context = bool(context)
+        links = options.get("refine_links", LOSS_LINKS) if net.refine_context else ()
         model = refinement_model(
-            urdf or default_urdf(), state["joints"], state.get("held_joints", {})
+            urdf or default_urdf(), state["joints"], state.get("held_joints", {}), links
         )
         return cls(net, state["imu_links"], model, refine=refine, device=device, **options)
 

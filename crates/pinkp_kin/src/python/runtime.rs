@@ -67,6 +67,7 @@ pub(super) struct RefineSpec {
     velocity_weight: Option<Vec<f64>>,
     relinearizations: usize,
     tolerance: f64,
+    context_prior: Vec<f64>,
 }
 
 impl RefineSpec {
@@ -81,6 +82,7 @@ impl RefineSpec {
             rotation_epsilon: self.rotation_epsilon,
             relinearizations: self.relinearizations,
             tolerance: self.tolerance,
+            context_prior: self.context_prior,
         };
         Ok((indices, options))
     }
