@@ -1,5 +1,6 @@
 """Run-time latency, one thread: ``python benchmarks/runtime.py [--checkpoint PATH] [--steps N]
-[--recording PARQUET ...] [--json OUT] [--markdown docs/benchmarks.md]``.
+[--recording PARQUET ...] [--context] [--json OUT] [--markdown docs/benchmarks.md
+[--markdown-block NAME]]``.
 
 A checkpoint (default ``runs/quick/best.pt``, the README's main command) replays the shipped
 sample recording (``data/sample``, forward walking, cycled) through ``pinkp.runtime.Stream``
@@ -27,6 +28,10 @@ between pinkp's refined state and either peer's over those problems;
 prediction already holds every cone within the joint limits takes none (no program is solved),
 so the peers, which solve every step, are compared with the steps that solve one.
 Single thread: ``RAYON_NUM_THREADS=1`` is set before pinkp loads and ``torch.set_num_threads(1)``.
+
+``--context``: the stream's refinement solves the context joints too
+(``Stream.from_checkpoint(context=True)``); the peers then solve the whole model's program from
+the context joints' prior, and their predicted joints are compared.
 """
 
 from __future__ import annotations
@@ -46,8 +51,9 @@ import torch
 from pinkp.checkpoint import checkpoint_folders
 from pinkp.config import Config
 from pinkp.dataset.windows import NETWORK_INPUTS
+from pinkp.kinematics import context_prior, refinement_model
 from pinkp.markdown import publish
-from pinkp.resources import sample_dataset
+from pinkp.resources import default_urdf, sample_dataset
 from pinkp.runtime import Stream
 from pinkp.runtime.network import DEFAULT_PRECISION, PRECISIONS, pack
 from pinkp.runtime.peers import (
@@ -149,15 +155,24 @@ def replay_steps(stream: Stream, path: Path, steps: int, warmup: int) -> tuple[l
     return step_s, windows, problems
 
 
-def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: list[Path]) -> dict:
+def run(
+    checkpoint: Path,
+    steps: int,
+    warmup: int,
+    peer_steps: int,
+    recordings: list[Path],
+    context: bool = False,
+) -> dict:
     torch.set_num_threads(1)
-    stream = Stream.from_checkpoint(checkpoint)
+    stream = Stream.from_checkpoint(checkpoint, context=context)
     state = torch.load(checkpoint, weights_only=True, map_location="cpu")
     config = Config.from_dict(state["config"])
     nets = {precision: pack(stream._net, precision) for precision in PRECISIONS}
     accuracy = precision_accuracy(stream, nets, checkpoint_folders(state), config.data.eval_stride)
-    refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)
-    paper = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON)  # no rotations given
+    prior = context_prior(stream.model, stream.joint_names, stream._net.held_joints)
+    n, dofs = len(stream.joint_names), stream.model.dofs
+    refiner = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON, context_prior=prior)
+    paper = Refiner(stream.model, stream.refine_links, DEFAULT_EPSILON, context_prior=prior)
     step_s, windows, problems = replay_steps(stream, sample_dataset() / SAMPLE, steps, warmup)
     real = {}
     for path in recordings:
@@ -178,6 +193,14 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: 
         if k >= warmup:
             refine_s.append(t)
             iterations.append(refiner.iterations)
+    held_s = []
+    if dofs > n:  # the same problems with the context joints held, in the same process
+        held_model = refinement_model(default_urdf(), stream.joint_names, stream._net.held_joints)
+        held = Refiner(held_model, stream.refine_links, DEFAULT_EPSILON)
+        for k, x in enumerate(problems):
+            _, t = timed(lambda x=x: held.refine(*x[:6], link_rotation=x[6], rotation_mask=x[7]))
+            if k >= warmup:
+                held_s.append(t)
     problems = problems[warmup : 2 * warmup + peer_steps]  # the peers' own warm-up first
     peers: dict[str, list[float]] = {"clarabel_python_us": [], "casadi_ipopt_us": []}
     agree = {"clarabel_python_us": 0.0, "casadi_ipopt_us": 0.0}
@@ -194,17 +217,20 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: 
             "casadi_ipopt_us": np.concatenate(without[:2]) - np.r_[s, sdot],
         }
         rotation = rotation.reshape(-1, 3, 3)
+        # The peers solve every degree of freedom, the context joints from their prior.
+        s_all, sdot_all = np.r_[s, prior], np.r_[sdot, np.zeros(dofs - n)]
         for name in peers:
             start = time.perf_counter()
-            lin = linearize(stream.model, links, bp, bt, s, sdot)
+            lin = linearize(stream.model, links, bp, bt, s_all, sdot_all)
             if name == "clarabel_python_us":
-                terms = rotation_terms(stream.model, links, bp, s, rotation)
+                terms = rotation_terms(stream.model, links, bp, s_all, rotation)
                 x, _ = solve_clarabel_python(
                     lin, eps, measured, mask, rotation=terms, rotation_epsilon=rotation_eps
                 )
             else:
                 x, _ = solve_casadi_ipopt(lin, eps, measured, mask)
             elapsed = time.perf_counter() - start
+            x = np.r_[x[:n], x[dofs : dofs + n]]  # the predicted joints' steps
             if j >= warmup:
                 peers[name].append(elapsed)
                 agree[name] = max(agree[name], float(np.abs(x - ours[name]).max()))
@@ -213,6 +239,7 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: 
         "net_us": percentiles(net_s[DEFAULT_PRECISION]),
         "net_us_by_precision": {p: percentiles(t) for p, t in net_s.items()},
         "refine_us": percentiles(refine_s),
+        **({"refine_held_us": percentiles(held_s)} if held_s else {}),
         # A step whose prediction holds every cone within its limits solves no program
         # (crates/pinkp_kin/src/refine.rs: no Clarabel iteration); the peers solve every
         # step, so they compare with the steps that do.
@@ -233,6 +260,7 @@ def run(checkpoint: Path, steps: int, warmup: int, peer_steps: int, recordings: 
         "steps": steps,
         "peer_steps": len(peers["casadi_ipopt_us"]),
         "threads": {"rayon": os.environ["RAYON_NUM_THREADS"], "torch": torch.get_num_threads()},
+        "context_joints": dofs - n,
     }
 
 
@@ -262,6 +290,12 @@ def markdown(r: dict) -> str:
         f"| refinement, pinkp, the {r['refine_solved_steps']} steps that solve a program | "
         f"{ours['p50']:.0f} | {ours['p99']:.0f} | 1 |",
     ]
+    if "refine_held_us" in r:
+        held = r["refine_held_us"]
+        rows.append(
+            f"| refinement, pinkp, the same steps with the context joints held | "
+            f"{held['p50']:.0f} | {held['p99']:.0f} | {held['p50'] / ours['p50']:.2f}x |"
+        )
     jitter = r["machine_jitter_us"]
     for key, label in (
         ("clarabel_python_us", "refinement, numpy/scipy + clarabel-python, built per step"),
@@ -298,6 +332,11 @@ def markdown(r: dict) -> str:
         "within the joint limits, and the refinement keeps them without a solve. Written by "
         "`benchmarks/runtime.py --markdown docs/benchmarks.md`."
     )
+    if r.get("context_joints"):
+        rows.append(
+            f"The refinement solves {r['context_joints']} context joints beside the network's "
+            "(`--context`)."
+        )
     return "\n".join(rows)
 
 
@@ -315,8 +354,10 @@ def main(argv: list[str] | None = None) -> int:
         metavar="PARQUET",
         help="recordings (dataset parquet files) whose Stream.step is timed beside the sample's",
     )
+    parser.add_argument("--context", action="store_true", help="solve the context joints too")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--markdown-block", default="runtime", metavar="NAME")
     args = parser.parse_args(argv)
     missing = [p for p in args.recording if not p.is_file()]
     if missing:
@@ -325,8 +366,10 @@ def main(argv: list[str] | None = None) -> int:
     if not args.checkpoint.is_file():
         print(f"no checkpoint {args.checkpoint}: run bash scripts/main.sh first", file=sys.stderr)
         return 2
-    result = run(args.checkpoint, args.steps, args.warmup, args.peer_steps, args.recording)
-    publish(markdown(result), result, "runtime", args.json, args.markdown)
+    result = run(
+        args.checkpoint, args.steps, args.warmup, args.peer_steps, args.recording, args.context
+    )
+    publish(markdown(result), result, args.markdown_block, args.json, args.markdown)
     return 0
 
 
