@@ -188,8 +188,10 @@ def _run(
             sequences.append([np.ascontiguousarray(a, dtype=np.float64).ravel() for a in arrays])
         if not running:
             continue
-        prior = context_prior(model, dataset.joints, net.held_joints)
-        spec = refine_options(links, epsilon, context_prior=prior) if mode in REFINED else None
+        spec = None
+        if mode in REFINED:
+            prior = context_prior(model, dataset.joints, net.held_joints)
+            spec = refine_options(links, epsilon, context_prior=prior)
         clik_dt = 1.0 / FPS if mode == "clik" else None
         if packed is not None:
             runs = _pinkp_kin.closed_loop_sequences(

@@ -32,10 +32,11 @@
 //! velocity, where the person moves the held joints too: on real recordings the truth state
 //! itself then misses the forearms' measured orientations by 24 deg and their angular
 //! velocities by 0.75 rad/s (medians; `benchmarks/refinement_residual.py`), far beyond the
-//! tolerances, and the refinement pulls the shoulders and elbows away from it. So the model may carry such joints as its last
-//! degrees of freedom, `RefineOptions::context_prior`: the caller gives the predicted joints
-//! only, each refinement starts the context joints at their prior at rest, solves them with
-//! the others under their weights, and drops their solution.
+//! tolerances, and the refinement pulls the shoulders and elbows away from it. So the model
+//! may carry such joints as its last degrees of freedom, `RefineOptions::context_prior`: the
+//! caller gives the predicted joints only, each refinement starts the context joints at
+//! their prior at rest, solves them with the others under their weights, and drops their
+//! solution.
 //!
 //! In Clarabel's form `min ½ xᵀPx + qᵀx, Ax + z = b, z ∈ K` the unknowns are steps from the
 //! linearisation point, `P = 2 diag(W²)`, `q = P (x_l - x̃)`, one non-negative row per
@@ -612,6 +613,7 @@ impl Refiner {
             ));
         }
         let settings = solver_settings(&options)?;
+        let context = !options.context_prior.is_empty();
         let d = frames.len();
         // Every component measured, built now so that the construction's errors surface here.
         let full = Program::new(
@@ -641,8 +643,9 @@ impl Refiner {
                 s: vec![0.0; n],
                 sdot: vec![0.0; n],
             },
-            full_s: vec![0.0; n],
-            full_sdot: vec![0.0; n],
+            // Only a refiner with context joints extends the caller's state.
+            full_s: vec![0.0; if context { n } else { 0 }],
+            full_sdot: vec![0.0; if context { n } else { 0 }],
         })
     }
 
@@ -1143,7 +1146,9 @@ pub fn refine_batch(
     s: &mut [f64],
     sdot: &mut [f64],
 ) -> Result<Vec<RefineStatus>> {
-    let n = model.dofs().saturating_sub(options.context_prior.len());
+    // Built once here so that option errors surface first, before the parallel part.
+    Refiner::new(model, frames, options.clone())?;
+    let n = model.dofs() - options.context_prior.len();
     let d = frames.len();
     let count = batch.base_pose.len() / 16;
     expect_len("base_pose", batch.base_pose.len(), 16 * count, "N x 4 x 4")?;
@@ -1154,8 +1159,6 @@ pub fn refine_batch(
     for (state, h) in batch.base_pose.chunks_exact(16).enumerate() {
         check_homogeneous(h).map_err(|reason| KinError::InvalidBasePose { state, reason })?;
     }
-    // Built once here so that option errors surface before the parallel part.
-    Refiner::new(model, frames, options.clone())?;
     let chunk = STATES_PER_TASK;
     s.par_chunks_mut(n * chunk)
         .zip(sdot.par_chunks_mut(n * chunk))

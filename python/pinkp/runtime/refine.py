@@ -108,7 +108,7 @@ def refine_options(
     ``relinearizations`` (0..3), Clarabel's ``tolerance`` and ``context_prior``, the prior
     positions of the model's last degrees of freedom, joints the caller does not give that the
     refinement solves from there and drops (:func:`pinkp.kinematics.refinement_model`'s
-    ``context``)."""
+    ``context_links``)."""
     weights = [
         None if w is None else [float(x) for x in w] for w in (position_weight, velocity_weight)
     ]

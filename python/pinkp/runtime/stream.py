@@ -155,9 +155,11 @@ class Stream:
     ) -> Stream:
         """The stream of a checkpoint written by ``python -m pinkp.train``; ``urdf`` is the
         person's model (default: the project's ``urdf/human_66dof.urdf``; ``python -m
-        pinkp.humanmodel`` makes one for a height and mass). ``options`` go to the
-        constructor (``refine_links``, ``epsilon``, ``relinearizations``, ``backend``,
-        ``precision`` of the packed weights: ``"float16"``, ``"float32"`` or ``"int8"``)."""
+        pinkp.humanmodel`` makes one for a height and mass). ``context``: the refinement solves
+        the context joints too (True) or holds them (False); None: as the checkpoint's ``[data]
+        refine_context``. ``options`` go to the constructor (``refine_links``, ``epsilon``,
+        ``relinearizations``, ``backend``, ``precision`` of the packed weights: ``"float16"``,
+        ``"float32"`` or ``"int8"``)."""
         net, state = load_checkpoint(path, device)
         if context is not None:
             net.refine_context = bool(context)
