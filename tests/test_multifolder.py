@@ -30,6 +30,7 @@ from pinkp.errors import InputError
 from pinkp.evaluate import evaluation_joints
 from pinkp.losses import link_mask
 from pinkp.synth.generate import generate
+from pinkp.train import epoch_order
 
 A_TASKS = ("forward_walking_normal", "forward_walking_waving_arms")
 B_TASKS = ("side_stepping", "forward_walking_waving_arms")
@@ -138,6 +139,51 @@ def test_config_folders(tmp_path):
         Config.load(path)
 
 
+def test_config_folder_weights(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[data]\nfolders = ["x", "y"]\nfolder_weights = [1, 2.5]\n')
+    assert Config.load(path).data.folder_weights == [1.0, 2.5]
+    path.write_text('[data]\nfolder = "x"\nfolder_weights = [3]\n')
+    assert Config.load(path).data.folder_weights == [3.0]
+    for weights, message in (
+        ("[1.0]", "one weight per dataset \\(2\\)"),
+        ("[1.0, 0.0]", "finite and > 0"),
+        ("[1.0, -2]", "finite and > 0"),
+        ("[1.0, nan]", "finite and > 0"),
+        ('[1.0, "2"]', "list of numbers"),
+        ("[1.0, true]", "list of numbers"),
+    ):
+        path.write_text(f'[data]\nfolders = ["x", "y"]\nfolder_weights = {weights}\n')
+        with pytest.raises(InputError, match=message):
+            Config.load(path)
+
+
+def test_folder_weights_draw_each_dataset_in_proportion(folders):
+    """Unweighted, an epoch is a permutation of the windows; weighted, as many draws, each
+    dataset's share of them its weight times its windows over the sum (a binomial: checked
+    to 5 standard deviations), every draw a window of the dataset."""
+    both = WindowDataset(folders, "train", stride=1)
+    assert both.window_folders.tolist() == sorted(both.window_folders.tolist())
+    counts = torch.bincount(both.window_folders, minlength=2).double()
+    only = [len(WindowDataset(f, "train", stride=1)) for f in folders]
+    assert counts.tolist() == only
+    generator = torch.Generator().manual_seed(3)
+    order = epoch_order(both, [], generator)
+    assert sorted(order.tolist()) == list(range(len(both)))
+    draws = torch.cat(
+        [epoch_order(both, [1.0, 4.0], torch.Generator().manual_seed(k)) for k in range(20)]
+    )
+    assert len(draws) == 20 * len(both)
+    share = float((both.window_folders[draws] == 1).double().mean())
+    expected = float(4 * counts[1] / (counts[0] + 4 * counts[1]))
+    sigma = (expected * (1 - expected) / len(draws)) ** 0.5
+    assert abs(share - expected) < 5 * sigma, (share, expected)
+    assert abs(expected - float(counts[1] / counts.sum())) > 20 * sigma  # it did reweigh
+    # the same seed, the same epoch: a resumed run sees the same batches
+    again = epoch_order(both, [1.0, 4.0], torch.Generator().manual_seed(0))
+    assert torch.equal(again, draws[: len(both)])
+
+
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", *args], cwd=cwd, capture_output=True, text=True, timeout=300
@@ -152,6 +198,7 @@ def test_train_on_two_folders_then_evaluate_them_and_an_unseen_one(folders, tmp_
         """
 [data]
 folders = ["a", "b"]   # relative: from the working directory
+folder_weights = [1, 3]
 stride = 30
 eval_stride = 60
 [optim]

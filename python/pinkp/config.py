@@ -4,6 +4,7 @@ errors, so a typo never silently trains with a default."""
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -77,6 +78,13 @@ class DataConfig:
     StillPostures`), so the person is still in postures the data never stands in too; 0 holds
     the recorded posture.
 
+    ``folder_weights``: one weight per dataset of ``folders`` (or one for ``folder``), each
+    ``> 0``: an epoch draws its windows with replacement, each window with a probability in
+    proportion to its dataset's weight (as many draws as there are windows), so a small
+    dataset — a few real recordings beside a large synthetic one — is seen more often than its
+    share of the windows; empty (the default): every window once per epoch, in a shuffled
+    order.
+
     ``lazy``: read the windows from the dataset's files on demand (:mod:`pinkp.dataset.lazy`)
     instead of holding every frame in memory: for datasets larger than memory; the same
     windows, batches and shuffling for a seed as the in-memory default."""
@@ -97,6 +105,7 @@ class DataConfig:
     refine_context: bool = False
     still_fraction: float = 0.1
     still_posture_spread: float = 0.5
+    folder_weights: list[float] = field(default_factory=list)
     lazy: bool = False
 
 
@@ -191,7 +200,13 @@ class Config:
                     value = float(value)
                 if not isinstance(value, expected):
                     raise InputError(f"[{name}] {key} must be {expected.__name__}, got {value!r}")
-                if expected is list and not all(isinstance(v, str) for v in value):
+                if key == "folder_weights":
+                    if not all(
+                        isinstance(v, int | float) and not isinstance(v, bool) for v in value
+                    ):
+                        raise InputError(f"[{name}] {key} must be a list of numbers, got {value!r}")
+                    value = [float(v) for v in value]
+                elif expected is list and not all(isinstance(v, str) for v in value):
                     raise InputError(f"[{name}] {key} must be a list of strings, got {value!r}")
                 setattr(section, key, value)
         d = out.data
@@ -200,6 +215,17 @@ class Config:
         for key in ("buffer_noise_fraction", "closed_loop_fraction", "still_fraction"):
             if not 0.0 <= getattr(d, key) <= 1.0:
                 raise InputError(f"[data] {key} must be in [0, 1], got {getattr(d, key)}")
+        if d.folder_weights:
+            count = len(d.folders) or 1
+            if len(d.folder_weights) != count:
+                raise InputError(
+                    f"[data] folder_weights needs one weight per dataset ({count}), "
+                    f"got {len(d.folder_weights)}"
+                )
+            if not all(math.isfinite(w) and w > 0 for w in d.folder_weights):
+                raise InputError(
+                    f"[data] folder_weights must be finite and > 0, got {d.folder_weights}"
+                )
         if d.still_posture_spread < 0:
             raise InputError(
                 f"[data] still_posture_spread must be >= 0, got {d.still_posture_spread}"

@@ -31,6 +31,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -90,6 +91,18 @@ def comparable(config: dict) -> dict:
     """A configuration without what does not change what is trained (the device), for
     ``--resume``'s check that a run goes on with its own configuration."""
     return {**config, "run": {k: v for k, v in config["run"].items() if k != "device"}}
+
+
+def epoch_order(
+    windows: WindowDataset, folder_weights: Sequence[float], generator: torch.Generator
+) -> torch.Tensor:
+    """The window indices of one epoch, as many as there are windows: a shuffled order of all
+    of them, or with ``folder_weights`` (``[data]``, one per dataset) draws with replacement,
+    each window with a probability in proportion to its dataset's weight."""
+    if not folder_weights:
+        return torch.randperm(len(windows), generator=generator)
+    weight = torch.tensor(folder_weights, dtype=torch.float64)[windows.window_folders]
+    return torch.multinomial(weight, len(windows), replacement=True, generator=generator)
 
 
 class Trainer:
@@ -265,7 +278,7 @@ class Trainer:
         # The order is a function of (seed, epoch) alone, so a resumed run sees the same
         # batches, with any number of processes.
         generator = torch.Generator().manual_seed(self.config.run.seed * 100_003 + self.epoch)
-        order = torch.randperm(len(self.train_set), generator=generator)
+        order = epoch_order(self.train_set, self.config.data.folder_weights, generator)
         batches = order.split(o.batch_size)
         if self.world.distributed and len(batches[-1]) < self.world.size:
             batches = batches[:-1]  # a last batch too small to give every rank a window

@@ -406,6 +406,16 @@ class WindowDataset(torch.utils.data.Dataset):
         self._ends = torch.from_numpy(np.concatenate(ends))
         self._task = torch.from_numpy(np.concatenate(task_of))
         self._subject = torch.from_numpy(np.concatenate(subject_of))
+        folder_index = [self.folders.index(folder) for folder, _, _ in records]
+        #: Each window's dataset: its index in ``folders`` (``[data] folder_weights``).
+        self.window_folders = torch.from_numpy(
+            np.concatenate(
+                [
+                    np.full(len(e), f, dtype=np.int64)
+                    for e, f in zip(ends, folder_index, strict=True)
+                ]
+            )
+        )
         self._past = torch.arange(-self.window + 1, 1)
         self._future = torch.arange(0, self.horizon)
         self._frame_count = int(offsets[-1])
