@@ -37,7 +37,7 @@ import re
 import sys
 from collections.abc import Mapping, Sequence
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +56,7 @@ from pinkp.mocap.retarget import (
     Retargeted,
     SourceMotion,
     flat_foot_offsets,
+    mirrored,
     placement,
     retarget,
     toe_raise,
@@ -95,6 +96,18 @@ class Recording:
     height: float
     mvnx: Mvnx | None = None
     split: str = "train"
+    mirrored: bool = False
+    """The mirror image of the file's recording (:func:`pinkp.mocap.retarget.mirrored`)."""
+
+    @property
+    def name(self) -> str:
+        """The file's name, and ``(mirrored)`` for its mirror image: in reports and manifests."""
+        return f"{self.path.name} (mirrored)" if self.mirrored else self.path.name
+
+    @property
+    def stem(self) -> str:
+        """The stem of the sequence file it is written to."""
+        return f"{self.path.stem}_mirrored" if self.mirrored else self.path.stem
 
 
 @dataclass
@@ -343,7 +356,7 @@ def _report(rec: Recording, result: Retargeted, frames: int, fps: float, height:
         else np.zeros(1)
     )
     return FileReport(
-        file=rec.path.name,
+        file=rec.name,
         status="ok",
         skeleton=rec.skeleton,
         task=rec.task,
@@ -434,7 +447,7 @@ def import_file(job: SequenceJob) -> FileReport:
         "fps": str(job.fps),
         "urdf_sha256": job.urdf_sha256,
         "generator": GENERATOR,
-        "source": rec.path.name,
+        "source": rec.name,
         "skeleton": rec.skeleton,
         "imu": "recorded" if rec.mvnx is not None else ("simulated" if job.noise else "clean"),
         "seed": str(job.seed),
@@ -467,6 +480,7 @@ def import_recordings(
     require_imus: Sequence[str] = IMU_LINKS,
     progress: bool = True,
     workers: int | None = None,
+    mirror: bool = False,
 ) -> tuple[Path, list[FileReport]]:
     """Imports ``files`` (``kind`` ``"bvh"`` or ``"mvnx"``) into the dataset folder ``out``.
 
@@ -476,6 +490,12 @@ def import_recordings(
     :class:`~pinkp.errors.OutputFolderError` before any file is read. ``joint_map`` (BVH
     only): a TOML file of ``Segment = "joint"`` lines, or that mapping, overriding and
     extending the skeleton family (pinkp.mocap.skeletons.choose).
+
+    ``mirror`` (BVH only): every recording of the training split is imported a second time as
+    its mirror image (:func:`pinkp.mocap.retarget.mirrored`: reflected, left and right
+    swapped; same subject, task and split, file ``NNNN_<stem>_mirrored.parquet``, source
+    ``<file> (mirrored)``), after all the recordings as read, so these and their IMU noise
+    are the same as without it; validation and test recordings are never mirrored.
 
     The files are read and imported in ``workers`` processes (``None``: one per usable core,
     :func:`~pinkp.workers.usable_cores`; 1: in this process), with the same dataset
@@ -493,6 +513,11 @@ def import_recordings(
         raise InputError("--fps and --cutoff must be positive")
     if urdf is not None and not Path(urdf).is_file():
         raise InputError(f"--urdf {urdf}: no such file")
+    if mirror and kind != "bvh":
+        raise InputError(
+            "--mirror applies to BVH files (an MVNX file's IMUs are recorded, and the "
+            "mirror image of a recording has no recorded IMUs)"
+        )
     if joint_map is not None and kind != "bvh":
         raise InputError("--joint-map applies to BVH files (MVNX names the model's segments)")
     if isinstance(joint_map, str | Path):
@@ -539,6 +564,12 @@ def import_recordings(
             rec.split = splits[rec.subject] if splits else split
             subjects.setdefault(rec.subject, {"heights": [], "split": rec.split})
             subjects[rec.subject]["heights"].append(rec.height)
+        if mirror:
+            recordings += [
+                replace(rec, motion=mirrored(rec.motion), mirrored=True)
+                for rec in recordings
+                if rec.split == "train"
+            ]
         (staging / "urdf").mkdir(exist_ok=True)
         models = {}
         for name, info in subjects.items():
@@ -547,10 +578,15 @@ def import_recordings(
             (staging / "urdf" / f"{name}.urdf").write_text(text)
             sha = hashlib.sha256(text.encode()).hexdigest()
             # One skeleton per subject: its standing clips set the toe raise and the foot
-            # frames of its runs too.
-            motions = [r.motion for r in recordings if r.subject == name]
+            # frames of its runs too; its mirror image is another skeleton (the left foot's
+            # frames are the right's, reflected): its mirrored clips set its own.
+            motions = [r.motion for r in recordings if r.subject == name and not r.mirrored]
             raise_toes = toe_raise(model, motions)
-            models[name] = (text, sha, h, (raise_toes, flat_foot_offsets(motions)))
+            models[name, False] = (text, sha, h, (raise_toes, flat_foot_offsets(motions)))
+            flipped = [r.motion for r in recordings if r.subject == name and r.mirrored]
+            if flipped:
+                feet = (toe_raise(model, flipped), flat_foot_offsets(flipped))
+                models[name, True] = (text, sha, h, feet)
             info.update(
                 name=name,
                 height=round(h, 3),
@@ -560,10 +596,10 @@ def import_recordings(
             )
         jobs = [
             SequenceJob(
-                staging / f"{index:04d}_{rec.path.stem}.parquet",
+                staging / f"{index:04d}_{rec.stem}.parquet",
                 index,
                 rec,
-                *models[rec.subject],
+                *models[rec.subject, rec.mirrored],
                 fps,
                 cutoff,
                 seed,
@@ -578,7 +614,7 @@ def import_recordings(
             for index, result in run_jobs(pool, import_file, jobs, f"importing {kind} files"):
                 rec = recordings[index]
                 if isinstance(result, PinkpError):
-                    result = FileReport(file=rec.path.name, status=f"failed: {result}")
+                    result = FileReport(file=rec.name, status=f"failed: {result}")
                 done[index] = result
                 bar.update()
         finally:
@@ -595,7 +631,7 @@ def import_recordings(
                         "task": rec.task,
                         "split": rec.split,
                         "frames": report.frames,
-                        "source": rec.path.name,
+                        "source": rec.name,
                     }
                 )
             reports.append(report)
@@ -707,6 +743,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--clean", action="store_true", help="simulated IMUs without noise")
     p.add_argument("--json", type=Path, help="write the per-file reports as JSON")
     p.add_argument(
+        "--mirror",
+        action="store_true",
+        help="BVH: also import the mirror image of every training recording (left and right "
+        "swapped), doubling the training data; validation and test stay as recorded",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=None,
@@ -741,6 +783,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             seed=args.seed,
             noise=None if args.clean else DEFAULT_NOISE,
             workers=args.workers,
+            mirror=args.mirror,
         )
     except (PinkpError, BrokenProcessPool) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -121,6 +121,60 @@ class SourceMotion:
         return f"{link} ({self.joints[self.links.index(link)]})"
 
 
+#: The reflection of :func:`mirrored`: the world's x axis reversed (a vertical plane, z up).
+MIRROR = np.diag([-1.0, 1.0, 1.0])
+
+
+def mirror_link(link: str) -> str:
+    """The link on the other side: ``LeftUpperArm`` <-> ``RightUpperArm``; others unchanged."""
+    for side, other in (SIDES, SIDES[::-1]):
+        if link.startswith(side):
+            return other + link[len(side) :]
+    return link
+
+
+def mirrored(motion: SourceMotion) -> SourceMotion:
+    """The same recording of the person's mirror image: reflected through the world's y-z plane
+    (:data:`MIRROR`), left and right swapped, so a wave of the right hand becomes one of the
+    left and a turn to the left one to the right (the training data's symmetry augmentation,
+    ``python -m pinkp.mocap ... --mirror``).
+
+    Each link takes its opposite link's joint centres, reflected, ``M p``, and frames
+    ``M R M``: the reflected frame ``M R`` is left-handed, so one of its axes (x) is turned
+    back to keep it a rotation. Which one does not matter: the retargeting reads each
+    segment's constant offset to the model's link frame from the clip or the rest pose
+    (module docs, step 3), which absorbs it, and the model's own frames come out as the
+    mirror image of the recording's import (``M R`` with the lateral y axis turned back;
+    tested to 1e-9). The rest pose goes the same way. Every link needs its opposite among the
+    links (a skeleton map names both sides), else :class:`~pinkp.errors.RecordingError`.
+    Mirroring twice gives the same positions and frames back."""
+    links = motion.links
+    missing = [link for link in links if mirror_link(link) not in links]
+    if missing:
+        raise RecordingError(
+            f"{motion.source}: cannot mirror, no opposite link of {', '.join(missing)}"
+        )
+    order = [links.index(mirror_link(link)) for link in links]
+
+    def frames(R: np.ndarray | None) -> np.ndarray | None:
+        return None if R is None else MIRROR @ R[..., order, :, :] @ MIRROR
+
+    def points(p: np.ndarray | None) -> np.ndarray | None:
+        return None if p is None else p[..., order, :] @ MIRROR
+
+    return SourceMotion(
+        links=links,
+        positions=points(motion.positions),
+        orientations=frames(motion.orientations),
+        fps=motion.fps,
+        frames_match_model=motion.frames_match_model,
+        source=f"{motion.source} (mirrored)",
+        rest_positions=points(motion.rest_positions),
+        rest_orientations=frames(motion.rest_orientations),
+        joints=None if motion.joints is None else tuple(motion.joints[i] for i in order),
+    )
+
+
 @dataclass(frozen=True)
 class Retargeted:
     """Joint states ``s (T, n)`` (the model's joint order) and base poses ``(T, 4, 4)`` at the
