@@ -15,9 +15,9 @@ in the network (``[model] kind``) and in the loss weights:
 
 Presets: ``quick`` is ``configs/quick.toml`` with 6 epochs (the learning rate halved every 2)
 and without its closed-loop training rollouts (``closed_loop_fraction = 0``: they would about
-triple every model's training time), sized so that all seven models train and are evaluated
-in under 45 minutes on 2 CPU cores; ``paper`` is ``configs/paper.toml`` (30 epochs, full
-stride).
+triple every model's training time), sized so that the seven models of the paper's comparison
+train and are evaluated in about an hour on 2 CPU cores; ``paper`` is ``configs/paper.toml``
+(30 epochs, full stride).
 """
 
 from __future__ import annotations
