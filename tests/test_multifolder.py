@@ -158,7 +158,7 @@ def test_config_folder_weights(tmp_path):
             Config.load(path)
 
 
-def test_folder_weights_draw_each_dataset_in_proportion(folders):
+def test_folder_weights_draw_each_dataset_in_proportion(folders, monkeypatch):
     """Unweighted, an epoch is a permutation of the windows; weighted, as many draws, each
     dataset's share of them its weight times its windows over the sum (a binomial: checked
     to 5 standard deviations), every draw a window of the dataset."""
@@ -182,6 +182,11 @@ def test_folder_weights_draw_each_dataset_in_proportion(folders):
     # the same seed, the same epoch: a resumed run sees the same batches
     again = epoch_order(both, [1.0, 4.0], torch.Generator().manual_seed(0))
     assert torch.equal(again, draws[: len(both)])
+    # more windows than torch.multinomial draws from: a clear error, not torch's
+    monkeypatch.setattr("pinkp.train.MAX_WEIGHTED_WINDOWS", len(both) - 1)
+    with pytest.raises(InputError, match="raise \\[data\\] stride"):
+        epoch_order(both, [1.0, 4.0], generator)
+    assert len(epoch_order(both, [], generator)) == len(both)
 
 
 def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:

@@ -93,6 +93,10 @@ def comparable(config: dict) -> dict:
     return {**config, "run": {k: v for k, v in config["run"].items() if k != "device"}}
 
 
+#: The most training windows ``[data] folder_weights`` draws from (2^24).
+MAX_WEIGHTED_WINDOWS = 1 << 24
+
+
 def epoch_order(
     windows: WindowDataset, folder_weights: Sequence[float], generator: torch.Generator
 ) -> torch.Tensor:
@@ -101,6 +105,11 @@ def epoch_order(
     each window with a probability in proportion to its dataset's weight."""
     if not folder_weights:
         return torch.randperm(len(windows), generator=generator)
+    if len(windows) > MAX_WEIGHTED_WINDOWS:  # torch.multinomial's limit on categories
+        raise InputError(
+            f"[data] folder_weights draws from at most {MAX_WEIGHTED_WINDOWS} training windows, "
+            f"this run has {len(windows)}: raise [data] stride or leave the weights out"
+        )
     weight = torch.tensor(folder_weights, dtype=torch.float64)[windows.window_folders]
     return torch.multinomial(weight, len(windows), replacement=True, generator=generator)
 
