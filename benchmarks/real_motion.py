@@ -5,10 +5,12 @@
 
 The real recordings are imported once into ``runs/data/`` (docs/data.md's commands): all of
 Bandai Namco dataset 1 (``--bandai DIR``, default ``$PINKP_TEST_RECORDINGS/bandai1``), split by
-style (``--split-by subject``, seed 0), so
-the test styles (childish, chimpira, old) are never trained on by ``configs/mixed.toml``, which
-trains on the training styles of this same import; and GAMES-105 (another lab, skeleton and
-person; all test; the clips the project carries in ``tests/fixtures/mocap/games105``). Each
+style (``--split-by subject``, seed 0), the training styles also as their mirror images
+(``--mirror``), so the test styles (childish, chimpira, old) are never trained on by
+``configs/mixed.toml``, which trains on the training styles of this same import (the statistics
+below read the recordings as read, not their mirror images); and GAMES-105 (another lab,
+skeleton and person; all test; the clips the project carries in
+``tests/fixtures/mocap/games105``). Each
 checkpoint is evaluated on their test windows with the truth buffer (as
 ``python -m pinkp.evaluate``): pMAE and vMAE at t = 1, 30, 60 per content label next to
 holding the last state and constant velocity, and the fraction of out-of-distribution
@@ -50,7 +52,7 @@ from pinkp.dataset import schema
 from pinkp.evaluate import evaluate, evaluation_windows
 from pinkp.kinematics import KinematicModel
 from pinkp.markdown import publish
-from pinkp.mocap.importer import IMPORTER_VERSION, import_recordings
+from pinkp.mocap.importer import IMPORTER_VERSION, import_recordings, is_mirror_image
 from pinkp.synth.generate import ensure_default_dataset
 from pinkp.synth.legs import stance_speed
 
@@ -65,6 +67,7 @@ IMPORTS = {
         task_from_name=r"dataset-1_(?P<task>[a-z-]+)_",
         subject_from_name=r"dataset-1_[a-z-]+_(?P<subject>[a-z-]+)_",
         split="subject",
+        mirror=True,  # the import configs/mixed.toml trains on (its test styles are not mirrored)
     ),
     "games105": dict(
         files="*.bvh",
@@ -319,15 +322,17 @@ def _sequence_statistics(folder: Path, record: dict, model: KinematicModel) -> d
     }
 
 
+def recorded(manifest: dict, task: re.Pattern) -> list[dict]:
+    """The sequence records of ``manifest`` whose task matches ``task``, the recordings as
+    read: mirror images (``--mirror``) are not another person's motion."""
+    return [r for r in manifest["sequences"] if task.search(r["task"]) and not is_mirror_image(r)]
+
+
 def walking_statistics(folder: Path, task: re.Pattern) -> dict[str, float]:
     """Medians over the walking sequences of ``folder`` whose task matches ``task``."""
     manifest = schema.read_manifest(folder)
     models = {s["name"]: KinematicModel.from_urdf(folder / s["urdf"]) for s in manifest["subjects"]}
-    rows = [
-        _sequence_statistics(folder, r, models[r["subject"]])
-        for r in manifest["sequences"]
-        if task.search(r["task"])
-    ]
+    rows = [_sequence_statistics(folder, r, models[r["subject"]]) for r in recorded(manifest, task)]
     return {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
 
 
@@ -337,7 +342,7 @@ def running_statistics(folder: Path, task: re.Pattern, min_speed: float) -> dict
     accelerations of the IMUs."""
     speeds, pelvis, forearm, shank = [], [], [], []
     manifest, base = schema.read_manifest(folder), schema.base_columns()
-    for r in (r for r in manifest["sequences"] if task.search(r["task"])):
+    for r in recorded(manifest, task):
         frame = pl.read_parquet(folder / r["file"])
         speed = np.linalg.norm(schema.read_block(frame, base["v"])[:, :2], axis=1)
         keep = speed >= min_speed
@@ -394,7 +399,7 @@ def standing_statistics(folder: Path, task: re.Pattern, synthetic: bool = False)
     the standing frames of a ``synthetic`` one (:data:`STANDING_SPEED`)."""
     rows = []
     manifest = schema.read_manifest(folder)
-    for r in (r for r in manifest["sequences"] if task.search(r["task"])):
+    for r in recorded(manifest, task):
         frame = pl.read_parquet(folder / r["file"])
         keep = np.ones(len(frame), bool)
         if synthetic:
@@ -462,8 +467,7 @@ def stride_harmonics(folder: Path, task: re.Pattern) -> dict[str, str]:
     manifest = schema.read_manifest(folder)
     fits = [
         sequence_harmonics(pl.read_parquet(folder / r["file"]), manifest["fps"])
-        for r in manifest["sequences"]
-        if task.search(r["task"])
+        for r in recorded(manifest, task)
     ]
     c1, c2 = (np.mean([fit[k] for fit in fits], 0) for k in (0, 1))
 

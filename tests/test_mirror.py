@@ -13,7 +13,7 @@ from conftest import GAMES105
 
 from pinkp.dataset import schema
 from pinkp.errors import InputError, RecordingError
-from pinkp.mocap.importer import bvh_motion, import_recordings, main
+from pinkp.mocap.importer import bvh_motion, import_recordings, is_mirror_image, main
 from pinkp.mocap.retarget import MIRROR, SourceMotion, mirror_link, mirrored
 from pinkp.synth.sequence import STORED_LINKS
 
@@ -83,6 +83,7 @@ def test_mirrored_import_is_the_mirror_image_of_the_recordings(tmp_path):
     ]
     assert [r["split"] for r in records] == ["train", "train"]
     assert records[0]["subject"] == records[1]["subject"]
+    assert [is_mirror_image(r) for r in records] == [False, True]
     recorded, image = (pl.read_parquet(out / r["file"]) for r in records)
     for link in STORED_LINKS:
         p, R = _frames(recorded, mirror_link(link))

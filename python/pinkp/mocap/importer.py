@@ -102,12 +102,22 @@ class Recording:
     @property
     def name(self) -> str:
         """The file's name, and ``(mirrored)`` for its mirror image: in reports and manifests."""
-        return f"{self.path.name} (mirrored)" if self.mirrored else self.path.name
+        return f"{self.path.name}{MIRRORED_SOURCE}" if self.mirrored else self.path.name
 
     @property
     def stem(self) -> str:
         """The stem of the sequence file it is written to."""
         return f"{self.path.stem}_mirrored" if self.mirrored else self.path.stem
+
+
+#: How a mirror image's ``source`` in the manifest ends (:attr:`Recording.name`).
+MIRRORED_SOURCE = " (mirrored)"
+
+
+def is_mirror_image(record: Mapping) -> bool:
+    """Whether a manifest's sequence record is a recording's mirror image (``--mirror``),
+    not a recording as read: statistics of real people leave these out."""
+    return str(record.get("source", "")).endswith(MIRRORED_SOURCE)
 
 
 @dataclass
