@@ -46,3 +46,42 @@ def test_stride_harmonics_recover_known_amplitudes_and_phases():
     assert np.degrees(np.angle(second[:joints])) == pytest.approx(-60.0, abs=3.0)
     assert amplitude[joints:] == pytest.approx([5.0, 2.0, 9.0], rel=0.05)
     assert np.all(np.abs((peak[joints:] - [-150.0, 20.0, 40.0] + 180) % 360 - 180) < 3.0)
+
+
+def test_statistics_of_real_people_leave_mirror_images_out(tmp_path):
+    """An import with ``--mirror`` holds the walk twice, once as its mirror image, whose
+    weight shift and pelvic list are the recording's reversed (left and right swapped); the
+    statistics of real people read the recording alone, so they are those of the import
+    without mirror images."""
+    from conftest import GAMES105
+
+    from pinkp.dataset import schema
+    from pinkp.mocap.importer import import_recordings
+
+    walk = GAMES105 / "walk_forward.bvh"
+    folders = {
+        mirror: import_recordings(
+            "bvh", [walk], tmp_path / str(mirror), mirror=mirror, progress=False, workers=1
+        )[0]
+        for mirror in (False, True)
+    }
+    records = schema.read_manifest(folders[True])["sequences"]
+    task = real_motion.WALKING
+    assert [r["file"] for r in real_motion.recorded({"sequences": records}, task)] == [
+        records[0]["file"]
+    ]
+    recording, image = (pl.read_parquet(folders[True] / r["file"]) for r in records)
+    every = np.ones(len(recording), bool)
+    stance, reversed_stance = (
+        real_motion._stance(recording, every),
+        real_motion._stance(image, every),
+    )
+    assert abs(stance["shift"]) > 1.0  # a shift to reverse
+    for key in ("shift", "list"):
+        assert reversed_stance[key] == pytest.approx(-stance[key], abs=1e-9)
+    for statistics in (
+        real_motion.walking_statistics,
+        real_motion.standing_statistics,
+        real_motion.stride_harmonics,
+    ):
+        assert statistics(folders[True], task) == statistics(folders[False], task)
