@@ -7,7 +7,10 @@ import sys
 import numpy as np
 import polars as pl
 import pytest
-from conftest import ROOT
+from conftest import GAMES105, ROOT
+
+from pinkp.dataset import schema
+from pinkp.mocap.importer import import_recordings
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import real_motion
@@ -53,11 +56,6 @@ def test_statistics_of_real_people_leave_mirror_images_out(tmp_path):
     weight shift and pelvic list are the recording's reversed (left and right swapped); the
     statistics of real people read the recording alone, so they are those of the import
     without mirror images."""
-    from conftest import GAMES105
-
-    from pinkp.dataset import schema
-    from pinkp.mocap.importer import import_recordings
-
     walk = GAMES105 / "walk_forward.bvh"
     folders = {
         mirror: import_recordings(

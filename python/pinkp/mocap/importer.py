@@ -53,6 +53,7 @@ from pinkp.kinematics import KinematicModel
 from pinkp.mocap.bvh import read_bvh, units, up_axis, world_poses
 from pinkp.mocap.mvnx import Mvnx, read_mvnx
 from pinkp.mocap.retarget import (
+    MIRRORED_SOURCE,
     Retargeted,
     SourceMotion,
     flat_foot_offsets,
@@ -108,10 +109,6 @@ class Recording:
     def stem(self) -> str:
         """The stem of the sequence file it is written to."""
         return f"{self.path.stem}_mirrored" if self.mirrored else self.path.stem
-
-
-#: How a mirror image's ``source`` in the manifest ends (:attr:`Recording.name`).
-MIRRORED_SOURCE = " (mirrored)"
 
 
 def is_mirror_image(record: Mapping) -> bool:

@@ -123,6 +123,8 @@ class SourceMotion:
 
 #: The reflection of :func:`mirrored`: the world's x axis reversed (a vertical plane, z up).
 MIRROR = np.diag([-1.0, 1.0, 1.0])
+#: How a mirror image's source name ends (:func:`mirrored`; the import's manifests too).
+MIRRORED_SOURCE = " (mirrored)"
 
 
 def mirror_link(link: str) -> str:
@@ -168,7 +170,7 @@ def mirrored(motion: SourceMotion) -> SourceMotion:
         orientations=frames(motion.orientations),
         fps=motion.fps,
         frames_match_model=motion.frames_match_model,
-        source=f"{motion.source} (mirrored)",
+        source=f"{motion.source}{MIRRORED_SOURCE}",
         rest_positions=points(motion.rest_positions),
         rest_orientations=frames(motion.rest_orientations),
         joints=None if motion.joints is None else tuple(motion.joints[i] for i in order),
