@@ -22,7 +22,10 @@ the IMUs alone (refined as ``Stream`` runs), at t = 1 (its current-state estimat
 beside the two references that need no truth: holding the loop's own current estimate, and
 the network of ``--no-buffer LABEL=PATH`` (the same configuration trained without a buffer,
 ``configs/quick_no_buffer.toml``) for the checkpoint of the same label; the truth buffer and
-holding the true last state stand beside them for scale.
+holding the true last state stand beside them for scale. The loop starts as the paper's
+protocol does, from the recording's true first states, and again from the rest state (zeros,
+``evaluate --start rest``), where a user's stream starts: the clips last a few seconds, so the
+true start is still in the buffer for much of each.
 
 ``--statistics`` also prints how the default synthetic dataset compares with the imported real
 walking (constant joints, pelvis acceleration and tilt, stance-foot speed), its runs with
@@ -117,12 +120,18 @@ def evaluate_on(
     checkpoint: Path, folder: Path, closed_loop: bool = False, no_buffer: Path | None = None
 ) -> dict:
     """``python -m pinkp.evaluate``'s result on ``folder``'s test windows (with
-    ``closed_loop``, also ``--buffer refined`` and ``--no-buffer``)."""
+    ``closed_loop``, also ``--buffer predicted refined`` and ``--no-buffer``, and the refined
+    loop of ``--start rest`` as method ``pinkp_refined_rest``)."""
     net, state = load_checkpoint(checkpoint)
     reference = load_checkpoint(no_buffer)[0] if no_buffer else None
     buffers = ("truth", "predicted", "refined") if closed_loop else ("truth",)
     windows = evaluation_windows(state, [folder])
-    return evaluate(net, windows, torch.device("cpu"), buffers, no_buffer=reference)
+    result = evaluate(net, windows, torch.device("cpu"), buffers, no_buffer=reference)
+    if closed_loop:
+        rest = evaluate(net, windows, torch.device("cpu"), ("refined",), start="rest")
+        for task, methods in rest["tasks"].items():
+            result["tasks"][task]["pinkp_refined_rest"] = methods["pinkp_refined"]
+    return result
 
 
 #: The closed-loop table's columns: (method, step, heading).
@@ -131,6 +140,8 @@ LOOP_COLUMNS = (
     ("no_buffer", "1", "no buffer t=1"),
     ("pinkp_refined", "30", "loop t=30"),
     ("no_buffer", "30", "no buffer t=30"),
+    ("pinkp_refined_rest", "1", "loop from rest t=1"),
+    ("pinkp_refined_rest", "30", "loop from rest t=30"),
     ("pinkp_refined_own_hold", "30", "own estimate held t=30"),
     ("pinkp", "30", "truth buffer t=30"),
     ("hold", "30", "hold (true state) t=30"),
@@ -588,7 +599,10 @@ def main(argv: list[str] | None = None) -> int:
             "the loop's current-state estimate (t = 1) and its prediction half a second ahead "
             "(t = 30), against the references that need no truth (the network trained without a "
             "buffer; the loop's own estimate held), with the truth buffer and holding the true "
-            "last state (both need motion capture) for scale.\n\n" + closed_loop_table(results)
+            "last state (both need motion capture) for scale. The loop starts from the clip's "
+            "true first states (the paper's protocol) and, in the columns *from rest*, from the "
+            "rest state (zeros), as a stream does without motion capture.\n\n"
+            + closed_loop_table(results)
         )
         text += "\n\n" + refinement_guard(results)
     if args.statistics:

@@ -9,7 +9,7 @@ import torch
 from conftest import IMU_LINKS, PAPER_JOINTS
 
 from pinkp.body import task_links
-from pinkp.closed_loop import closed_loop_predictions
+from pinkp.closed_loop import closed_loop_buffers, closed_loop_predictions
 from pinkp.dataset.windows import WindowDataset
 from pinkp.errors import InputError
 from pinkp.kinematics import KinematicModel, refinement_model
@@ -165,6 +165,37 @@ def test_replay_equals_the_closed_loop_evaluation(net, refine, request):
         assert {p.status.headline for p in preds} == {"skipped: refine=None"}
     noted = next(p.status for p in preds if p.status.notes)
     assert str(noted) == "; ".join([noted.headline, *noted.notes])
+
+
+def test_a_loop_from_rest_replays_as_the_closed_loop_evaluation_from_rest(net):
+    """``start="rest"``: Stream.replay and the batched closed loop both start from zeros with
+    the recording's IMU history and agree (to rounding); the start changes the predictions,
+    most at the start, and the training buffers hold zeros where the loop started."""
+    folder = sample_dataset()
+    ds = WindowDataset(
+        folder, "test", PAPER_JOINTS, IMU_LINKS, stride=1, tasks=["forward_walking_normal"]
+    )
+    links = task_links("forward_walking_normal", ds.locomotion_tasks)
+    model_of_subject = refinement_model(ds.subject_urdfs[0], PAPER_JOINTS, {}, ())
+    stream = Stream(net, IMU_LINKS, model_of_subject, refine="clarabel", refine_links=links)
+    preds = list(stream.replay(folder / SAMPLE, start="rest"))
+    s, sdot, _ = closed_loop_predictions(net, ds, "refined", (1, 30), start="rest")
+    truth_start = closed_loop_predictions(net, ds, "refined", (1, 30))[0]
+    assert len(s) == len(preds) - 59
+    for w in (0, len(ds) // 2, len(ds) - 1):
+        for j, step in enumerate((1, 30)):
+            np.testing.assert_allclose(preds[w].s[step - 1], s[w, j].numpy(), atol=1e-5)
+            np.testing.assert_allclose(preds[w].sdot[step - 1], sdot[w, j].numpy(), atol=1e-4)
+    first = float((s[0] - truth_start[0]).abs().max())
+    assert first > 1e-3
+    recording = read_replay(folder / SAMPLE, IMU_LINKS, PAPER_JOINTS)
+    assert float(np.abs(recording["s"][: ds.window - 1]).max()) > 1e-3  # not a rest start
+    buffers = closed_loop_buffers(net, ds, "refined", [0], start="rest")[0]
+    assert not buffers[0][: ds.window - 1].any() and not buffers[1][: ds.window - 1].any()
+    with pytest.raises(InputError, match="start must be one of"):
+        closed_loop_predictions(net, ds, "refined", (1,), start="calibration")
+    with pytest.raises(InputError, match="start must be one of"):
+        next(stream.replay(folder / SAMPLE, start="calibration"))
 
 
 def test_packed_network_without_residual_predicts_from_the_mean(stats):

@@ -308,6 +308,20 @@ def test_evaluation_json_and_baselines(clean_dataset, tmp_path):
     loop_s, _, _ = closed_loop_predictions(net, test, "refined", (1, 30, 60))
     held = np.degrees((loop_s[:, 0, lower] - w["s"][:, 29, lower]).abs().mean().item())
     assert own["pMAE"]["30"] == pytest.approx(held, rel=1e-5)
+    # From the rest state: the loop's error is that of its predictions from zeros, which differ.
+    rest = evaluate(net, test, torch.device("cpu"), ("refined",), start="rest")
+    rest_s, _, _ = closed_loop_predictions(net, test, "refined", (1, 30, 60), start="rest")
+    from_rest = np.degrees((rest_s[:, 1, lower] - w["s"][:, 29, lower]).abs().mean().item())
+    got = rest["tasks"]["side_stepping"]["pinkp_refined"]["pMAE"]["30"]
+    assert got == pytest.approx(from_rest, rel=1e-5)
+    assert float((rest_s - loop_s).abs().max()) > 1e-3
+    args = ["--stride", "60", "--buffer", "refined", "--start", "rest", "--json", str(out)]
+    done = subprocess.run([*cmd, *args], cwd=ROOT, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    cli = json.loads(out.read_text())
+    assert cli["start"] == "rest"
+    cli_side = cli["tasks"]["side_stepping"]["pinkp_refined"]["pMAE"]["30"]
+    assert cli_side == pytest.approx(got, rel=1e-5)
     with pytest.raises(InputError, match="use_buffer = false"):
         evaluate(net, test, torch.device("cpu"), no_buffer=net)
     # The no-buffer reference: its own predictions on the same windows, through the still gate

@@ -1,19 +1,20 @@
 """Closed-loop evaluation (the paper's protocol): each test sequence runs through the run-time
 stream from its start, the joint-state buffer fed with the network's own first steps
-(``"predicted"``) or with the refined ones, after starting from the ground truth of the first
-``M-1`` frames: ``"refined"`` against the IMUs' angular velocities and orientations (the
-run time's default, :class:`pinkp.runtime.Stream`), ``"refined_paper"`` against the angular
-velocities alone (the paper's refinement). ``"clik"`` is the paper's CLIK buffer: closed-loop
-inverse kinematics on the IMUs (the last buffered state moved on by its velocity, then refined
-against the angular velocities and orientations), the network's predictions never fed back.
-The sequences go through the Rust stream core in parallel
+(``"predicted"``) or with the refined ones. The loop starts from the ground truth of the first
+``M-1`` frames (``start="truth"``, the paper's protocol) or from the rest state a stream starts
+from without it (``start="rest"``: zeros, :meth:`pinkp.runtime.Stream.reset`'s default, where a
+user without a motion-capture system starts). ``"refined"`` refines against the IMUs' angular
+velocities and orientations (the run time's default, :class:`pinkp.runtime.Stream`),
+``"refined_paper"`` against the angular velocities alone (the paper's refinement). ``"clik"`` is
+the paper's CLIK buffer: closed-loop inverse kinematics on the IMUs (the last buffered state
+moved on by its velocity, then refined against the angular velocities and orientations), the
+network's predictions never fed back. The sequences go through the Rust stream core in parallel
 (``pinkp._pinkp_kin.closed_loop_sequences``), the same code as :class:`pinkp.runtime.Stream`,
 and the predictions are returned for the windows of a
-:class:`~pinkp.dataset.windows.WindowDataset`, in
-its order, so the metrics of :mod:`pinkp.evaluate` apply unchanged. Networks the Rust
-network does not pack (the baselines of :mod:`pinkp.nets.sequence`) run in torch, one batch
-over all sequences per frame, with the same Rust stream cores holding window, buffer and
-refinement (as ``Stream(backend="torch")``).
+:class:`~pinkp.dataset.windows.WindowDataset`, in its order, so the metrics of
+:mod:`pinkp.evaluate` apply unchanged. Networks the Rust network does not pack (the baselines of
+:mod:`pinkp.nets.sequence`) run in torch, one batch over all sequences per frame, with the same
+Rust stream cores holding window, buffer and refinement (as ``Stream(backend="torch")``).
 
 Measurements come from the IMUs alone (:mod:`pinkp.runtime.measure`), as in a live stream; the
 refinement links are those of the physics losses: the lower legs, plus the forearms for
@@ -38,7 +39,7 @@ from pinkp.runtime.network import DEFAULT_PRECISION, default_backend, pack
 from pinkp.runtime.refine import RefineKind, refine_options, refine_status
 from pinkp.runtime.replay import read_replay
 from pinkp.runtime.still import still_gate
-from pinkp.runtime.stream import DEFAULT_EPSILON
+from pinkp.runtime.stream import DEFAULT_EPSILON, STARTS
 
 MODES = ("predicted", "refined", "refined_paper", "clik")
 #: The modes that refine, and whether they measure the links' orientations.
@@ -54,14 +55,16 @@ def closed_loop_predictions(
     precision: str = DEFAULT_PRECISION,
     backend: str | None = None,
     still: bool = True,
+    start: str = "truth",
 ) -> tuple[torch.Tensor, torch.Tensor, int]:
     """``(s, sdot, fallbacks)``: predictions ``(windows, len(steps), n)`` at the 1-based
     horizon ``steps`` for every window of ``dataset``, and the number of steps whose
     refinement fell back to the prediction. ``backend``: ``"rust"`` (the packed network, for
     the dense PINKP network; its default), ``"torch"`` (any network; the default for others).
-    ``still``: the run time's still gate (:mod:`pinkp.runtime.still`), as ``Stream``."""
+    ``still``: the run time's still gate (:mod:`pinkp.runtime.still`), as ``Stream``.
+    ``start``: one of :data:`STARTS`."""
     keep = [step - 1 for step in steps]
-    runs, fallbacks = _run(net, dataset, mode, keep, epsilon, precision, backend, still)
+    runs, fallbacks = _run(net, dataset, mode, keep, epsilon, precision, backend, still, start)
     m, k, n = dataset.window, dataset.horizon, len(dataset.joints)
     s_all, sdot_all = [], []
     for s, sdot, _ in runs:
@@ -82,14 +85,15 @@ def closed_loop_states(
     precision: str = DEFAULT_PRECISION,
     backend: str | None = None,
     still: bool = True,
+    start: str = "truth",
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """What the closed loop's buffer holds at every frame of every sequence of ``dataset``:
     ``s`` and ``sdot``, each ``(frames, n)`` float32, the sequences one after another in the
-    dataset's order; the first ``M-1`` frames of a sequence are its ground truth (where the
-    loop starts), the others the first step the loop buffered there (refined for
-    ``"refined"``). Training on these buffers (``[data] closed_loop_fraction``) shows the
-    network the states its own loop feeds it."""
-    runs = closed_loop_buffers(net, dataset, mode, None, epsilon, precision, backend, still)
+    dataset's order; the first ``M-1`` frames of a sequence are where the loop starts (its
+    ground truth, or zeros for ``start="rest"``), the others the first step the loop buffered
+    there (refined for ``"refined"``). Training on these buffers (``[data]
+    closed_loop_fraction``) shows the network the states its own loop feeds it."""
+    runs = closed_loop_buffers(net, dataset, mode, None, epsilon, precision, backend, still, start)
     return concatenate_buffers(runs)
 
 
@@ -102,19 +106,20 @@ def closed_loop_buffers(
     precision: str = DEFAULT_PRECISION,
     backend: str | None = None,
     still: bool = True,
+    start: str = "truth",
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """:func:`closed_loop_states` of the sequences ``sequences`` (indices into
     ``dataset.records``; all when None), one ``(s, sdot)`` pair of ``(frames, n)`` float64
     arrays per sequence, in the order given: the part of the loop one process of a
     distributed training runs (:mod:`pinkp.distributed`)."""
-    runs, _ = _run(net, dataset, mode, [0], epsilon, precision, backend, still, sequences)
+    runs, _ = _run(net, dataset, mode, [0], epsilon, precision, backend, still, start, sequences)
     n = len(dataset.joints)
     return [
         (
-            np.concatenate([start[0], s.reshape(-1, n)]),
-            np.concatenate([start[1], sdot.reshape(-1, n)]),
+            np.concatenate([first[0], s.reshape(-1, n)]),
+            np.concatenate([first[1], sdot.reshape(-1, n)]),
         )
-        for s, sdot, start in runs
+        for s, sdot, first in runs
     ]
 
 
@@ -135,14 +140,18 @@ def _run(
     precision: str,
     backend: str | None,
     still: bool,
+    start: str,
     subset: Sequence[int] | None = None,
 ) -> tuple[list[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]], int]:
     """Runs the sequences ``subset`` of ``dataset`` (indices into its records; all when
     None) in closed loop: per sequence (in that order) the flat predictions at the 0-based
-    steps ``keep`` of every frame from ``M-1`` on, and the ground-truth start ``(s, sdot)`` of
-    its first ``M-1`` frames; and the number of refinement fallbacks."""
+    steps ``keep`` of every frame from ``M-1`` on, and the start ``(s, sdot)`` of its first
+    ``M-1`` frames (``start``: their ground truth, or zeros); and the number of refinement
+    fallbacks."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
+    if start not in STARTS:
+        raise InputError(f"start must be one of {STARTS}, got {start!r}")
     # The packed Rust network where it packs (weights copied to host memory; net stays put),
     # torch for the other networks.
     if backend not in (None, "rust", "torch"):
@@ -176,7 +185,8 @@ def _run(
                 results[index] = (np.zeros(0), np.zeros(0), (f["s"], f["sdot"]))
                 continue
             running.append(index)
-            starts.append((f["s"][: m - 1], f["sdot"][: m - 1]))
+            first = (f["s"][: m - 1], f["sdot"][: m - 1])
+            starts.append(first if start == "truth" else tuple(np.zeros_like(a) for a in first))
             arrays = [f["acc"], f["ori"], *starts[-1]]
             if mode in REFINED:
                 x = measure(f["ori"], f["gyro"])
@@ -201,8 +211,8 @@ def _run(
             runs = _torch_closed_loop(
                 net, model, sequences, keep, spec, len(dataset.imu_links), clik_dt, gate
             )
-        for index, (s, sdot, fell_back), start in zip(running, runs, starts, strict=True):
-            results[index] = (s, sdot, start)
+        for index, (s, sdot, fell_back), first in zip(running, runs, starts, strict=True):
+            results[index] = (s, sdot, first)
             fallbacks += fell_back
     return [results[index] for index in chosen], fallbacks
 

@@ -29,7 +29,10 @@ orientations, as the run time does, ``pinkp_refined``), ``refined_paper`` (refin
 angular velocities alone, the paper's refinement), ``clik`` (the buffer of closed-loop inverse
 kinematics on the IMUs, the paper's CLIK buffer; :mod:`pinkp.closed_loop`) or ``all``. A
 baseline's checkpoint (``[model] kind`` lstm, tcn or tip) names its methods by its kind
-(``tcn``, ``tcn_predicted``, ...).
+(``tcn``, ``tcn_predicted``, ...). The closed loops start from the recording's true first
+``M-1`` states (the paper's protocol), or with ``--start rest`` from the rest state (zeros),
+where a stream starts without a motion-capture system: on recordings of a few seconds the true
+start is still in the buffer for much of the clip.
 
 References. ``hold`` and ``constant_velocity`` hold or extrapolate the *true* last state: they
 need a motion-capture system a user of the IMUs does not have. Two need no truth: each closed
@@ -63,6 +66,7 @@ from pinkp.markdown import write_block
 from pinkp.nets import OOD_K, OOD_WINDOW
 from pinkp.rotations import rotation_angle
 from pinkp.runtime.still import held_joints, hold_still, still_gate
+from pinkp.runtime.stream import STARTS
 
 STEPS = (1, 30, 60)
 METHODS = ("pinkp", "hold", "constant_velocity")
@@ -243,6 +247,7 @@ def evaluate(
     name: str = "pinkp",
     no_buffer=None,
     still: bool = True,
+    start: str = "truth",
 ) -> dict:
     """``{"tasks": {task: {method: {"pMAE": {"1": deg, ...}, "vMAE": {...}, "pRMSE": {...},
     "oRMSE": {...}, "vRMSE_lin": {...}, "vRMSE_ang": {...}}}}, "ood": {task: {"windows":
@@ -267,7 +272,9 @@ def evaluate(
     ``constant_velocity``; ``no_buffer``: a network trained without a buffer, method
     ``no_buffer``. ``still``: every network's predictions (truth buffer, closed loops, the
     no-buffer reference) pass the run time's still gate (:mod:`pinkp.runtime.still`), which
-    reads the IMUs alone, as a stream does; the truth-based references do not."""
+    reads the IMUs alone, as a stream does; the truth-based references do not. ``start``: where
+    the closed loops start (:data:`pinkp.runtime.stream.STARTS`): the true first ``M-1``
+    states (the paper's protocol) or the rest state a user's stream starts from."""
     predictions, ood = predict(net, dataset, device, name=name, still=still)
     if "truth" not in buffers:
         del predictions[name]
@@ -282,7 +289,9 @@ def evaluate(
     extra = {}
     for mode in BUFFERS[1:]:
         if mode in buffers:
-            s, sdot, fallbacks = closed_loop_predictions(net, dataset, mode, STEPS, still=still)
+            s, sdot, fallbacks = closed_loop_predictions(
+                net, dataset, mode, STEPS, still=still, start=start
+            )
             predictions[f"{name}_{mode}"] = (s, sdot)
             predictions[f"{name}_{mode}_own_hold"] = (s[:, :1].expand_as(s), torch.zeros_like(sdot))
             if mode != "predicted":
@@ -545,6 +554,14 @@ def main(argv: list[str] | None = None) -> int:
         "refined against the IMUs (as the run time), refined the paper's way, or CLIK's",
     )
     parser.add_argument(
+        "--start",
+        choices=STARTS,
+        default="truth",
+        help="where the closed loops start: the recording's true first M-1 states (default, the "
+        "paper's protocol) or the rest state (zeros), where a stream starts without a "
+        "motion-capture system",
+    )
+    parser.add_argument(
         "--markdown",
         type=Path,
         default=None,
@@ -571,10 +588,11 @@ def main(argv: list[str] | None = None) -> int:
         reference = load_checkpoint(args.no_buffer, device)[0] if args.no_buffer else None
         result = evaluate(
             net, dataset, device, buffers, name=name, no_buffer=reference,
-            still=not args.no_still_gate,
+            still=not args.no_still_gate, start=args.start,
         )  # fmt: skip
         result["checkpoint"], result["datasets"] = str(args.checkpoint), list(map(str, folders))
         result["windows"], result["subjects"] = len(dataset), list(dataset.subjects)
+        result["start"] = args.start
         print(format_table(result))
         if args.markdown:
             write_block(args.markdown, args.markdown_block, markdown_table(result, name))

@@ -24,16 +24,17 @@ import numpy as np
 from pinkp.body import IMU_LINKS
 from pinkp.errors import PinkpError
 from pinkp.nets import OOD_WINDOW
-from pinkp.runtime.stream import Stream
+from pinkp.runtime.stream import STARTS, Stream
 
 STEPS = (1, 30, 60)
 
 
-def replay_report(stream: Stream, path: Path) -> dict:
-    """Latency percentiles (µs), errors at :data:`STEPS` and status counts of one replay."""
+def replay_report(stream: Stream, path: Path, start: str = "truth") -> dict:
+    """Latency percentiles (µs), errors at :data:`STEPS` and status counts of one replay
+    (``start``: as :meth:`Stream.replay`)."""
     from pinkp.runtime.replay import read_replay
 
-    preds = list(stream.replay(path))
+    preds = list(stream.replay(path, start))
     truth = read_replay(path, stream.imu_links, stream.joint_names)
     m = stream.window
     latency = np.array([p.latency_s for p in preds]) * 1e6
@@ -124,6 +125,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, type=Path, help="a docs/design.md §4 parquet file")
     p.add_argument("--refine", choices=("clarabel", "none"), default="clarabel")
     p.add_argument("--urdf", type=Path, default=None, help="the person's model")
+    p.add_argument(
+        "--start", choices=STARTS, default="truth",
+        help="the buffer starts from the recording's first true states (default) or from the "
+        "rest state (zeros), as a stream without motion capture",
+    )  # fmt: skip
     p.add_argument("--json", type=Path, default=None, help="write the report as JSON")
 
     p = commands.add_parser("calibrate", help="IMU files -> a calibration JSON")
@@ -373,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "replay":
             refine = None if args.refine == "none" else args.refine
             stream = Stream.from_checkpoint(args.checkpoint, urdf=args.urdf, refine=refine)
-            report = replay_report(stream, args.data)
+            report = replay_report(stream, args.data, args.start)
         else:
             command = {
                 "calibrate": _calibrate, "run": _run, "live": _live, "publish": _publish,

@@ -54,6 +54,9 @@ from pinkp.runtime.validate import real_array, rigid_transform, rotations
 #: (pinkp.synth.imu.ImuNoise) at walking angular rates.
 DEFAULT_EPSILON = 0.01
 REFINERS = ("clarabel", None)
+#: Where a replayed or evaluated loop starts: the recording's first ``M-1`` true states, or the
+#: rest state (zeros), where :meth:`Stream.reset` starts without a state.
+STARTS = ("truth", "rest")
 
 
 @dataclass(frozen=True)
@@ -311,19 +314,23 @@ class Stream:
 
     # -- recordings ------------------------------------------------------------------------
 
-    def replay(self, parquet_path: str | Path) -> Iterator[Prediction]:
+    def replay(self, parquet_path: str | Path, start: str = "truth") -> Iterator[Prediction]:
         """Predictions over a recorded sequence (docs/design.md §4 parquet), as the loop would make
-        them live: the buffer starts from the recording's first ``M-1`` states (and their IMU
-        frames), then every later frame is one :meth:`step` on its IMUs (acc, ori, gyro) and
-        timestamp; the recording's joint states are never read again."""
+        them live: the buffer starts from the recording's first ``M-1`` states (``start="truth"``)
+        or from the rest state (``"rest"``, zeros: where a stream starts without a motion-capture
+        system), with their IMU frames; then every later frame is one :meth:`step` on its IMUs
+        (acc, ori, gyro) and timestamp; the recording's joint states are never read again."""
         from pinkp.runtime.replay import read_replay  # polars: loaded only to read files
 
+        if start not in STARTS:
+            raise InputError(f"start must be one of {STARTS}, got {start!r}")
         frames = read_replay(Path(parquet_path), self.imu_links, self.joint_names)
         m = self.window
-        self.reset(
-            frames["s"][: m - 1], frames["sdot"][: m - 1], frames["acc"][: m - 1],
-            frames["ori"][: m - 1],
-        )  # fmt: skip
+        history = (frames["acc"][: m - 1], frames["ori"][: m - 1])
+        if start == "truth":
+            self.reset(frames["s"][: m - 1], frames["sdot"][: m - 1], *history)
+        else:
+            self.reset(None, None, *history)
         for k in range(m - 1, len(frames["t"])):
             yield self.step(
                 frames["acc"][k], frames["ori"][k], frames["gyro"][k], t=float(frames["t"][k])
