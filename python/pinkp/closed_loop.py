@@ -39,7 +39,7 @@ from pinkp.runtime.network import DEFAULT_PRECISION, default_backend, pack
 from pinkp.runtime.refine import RefineKind, refine_options, refine_status
 from pinkp.runtime.replay import read_replay
 from pinkp.runtime.still import still_gate
-from pinkp.runtime.stream import DEFAULT_EPSILON, STARTS
+from pinkp.runtime.stream import DEFAULT_EPSILON, start_states
 
 MODES = ("predicted", "refined", "refined_paper", "clik")
 #: The modes that refine, and whether they measure the links' orientations.
@@ -62,7 +62,7 @@ def closed_loop_predictions(
     refinement fell back to the prediction. ``backend``: ``"rust"`` (the packed network, for
     the dense PINKP network; its default), ``"torch"`` (any network; the default for others).
     ``still``: the run time's still gate (:mod:`pinkp.runtime.still`), as ``Stream``.
-    ``start``: one of :data:`STARTS`."""
+    ``start``: one of :data:`pinkp.runtime.stream.STARTS`."""
     keep = [step - 1 for step in steps]
     runs, fallbacks = _run(net, dataset, mode, keep, epsilon, precision, backend, still, start)
     m, k, n = dataset.window, dataset.horizon, len(dataset.joints)
@@ -150,8 +150,6 @@ def _run(
     fallbacks."""
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
-    if start not in STARTS:
-        raise InputError(f"start must be one of {STARTS}, got {start!r}")
     # The packed Rust network where it packs (weights copied to host memory; net stays put),
     # torch for the other networks.
     if backend not in (None, "rust", "torch"):
@@ -185,8 +183,7 @@ def _run(
                 results[index] = (np.zeros(0), np.zeros(0), (f["s"], f["sdot"]))
                 continue
             running.append(index)
-            first = (f["s"][: m - 1], f["sdot"][: m - 1])
-            starts.append(first if start == "truth" else tuple(np.zeros_like(a) for a in first))
+            starts.append(start_states(start, f["s"][: m - 1], f["sdot"][: m - 1]))
             arrays = [f["acc"], f["ori"], *starts[-1]]
             if mode in REFINED:
                 x = measure(f["ori"], f["gyro"])

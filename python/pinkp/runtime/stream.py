@@ -59,6 +59,14 @@ REFINERS = ("clarabel", None)
 STARTS = ("truth", "rest")
 
 
+def start_states(start: str, s: np.ndarray, sdot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The buffer a loop over a recording starts from (``start``, one of :data:`STARTS`): the
+    recording's first true states ``s``, ``sdot`` ``(M-1, n)``, or zeros of their shape."""
+    if start not in STARTS:
+        raise InputError(f"start must be one of {STARTS}, got {start!r}")
+    return (s, sdot) if start == "truth" else (np.zeros_like(s), np.zeros_like(sdot))
+
+
 @dataclass(frozen=True)
 class Prediction:
     """One step's result: the ``K``-step prediction (first step refined), ``(K, n)`` each."""
@@ -322,15 +330,10 @@ class Stream:
         (acc, ori, gyro) and timestamp; the recording's joint states are never read again."""
         from pinkp.runtime.replay import read_replay  # polars: loaded only to read files
 
-        if start not in STARTS:
-            raise InputError(f"start must be one of {STARTS}, got {start!r}")
         frames = read_replay(Path(parquet_path), self.imu_links, self.joint_names)
         m = self.window
-        history = (frames["acc"][: m - 1], frames["ori"][: m - 1])
-        if start == "truth":
-            self.reset(frames["s"][: m - 1], frames["sdot"][: m - 1], *history)
-        else:
-            self.reset(None, None, *history)
+        states = start_states(start, frames["s"][: m - 1], frames["sdot"][: m - 1])
+        self.reset(*states, frames["acc"][: m - 1], frames["ori"][: m - 1])
         for k in range(m - 1, len(frames["t"])):
             yield self.step(
                 frames["acc"][k], frames["ori"][k], frames["gyro"][k], t=float(frames["t"][k])
